@@ -1,0 +1,1 @@
+"""The HIL simulator: plant dynamics, contact, device emulators on the real wire protocols."""
