@@ -1,0 +1,71 @@
+"""The fuzzy impedance/force law (paper eq 20) along the platform's z axis.
+
+    x = x_r + K_f u_fz z_out + K_int * integral(K_f u_fz z_out) dt
+
+x_r is the reference z (m), z_out the impedance filter output (m, eq 22 applied to the measured
+force), u_fz the fuzzy gain in [-1, 1] and K_f the fuzzy output gain (dimensionless). A positive
+u_fz (force below its reference) pushes further into the object.
+
+The integrator carries the steady-state offset (at zero force error the fuzzy gain is zero, so the
+proportional term vanishes). It runs only while the measured force is above the contact
+threshold; below it (no contact, or contact lost) it is reset to zero so the platform returns to
+pure position control — the paper's "integrator with threshold/reset". Its state is clamped to
++-integral_limit (m of position modification).
+"""
+
+from __future__ import annotations
+
+from rtcontrol.config import Section
+
+
+class ForceLaw:
+    """Eq 20 with the contact-threshold integrator. step() allocates nothing."""
+
+    def __init__(self, k_f: float, k_int: float, contact_threshold: float, integral_limit: float) -> None:
+        if contact_threshold < 0 or integral_limit < 0:
+            raise ValueError("contact_threshold and integral_limit must be >= 0")
+        self.k_f, self.k_int = k_f, k_int
+        self.contact_threshold = contact_threshold
+        self.integral_limit = integral_limit
+        self.integral = 0.0  # integral of K_f u_fz z_out, m s
+        self.integrating = False
+        self.clamped = False
+        self.modification = 0.0  # x - x_r, m
+
+    @classmethod
+    def from_section(cls, s: Section) -> ForceLaw:
+        """`force_law: {k_f, k_int_per_s, contact_threshold_N, integral_limit_mm}`."""
+        s.reject_unknown({"k_f", "k_int_per_s", "contact_threshold_N", "integral_limit_mm"})
+        return cls(
+            k_f=s.number("k_f", ge=0),
+            k_int=s.number("k_int_per_s", ge=0),
+            contact_threshold=s.number("contact_threshold_N", ge=0),
+            integral_limit=s.number("integral_limit_mm", gt=0) / 1000.0,
+        )
+
+    def reset(self) -> None:
+        self.integral = 0.0
+        self.integrating = False
+        self.clamped = False
+        self.modification = 0.0
+
+    def step(self, x_ref: float, u_fz: float, z_out: float, force: float, dt: float) -> float:
+        """One period: returns the modified position x (m). `force` is the measured contact force (N)."""
+        p = self.k_f * u_fz * z_out
+        if force > self.contact_threshold:
+            self.integrating = True
+            acc = self.integral + p * dt
+            lim = self.integral_limit / self.k_int if self.k_int > 0 else 0.0
+            if acc > lim:
+                acc, self.clamped = lim, True
+            elif acc < -lim:
+                acc, self.clamped = -lim, True
+            else:
+                self.clamped = False
+            self.integral = acc
+        else:
+            self.integrating = False
+            self.clamped = False
+            self.integral = 0.0
+        self.modification = p + self.k_int * self.integral
+        return x_ref + self.modification
