@@ -26,5 +26,55 @@ servo:
   ki_per_s: 0.0255
 
 fuzzy:
-  # filled in with the fuzzy controller (rtcontrol/fuzzy.py)
-  {}
+  # Mamdani max-min, centroid (rtcontrol/fuzzy.py). Each set is a trapezoid [a, b, c, d] (a triangle when
+  # b == c; a == b at the universe start or c == d at its end is a shoulder). Inputs outside a universe are
+  # clipped to it. Neighbouring sets cross at 0.5 and every set ends at its neighbour's peak, so the
+  # memberships of each input sum to 1 everywhere: no gaps, so some rule always fires.
+  force_error:
+    # e = f_r - f in N. +-50 N is the paper's force range; Z spans +-1 N (the paper's smallest
+    # controllable range). Peaks at 0, +-1, +-5, +-20 N: fine resolution around the set-point
+    # (the paper's 5-10 N experiments settle within a few N), coarse for the contact transient.
+    universe: [-50, 50]
+    sets:
+      NL: [-50, -50, -20, -5]
+      NM: [-20, -5, -5, -1]
+      NS: [-5, -1, -1, 0]
+      Z: [-1, 0, 0, 1]
+      PS: [0, 1, 1, 5]
+      PM: [1, 5, 5, 20]
+      PL: [5, 20, 50, 50]
+  force_rate:
+    # df/dt in N/s (after the force_law.force_rate_filter_hz low-pass). Contact at approach speed v
+    # into stiffness K gives df/dt ~ K v: 4700 N/m x 20 mm/s ~ 100 N/s, the paper's stiffest object
+    # (5000 N/m) at 0.1 m/s ~ 500 N/s, hence +-500 N/s. Peaks at 0, +-5, +-25, +-100 N/s: Z (+-5 N/s)
+    # is "settled" (0.5 N drift in 0.1 s), PL/NL from 100 N/s is an impact at approach speed.
+    universe: [-500, 500]
+    sets:
+      NL: [-500, -500, -100, -25]
+      NM: [-100, -25, -25, -5]
+      NS: [-25, -5, -5, 0]
+      Z: [-5, 0, 0, 5]
+      PS: [0, 5, 5, 25]
+      PM: [5, 25, 25, 100]
+      PL: [25, 100, 500, 500]
+  gain:
+    # The impedance filter gain u_fz (scaled by force_law.k_f). 7 sets with peaks evenly spaced by
+    # 0.25 and shoulders from +-0.75 to the ends (binary fractions: exact in YAML and on any grid).
+    universe: [-1, 1]
+    sets:
+      NL: [-1, -1, -0.75, -0.5]
+      NM: [-0.75, -0.5, -0.5, -0.25]
+      NS: [-0.5, -0.25, -0.25, 0]
+      Z: [-0.25, 0, 0, 0.25]
+      PS: [0, 0.25, 0.25, 0.5]
+      PM: [0.25, 0.5, 0.5, 0.75]
+      PL: [0.5, 0.75, 1, 1]
+  # The paper's Table: rows force error NL..PL, columns rate of force NL..PL, entries gain sets.
+  rules:
+    - [z, ns, nm, nl, nl, nl, nl]   # e NL
+    - [z, z, ns, nm, nl, nl, nl]    # e NM
+    - [z, z, z, ns, ns, nm, nl]     # e NS
+    - [pl, pm, ps, z, ns, nm, nl]   # e Z
+    - [pl, pm, ps, ps, z, z, z]     # e PS
+    - [pl, pl, pm, pm, ps, z, z]    # e PM
+    - [pl, pl, pl, pl, pm, ps, z]   # e PL
