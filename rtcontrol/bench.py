@@ -1,0 +1,49 @@
+"""`rtcontrol bench --json`: hot-path figures of every part, measured in one run on this host.
+
+Each part owns a `bench() -> dict[str, float]` next to its code; this module only runs them and
+merges the figures, so peers (e.g. scikit-fuzzy against our fuzzy inference) share one run.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import os
+import platform as host
+import sys
+import time
+from collections.abc import Callable
+
+# (module, what it measures). Parts are imported lazily so one slow import does not skew another.
+PARTS: tuple[tuple[str, str], ...] = (
+    ("rtcontrol.model_bench", "kinematics and control-law maths"),
+    ("rtcontrol.fuzzy_bench", "fuzzy inference against scikit-fuzzy"),
+)
+
+
+def run(parts: tuple[tuple[str, str], ...] = PARTS, progress: Callable[[str], None] | None = None) -> dict:
+    figures: dict[str, object] = {}
+    for module, what in parts:
+        if progress:
+            progress(f"bench: {what} ({module})")
+        t0 = time.perf_counter()
+        result = importlib.import_module(module).bench()
+        figures.update({k: round(v, 3) if isinstance(v, float) else v for k, v in result.items()})
+        if progress:
+            progress(f"bench:   done in {time.perf_counter() - t0:.1f} s")
+    figures["host"] = {
+        "python": sys.version.split()[0],
+        "machine": host.machine(),
+        "cpus": os.cpu_count(),
+    }
+    return figures
+
+
+def main(as_json: bool) -> int:
+    figures = run(progress=lambda m: print(m, file=sys.stderr))
+    if as_json:
+        print(json.dumps(figures, sort_keys=True))
+    else:
+        for key, value in sorted(figures.items()):
+            print(f"{key:28s} {value}")
+    return 0

@@ -1,0 +1,43 @@
+"""`rtcontrol check-config`: load and validate everything the daemon reads, report every problem."""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from rtcontrol.errors import RtControlError
+
+
+def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
+    """(name, check) pairs; a check returns a one-line summary or raises RtControlError."""
+    from rtcontrol.control_law import ControlLaw
+    from rtcontrol.platform import Platform
+
+    def platform() -> str:
+        p = Platform.from_yaml(config_dir / "platform.yaml")
+        legs = p.inverse(p.home)
+        lo, hi = p.legs.length_min, p.legs.length_max
+        if not all(lo < v < hi for v in legs):
+            raise RtControlError(f"{config_dir / 'platform.yaml'}: home pose puts a leg outside its stroke")
+        return f"home legs {legs[0] * 1000:.1f} mm, stroke {lo * 1000:.0f}-{hi * 1000:.0f} mm"
+
+    def controller() -> str:
+        p = Platform.from_yaml(config_dir / "platform.yaml")
+        law = ControlLaw.from_yaml(p, config_dir / "controller.yaml")
+        return f"{1 / law.dt:.0f} Hz, impedance wn {law.impedance.natural_frequency:.0f} rad/s"
+
+    return [("platform.yaml", platform), ("controller.yaml", controller)]
+
+
+def main(config_dir: Path, experiments: Sequence[str] = ()) -> int:
+    failures = 0
+    for name, check in checks(config_dir):
+        try:
+            print(f"ok    {name}: {check()}")
+        except RtControlError as exc:
+            failures += 1
+            print(f"FAIL  {name}: {exc}", file=sys.stdout)
+    for path in experiments:
+        print(f"skip  {path}: experiment checks arrive with the control loop")
+    return 1 if failures else 0
