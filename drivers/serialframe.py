@@ -152,9 +152,7 @@ class FrameParser:
                 return -1
             typ = buf[2]
             length = buf[3]
-            if buf[1] != VERSION:
-                self.header_errors += 1
-            elif (expected := self._expected.get(typ)) is None:
+            if buf[1] != VERSION or (expected := self._expected.get(typ)) is None:
                 self.header_errors += 1
             elif length != expected:
                 self.length_errors += 1

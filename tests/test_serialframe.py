@@ -119,8 +119,10 @@ def test_valid_frame_in_garbage_is_found(prefix: bytes, typ: int, seq: int, data
 
 
 @settings(max_examples=200, deadline=None)
-@given(st.lists(st.tuples(st.sampled_from(sorted(TYPES)), st.binary(min_size=28, max_size=28)), max_size=20),
-       st.integers(1, 40))
+@given(
+    st.lists(st.tuples(st.sampled_from(sorted(TYPES)), st.binary(min_size=28, max_size=28)), max_size=20),
+    st.integers(1, 40),
+)
 def test_chunking_does_not_change_result(msgs: list[tuple[int, bytes]], chunk: int) -> None:
     stream = b"".join(sf.encode_frame(t, i, pl[: TYPES[t]]) for i, (t, pl) in enumerate(msgs))
     whole = sf.FrameParser(TYPES)
