@@ -1,0 +1,1 @@
+"""ATI Net F/T driver: RDT over UDP, calibration over HTTP, frame transform, gravity compensation, filter."""
