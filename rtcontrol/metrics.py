@@ -1,0 +1,90 @@
+"""The run summary (summary.json): force response, position precision, timing and safety.
+
+Definitions (t = time since the run started, from the telemetry's t_s column):
+
+* contact.time_s — t of the first cycle whose measured force exceeds the contact threshold
+  (the force law's contact_threshold_N); null if there was no contact.
+* The *contact window* runs from first contact to the last cycle in contact (force above the
+  threshold); force metrics are taken inside it, against the force reference of each cycle.
+* force.overshoot_N — max(force - reference) over the contact window, floored at 0.
+* force.settling_time_s — time from first contact until the force enters and then stays within
+  +-max(2 % of the reference, 0.1 N) of the reference for the rest of the contact window; null if
+  it never settles.
+* force.steady_state_error_N — mean of |force - reference| over the last 0.5 s of the contact window.
+* position.steady_state_error_um — mean over the last 0.5 s of the run of the Euclidean distance
+  between the commanded position (the reference after the force law's modification) and the
+  position from forward kinematics of the encoder readings.
+* orientation.steady_state_error_udeg — same window, the largest of the three angle errors, in
+  micro-degrees.
+* timing.* — percentiles of the per-cycle wake-up latency (actual wake-up minus deadline) and
+  compute time (wake-up to commands sent and record written); deadline_misses counts periods
+  skipped because a cycle overran.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+
+def _pct(values: np.ndarray) -> dict[str, float]:
+    if values.size == 0:
+        return {"p50": math.nan, "p99": math.nan, "max": math.nan}
+    return {
+        "p50": round(float(np.percentile(values, 50)), 3),
+        "p99": round(float(np.percentile(values, 99)), 3),
+        "max": round(float(np.max(values)), 3),
+    }
+
+
+def _none_if_nan(x: float) -> float | None:
+    return None if x is None or not math.isfinite(x) else x
+
+
+def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: float = 0.5) -> dict:
+    t = cols["t_s"]
+    force = cols["force_N"]
+    ref = cols["force_ref_N"]
+    out: dict = {}
+    in_contact = force > contact_threshold
+    idx = np.nonzero(in_contact)[0]
+    force_m: dict = {"overshoot_N": None, "settling_time_s": None, "steady_state_error_N": None}
+    contact: dict = {"time_s": None}
+    if idx.size:
+        first, last = int(idx[0]), int(idx[-1])
+        contact["time_s"] = round(float(t[first]), 6)
+        contact["duration_s"] = round(float(t[last] - t[first]), 6)
+        w = slice(first, last + 1)
+        err = force[w] - ref[w]
+        force_m["overshoot_N"] = round(max(0.0, float(np.max(err))), 6)
+        band = np.maximum(0.02 * np.abs(ref[w]), 0.1)
+        outside = np.nonzero(np.abs(err) > band)[0]
+        if outside.size == 0:
+            force_m["settling_time_s"] = 0.0
+        elif outside[-1] < err.size - 1:
+            force_m["settling_time_s"] = round(float(t[first + outside[-1] + 1] - t[first]), 6)
+        tail = t[w] >= t[last] - window_s
+        force_m["steady_state_error_N"] = round(float(np.mean(np.abs(err[tail]))), 6)
+        force_m["max_N"] = round(float(np.max(force[w])), 6)
+    out["force"] = force_m
+    out["contact"] = contact
+
+    tail = t >= t[-1] - window_s if t.size else np.zeros(0, bool)
+    cmd = np.stack([cols["ref_x"], cols["ref_y"], cols["cmd_z"]], axis=1)
+    meas = np.stack([cols["meas_x"], cols["meas_y"], cols["meas_z"]], axis=1)
+    pos_err = np.linalg.norm(cmd[tail] - meas[tail], axis=1) * 1e6 if t.size else np.zeros(0)
+    ang = np.stack([cols[f"ref_{a}"] - cols[f"meas_{a}"] for a in ("roll", "pitch", "yaw")], axis=1)
+    ang_err = np.max(np.abs(ang[tail]), axis=1) * 180 / math.pi * 1e6 if t.size else np.zeros(0)
+    out["position"] = {"steady_state_error_um": _none_if_nan(round(float(np.mean(pos_err)), 4)) if pos_err.size
+                       else None}
+    out["orientation"] = {"steady_state_error_udeg": _none_if_nan(round(float(np.mean(ang_err)), 3))
+                          if ang_err.size else None}
+    late = cols["wakeup_latency_us"]
+    out["timing"] = {
+        "wakeup_latency_us": _pct(late[np.isfinite(late)]),
+        "compute_us": _pct(cols["compute_us"]),
+        "deadline_misses": int(cols["missed_total"][-1]) if t.size else 0,
+        "cycles": int(t.size),
+    }
+    return out
