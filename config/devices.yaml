@@ -24,9 +24,31 @@ ft_sensor:
   kernel_filter: true        # connect() the socket so the kernel drops other sources
 
 estop:
-  # filled in by the serial device drivers (issue 6)
-  {}
+  # e-stop interface board (drivers/estop.py, protocol in docs/serial-protocols.md)
+  port: /dev/ttyUSB0          # pyserial URL; the simulator hands out a pty path instead
+  baudrate: 115200
+  heartbeat_hz: 100           # the board's STATUS rate
+  heartbeat_timeout_ms: 50    # no good STATUS for longer = e-stop (must exceed one period)
+  crc_broken_after: 3         # consecutive CRC failures = broken stream = e-stop
+  reconnect_interval_ms: 1000 # re-open attempts while the port is closed
 
 haptic:
-  # filled in by the serial device drivers (issue 6)
-  {}
+  # haptic bridge (drivers/haptic.py, protocol in docs/serial-protocols.md)
+  port: /dev/ttyUSB1          # pyserial URL; the simulator hands out a pty path instead
+  baudrate: 921600            # 1 kHz of 36-byte POSE frames needs >= 460800 on a real UART
+  pose_timeout_ms: 50         # no POSE for longer = not engaged (the reference freezes)
+  deadman_button: 0           # bit of the buttons mask that must be held to move the platform
+  axis_map: [x, y, z]         # platform axis <- stylus axis, signed (e.g. [x, -z, y] for a Touch)
+  position_scale: 0.1         # platform mm per stylus mm
+  orientation_scale: 0.5      # platform deg per stylus deg
+  workspace:                  # clamp of the offset from home, platform frame
+    x_mm: [-20.0, 20.0]
+    y_mm: [-20.0, 20.0]
+    z_mm: [-15.0, 15.0]
+    roll_deg: [-5.0, 5.0]
+    pitch_deg: [-5.0, 5.0]
+    yaw_deg: [-10.0, 10.0]
+  rate_limit_mm_per_s: 20.0   # per translation axis
+  rate_limit_deg_per_s: 10.0  # per rotation axis
+  force_scale: 0.2            # stylus N per platform N (negative flips the direction)
+  force_max_N: 3.0            # magnitude clamp of the feedback (Touch: 3.3 N peak)

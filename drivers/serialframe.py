@@ -101,6 +101,7 @@ class FrameParser:
         self._consumed = 0
         self._last_seq: int | None = None
         # counters
+        self.bytes_in = 0
         self.frames = 0
         self.crc_errors = 0
         self.length_errors = 0
@@ -119,6 +120,7 @@ class FrameParser:
             del buf[: self._consumed]
             self._consumed = 0
         buf += data
+        self.bytes_in += len(data)
         excess = len(buf) - self._max_buffer
         if excess > 0:
             # keep the newest bytes: stale device state is worthless
