@@ -157,7 +157,9 @@ class NetFTEmulator:
 
         self._http = ThreadingHTTPServer((host, port), Handler)
         self._http.daemon_threads = True
-        self._http_thread = threading.Thread(target=self._http.serve_forever, name="netft-http", daemon=True)
+        self._http_thread = threading.Thread(
+            target=self._http.serve_forever, args=(0.05,), name="netft-http", daemon=True
+        )
         self._http_thread.start()
 
     # --- commands -------------------------------------------------------------------------------
