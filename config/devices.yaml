@@ -3,8 +3,31 @@
 # between the lab platform and a simulated run.
 
 can:
-  # filled in by the CAN drive driver (issue 4): buses, node ids, timing
-  {}
+  # Leg drives (CiA 402, voltage mode; docs/can.md). 1 Mbit/s classic CAN, 11-bit IDs. At 1 kHz one
+  # drive pair per bus: worst-case load 53 % per bus (3 drives on one bus would be 77 %, over the 70 %
+  # check-config allows). Channels are the simulator's vcan; on the lab PC use can0/can1/can2.
+  bitrate: 1000000
+  controller_node_id: 127          # SYNC producer; heartbeat 0x77F
+  controller_heartbeat_ms: 20      # produced from inside the cycle
+  drive_consumer_timeout_ms: 100   # drives' 0x1016: no controller heartbeat this long -> fault, amplifier off
+  drive_heartbeat_ms: 10           # drives' 0x1017 producer time
+  drive_heartbeat_timeout_ms: 50   # the driver reports a drive lost after this
+  tpdo_deadline_fraction: 0.5      # collect() waits for TPDOs at most this fraction of the period
+  tpdo_missing_limit: 3            # consecutive missing TPDOs before the supervisor is told
+  quick_stop_option: 2             # 0x605A: stop, then Switch on disabled
+  max_bus_load: 0.70
+  eds: leg_drive.eds               # relative to this file
+  buses:
+    can0: {interface: socketcan, channel: vcan0}
+    can1: {interface: socketcan, channel: vcan1}
+    can2: {interface: socketcan, channel: vcan2}
+  drives:                          # leg numbers as in the paper (1..6)
+    - {leg: 1, bus: can0, node_id: 1}
+    - {leg: 2, bus: can0, node_id: 2}
+    - {leg: 3, bus: can1, node_id: 3}
+    - {leg: 4, bus: can1, node_id: 4}
+    - {leg: 5, bus: can2, node_id: 5}
+    - {leg: 6, bus: can2, node_id: 6}
 
 ft_sensor:
   # ATI Net F/T box (drivers/netft, docs/netft.md). Lab: host 192.168.1.1 (factory default),

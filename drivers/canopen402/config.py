@@ -1,0 +1,172 @@
+"""The `can:` section of config/devices.yaml: buses, which leg's drive sits where, and timing."""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from drivers.canopen402.busload import CIA_MAX_LOAD, BusLoad, check_loads, cyclic_load
+from rtcontrol.config import Section, load_yaml
+
+N_LEGS = 6
+
+
+@dataclass(frozen=True)
+class BusConfig:
+    name: str
+    interface: str  # any python-can interface: socketcan, virtual, pcan, ...
+    channel: str
+    bitrate: int
+    options: dict[str, Any] = field(default_factory=dict)  # extra python-can Bus keyword arguments
+
+
+@dataclass(frozen=True)
+class DriveConfig:
+    leg: int  # 0..5 (config files say 1..6, the paper's numbering)
+    bus: str
+    node_id: int
+
+
+@dataclass(frozen=True)
+class CanConfig:
+    buses: tuple[BusConfig, ...]
+    drives: tuple[DriveConfig, ...]  # sorted by leg
+    eds_path: Path
+    controller_node_id: int = 127
+    controller_heartbeat_s: float = 0.020
+    drive_heartbeat_s: float = 0.010
+    drive_heartbeat_timeout_s: float = 0.050  # the driver declares a drive's heartbeat lost after this
+    drive_consumer_timeout_s: float = 0.100  # drives' 0x1016: controller heartbeat lost -> fault
+    tpdo_deadline_fraction: float = 0.5  # collect() waits at most this fraction of the period
+    tpdo_missing_limit: int = 3  # consecutive missing TPDOs before a TPDO_MISSING event
+    quick_stop_option: int = 2  # 0x605A: 2 = stop, then Switch on disabled
+    max_bus_load: float = CIA_MAX_LOAD
+    file: str = "<memory>"
+
+    def bus_index(self, name: str) -> int:
+        return [b.name for b in self.buses].index(name)
+
+    def bus_loads(self, rate_hz: float) -> list[BusLoad]:
+        return [
+            cyclic_load(
+                b.name,
+                sum(1 for d in self.drives if d.bus == b.name),
+                rate_hz=rate_hz,
+                bitrate=b.bitrate,
+                drive_heartbeat_s=self.drive_heartbeat_s,
+                controller_heartbeat_s=self.controller_heartbeat_s,
+            )
+            for b in self.buses
+        ]
+
+    def check_bus_load(self, rate_hz: float) -> list[BusLoad]:
+        """The per-bus loads; raises ConfigError if one exceeds max_bus_load."""
+        loads = self.bus_loads(rate_hz)
+        check_loads(loads, self.file, self.max_bus_load)
+        return loads
+
+    def with_interface(self, interface: str, channel_prefix: str | None = None) -> CanConfig:
+        """The same layout on another python-can interface, e.g. `virtual` for one process."""
+        buses = tuple(
+            dataclasses.replace(
+                b,
+                interface=interface,
+                channel=b.channel if channel_prefix is None else f"{channel_prefix}{i}",
+                options={},
+            )
+            for i, b in enumerate(self.buses)
+        )
+        return dataclasses.replace(self, buses=buses)
+
+
+_KEYS = {
+    "bitrate", "controller_node_id", "controller_heartbeat_ms", "drive_heartbeat_ms",
+    "drive_heartbeat_timeout_ms", "drive_consumer_timeout_ms", "tpdo_deadline_fraction",
+    "tpdo_missing_limit", "quick_stop_option", "eds", "max_bus_load", "buses", "drives",
+}  # fmt: skip
+
+
+def parse_can_section(s: Section, base_dir: Path) -> CanConfig:
+    """Validate the `can:` mapping; `base_dir` resolves the EDS path."""
+    s.reject_unknown(_KEYS)
+    bitrate = s.integer("bitrate", 1_000_000, ge=10_000, le=1_000_000)
+    ctrl = s.integer("controller_node_id", 127, ge=1, le=127)
+
+    bus_sec = s.section("buses")
+    if not bus_sec.data:
+        raise s.error("buses", "needs at least one bus")
+    buses = []
+    for name in bus_sec:
+        b = bus_sec.section(str(name))
+        b.reject_unknown({"interface", "channel", "bitrate", "options"})
+        opts = b.section("options", {})
+        buses.append(
+            BusConfig(
+                name=str(name),
+                interface=b.string("interface"),
+                channel=str(b.raw("channel")),
+                bitrate=b.integer("bitrate", bitrate, ge=10_000, le=1_000_000),
+                options=dict(opts.data),
+            )
+        )
+    names = {b.name for b in buses}
+
+    raw_drives = s.raw("drives")
+    if not isinstance(raw_drives, list):
+        raise s.error("drives", "must be a list of {leg, bus, node_id}", raw_drives)
+    drives: list[DriveConfig] = []
+    seen_nodes: set[tuple[str, int]] = set()
+    for i, item in enumerate(raw_drives):
+        if not isinstance(item, dict):
+            raise s.error(f"drives[{i}]", "must be a mapping {leg, bus, node_id}", item)
+        d = Section(item, s.file, s.key(f"drives[{i}]"))
+        d.reject_unknown({"leg", "bus", "node_id"})
+        leg = d.integer("leg", ge=1, le=N_LEGS)
+        bus = d.string("bus", choices=tuple(sorted(names)))
+        node = d.integer("node_id", ge=1, le=127)
+        if node == ctrl:
+            raise d.error("node_id", "is the controller's own node id", node)
+        if (bus, node) in seen_nodes:
+            raise d.error("node_id", f"is used twice on bus {bus}", node)
+        if any(x.leg == leg - 1 for x in drives):
+            raise d.error("leg", "appears twice", leg)
+        seen_nodes.add((bus, node))
+        drives.append(DriveConfig(leg - 1, bus, node))
+    if len(drives) != N_LEGS:
+        raise s.error("drives", f"must name all {N_LEGS} legs", sorted(d.leg + 1 for d in drives))
+
+    ctrl_hb = s.number("controller_heartbeat_ms", 20, gt=0) / 1000
+    consumer = s.number("drive_consumer_timeout_ms", 100, gt=0) / 1000
+    if consumer <= ctrl_hb:
+        raise s.error("drive_consumer_timeout_ms", "must exceed controller_heartbeat_ms", consumer * 1000)
+    drive_hb = s.number("drive_heartbeat_ms", 10, gt=0, le=65535) / 1000
+    drive_to = s.number("drive_heartbeat_timeout_ms", 50, gt=0) / 1000
+    if drive_to <= drive_hb:
+        raise s.error("drive_heartbeat_timeout_ms", "must exceed drive_heartbeat_ms", drive_to * 1000)
+    eds = base_dir / s.string("eds", "leg_drive.eds")
+    if not eds.is_file():
+        raise s.error("eds", "file not found", str(eds))
+    return CanConfig(
+        buses=tuple(buses),
+        drives=tuple(sorted(drives, key=lambda d: d.leg)),
+        eds_path=eds,
+        controller_node_id=ctrl,
+        controller_heartbeat_s=ctrl_hb,
+        drive_heartbeat_s=drive_hb,
+        drive_heartbeat_timeout_s=drive_to,
+        drive_consumer_timeout_s=consumer,
+        tpdo_deadline_fraction=s.number("tpdo_deadline_fraction", 0.5, gt=0, lt=1),
+        tpdo_missing_limit=s.integer("tpdo_missing_limit", 3, ge=1),
+        quick_stop_option=s.integer("quick_stop_option", 2, ge=-32768, le=32767),
+        max_bus_load=s.number("max_bus_load", CIA_MAX_LOAD, gt=0, le=1),
+        file=s.file,
+    )
+
+
+def load_can_config(devices_yaml: str | Path) -> CanConfig:
+    """Read the `can:` section of config/devices.yaml."""
+    path = Path(devices_yaml)
+    root = load_yaml(path)
+    return parse_can_section(root.section("can"), path.parent)

@@ -1,0 +1,549 @@
+"""Controller side of the six leg drives: CANopen start-up with `canopen`, then a lean cyclic path.
+
+Start-up (`start`, blocking, before the loop runs) uses canopen's NMT master and SDO client over a
+canopen.Network on each bus: pre-operational, map the PDOs, set the mode, heartbeats, walk the CiA 402
+state machine to Operation enabled, NMT start. Then canopen's notifier thread is stopped and the
+cycle reads frames with `bus.recv(0)` itself: no thread steals the GIL from the real-time loop.
+
+Per cycle (the control loop's contract, libfranka style):
+
+    drives.send_sync()                    # SYNC on every bus (+ the controller heartbeat when due)
+    fb = drives.collect(drives.deadline())  # TPDOs of this SYNC, until all are in or the deadline
+    ...compute...
+    drives.write(volts)                   # RPDOs: controlword + target voltage, applied at next SYNC
+
+`quick_stop()`, `disable()`, `enable()`, `fault_reset()` change what the next RPDO says (quick stop
+and disable also re-send at once if this cycle's RPDOs already went out). Nothing in the cycle
+raises on a bus error: send failures (ENOBUFS, "Transmit buffer full") are counted, and every
+fault the supervisor must act on becomes a `DriveEvent` (see `drain_events`).
+"""
+
+from __future__ import annotations
+
+import time
+from collections import deque
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from enum import Enum
+
+import can
+import canopen
+
+from drivers.canopen402 import codecs as cc
+from drivers.canopen402.config import CanConfig
+from drivers.canopen402.statemachine import (
+    CW_DISABLE_VOLTAGE,
+    CW_FAULT_RESET,
+    State402,
+    Target,
+    controlword_towards,
+    decode_state,
+)
+from rtcontrol.errors import DriverError
+
+_TPDO, _EMCY, _HB, _SDO = 1, 2, 3, 4
+_STATES = tuple(decode_state(v) for v in range(128))  # sw & 0x7F -> state, without a call
+_CW = tuple(tuple(controlword_towards(t, s) for s in State402) for t in Target)
+_FAULTY = (State402.FAULT, State402.FAULT_REACTION_ACTIVE)
+
+
+class DriveStartError(DriverError):
+    """Start-up (NMT/SDO configuration/enable) of a drive failed; names the leg, node and step."""
+
+
+class FaultKind(Enum):
+    """What the supervisor is told about (one event per onset, not per cycle)."""
+
+    DRIVE_FAULT = "drive_fault"  # statusword reports Fault / Fault reaction active
+    EMCY = "emcy"  # an emergency frame (code in the event)
+    TPDO_MISSING = "tpdo_missing"  # tpdo_missing_limit consecutive cycles without this drive's TPDO
+    HEARTBEAT_LOST = "heartbeat_lost"  # drive heartbeat silent for drive_heartbeat_timeout
+    NMT_NOT_OPERATIONAL = "nmt_not_operational"  # drive heartbeat reports another NMT state (reset?)
+    LEFT_ENABLED = "left_enabled"  # the drive dropped out of Operation enabled without being told
+    TX_ERROR = "tx_error"  # bus.send failed (transmit queue full / ENOBUFS); code = bus index
+
+
+@dataclass(frozen=True, slots=True)
+class DriveEvent:
+    cycle: int
+    leg: int  # 0..5, or -1 for a bus-wide event
+    kind: FaultKind
+    code: int = 0  # EMCY code, statusword, NMT state or bus index, by kind
+
+
+@dataclass(frozen=True, slots=True)
+class EmcyRecord:
+    cycle: int
+    leg: int
+    code: int
+    register: int
+    data: bytes
+
+    @property
+    def description(self) -> str:
+        return cc.describe_emcy(self.code)
+
+
+class LegFeedback:
+    """One cycle's drive feedback; the same preallocated object is refilled by every collect()."""
+
+    __slots__ = (
+        "cycle", "statusword", "counts", "length_m", "velocity_m_per_s", "state", "fresh",
+        "consecutive_missing", "heartbeat_lost", "all_fresh", "all_enabled", "any_fault", "tx_errors",
+    )  # fmt: skip
+
+    def __init__(self, n: int, length0: float) -> None:
+        self.cycle = 0
+        self.statusword = [0] * n
+        self.counts = [0] * n
+        self.length_m = [length0] * n  # joint-to-joint leg length: length_min + counts * m/count
+        self.velocity_m_per_s = [0.0] * n
+        self.state = [State402.UNKNOWN] * n
+        self.fresh = [False] * n  # this cycle's TPDO arrived before the deadline
+        self.consecutive_missing = [0] * n
+        self.heartbeat_lost = [False] * n
+        self.all_fresh = False
+        self.all_enabled = False
+        self.any_fault = False
+        self.tx_errors = 0
+
+
+@dataclass(frozen=True)
+class DriveHealth:
+    """A snapshot for the supervisor / status socket (allocates; not for every cycle)."""
+
+    cycle: int
+    state: tuple[State402, ...]
+    target: tuple[Target, ...]
+    nmt_state: tuple[int, ...]  # last heartbeat's NMT state per leg (-1: none seen)
+    heartbeat_lost: tuple[bool, ...]
+    tpdo_received: tuple[int, ...]
+    tpdo_missing: tuple[int, ...]
+    tpdo_late: tuple[int, ...]
+    tpdo_duplicate: tuple[int, ...]
+    malformed: tuple[int, ...]  # per leg: a known COB-ID with the wrong DLC
+    unknown_frames: tuple[int, ...]  # per bus: COB-IDs nobody here owns, remote/error/extended frames
+    tx_errors: tuple[int, ...]  # per bus
+    nan_commands: int
+    emcy_log: tuple[EmcyRecord, ...]
+
+
+class LegDrives:
+    """The six CiA 402 leg drives on one or more CAN buses."""
+
+    def __init__(
+        self,
+        buses: Sequence[can.BusABC],
+        cfg: CanConfig,
+        *,
+        metres_per_count: float,
+        length_min: float,
+        period_s: float,
+        clock_ns: Callable[[], int] = time.perf_counter_ns,
+    ) -> None:
+        if len(buses) != len(cfg.buses):
+            raise ValueError(f"{len(cfg.buses)} buses configured, {len(buses)} given")
+        self.cfg = cfg
+        self.buses = list(buses)
+        self.period_s = period_s
+        self.clock_ns = clock_ns
+        self.mpc = metres_per_count
+        self.length_min = length_min
+        self._vscale = metres_per_count * cc.VELOCITY_UNIT_COUNTS_PER_S
+        self._deadline_ns = int(cfg.tpdo_deadline_fraction * period_s * 1e9)
+        self._hb_timeout_ns = int(cfg.drive_heartbeat_timeout_s * 1e9)
+        self._hb_every = max(1, round(cfg.controller_heartbeat_s / period_s))
+        n = self.n = len(cfg.drives)
+        self.node_ids = [d.node_id for d in cfg.drives]
+        self._bus_of = [cfg.bus_index(d.bus) for d in cfg.drives]
+        self._tables: list[dict[int, int]] = [{} for _ in self.buses]
+        for leg, d in enumerate(cfg.drives):
+            t = self._tables[self._bus_of[leg]]
+            t[cc.COB_TPDO1 + d.node_id] = _TPDO << 3 | leg
+            t[cc.COB_EMCY + d.node_id] = _EMCY << 3 | leg
+            t[cc.COB_HEARTBEAT + d.node_id] = _HB << 3 | leg
+            t[cc.COB_SDO_TX + d.node_id] = _SDO << 3 | leg
+        self._sync_msgs = [can.Message(arbitration_id=cc.COB_SYNC, data=b"", is_extended_id=False) for _ in buses]
+        hb_id = cc.COB_HEARTBEAT + cfg.controller_node_id
+        self._hb_msgs = [
+            can.Message(arbitration_id=hb_id, data=bytes([cc.NMT_STATE_OPERATIONAL]), is_extended_id=False)
+            for _ in buses
+        ]
+        self._rpdo_msgs = [
+            can.Message(arbitration_id=cc.COB_RPDO1 + d.node_id, data=bytearray(cc.RPDO1_DLC), is_extended_id=False)
+            for d in cfg.drives
+        ]
+        self._zeros = [0.0] * n
+        self.fb = LegFeedback(n, length_min)
+        self.events: deque[DriveEvent] = deque(maxlen=1024)
+        self.emcy_log: deque[EmcyRecord] = deque(maxlen=64)
+        self._reset_cycle_state()
+        self.started = False
+
+    @classmethod
+    def from_config(
+        cls, cfg: CanConfig, platform, period_s: float, buses: Sequence[can.BusABC] | None = None, **kw  # noqa: ANN001
+    ) -> LegDrives:
+        """Driver for a CanConfig and a rtcontrol.platform.Platform; opens the buses unless given."""
+        from drivers.canopen402.bus import open_buses
+
+        return cls(
+            buses if buses is not None else open_buses(cfg),
+            cfg,
+            metres_per_count=platform.actuator.metres_per_count,
+            length_min=platform.legs.length_min,
+            period_s=period_s,
+            **kw,
+        )
+
+    def _reset_cycle_state(self) -> None:
+        n = self.n
+        self.cycle = 0
+        self._target = [Target.DISABLED] * n
+        self._reset_pending = [False] * n
+        self._last_cw = [CW_DISABLE_VOLTAGE] * n
+        self._pending = 0
+        self._wrote = False
+        self._hb_ns = [0] * n
+        self._nmt = [-1] * n
+        self._received = [0] * n
+        self._missing = [0] * n
+        self._late = [0] * n
+        self._dup = [0] * n
+        self._malformed = [0] * n
+        self._unknown = [0] * len(self.buses)
+        self._tx_errors = [0] * len(self.buses)
+        self._tx_fault = [False] * len(self.buses)
+        self._nan = 0
+
+    # --- start-up (blocking; never inside the cycle) --------------------------------------------
+    def start(self, *, enable: bool = True, timeout_s: float = 2.0) -> None:
+        """NMT + SDO configuration of every drive, optionally walk to Operation enabled, NMT start."""
+        cfg = self.cfg
+        networks: list[canopen.Network] = []
+        nodes: list[canopen.RemoteNode] = []
+        try:
+            for bus in self.buses:
+                net = canopen.Network(bus)
+                net.NOTIFIER_CYCLE = 0.02  # so stopping the notifier below takes milliseconds
+                networks.append(net)
+            od_cache: dict[int, canopen.ObjectDictionary] = {}
+            for leg, d in enumerate(cfg.drives):
+                od = od_cache.setdefault(d.node_id, canopen.import_od(str(cfg.eds_path), d.node_id))
+                node = canopen.RemoteNode(d.node_id, od)
+                networks[self._bus_of[leg]].add_node(node)
+                nodes.append(node)
+            for net in networks:
+                net.connect()
+            for net in networks:
+                net.nmt.send_command(cc.NMT_PRE_OPERATIONAL)
+            for leg, node in enumerate(nodes):
+                self._configure(leg, node)
+            if enable:
+                for leg, node in enumerate(nodes):
+                    self._enable_over_sdo(leg, node, timeout_s)
+            for net in networks:
+                net.nmt.send_command(cc.NMT_START)
+        except (canopen.SdoError, can.CanError, OSError) as exc:
+            raise DriveStartError(f"CAN drive start-up failed: {exc}") from exc
+        finally:
+            for net in networks:
+                if net.notifier is not None:
+                    net.notifier.stop(net.NOTIFIER_SHUTDOWN_TIMEOUT)
+                    net.notifier = None
+        self._reset_cycle_state()
+        self._target = [Target.ENABLED if enable else Target.DISABLED] * self.n
+        self._last_cw = [_CW[Target.ENABLED][State402.OPERATION_ENABLED] if enable else CW_DISABLE_VOLTAGE] * self.n
+        self.started = True
+
+    def _where(self, leg: int) -> str:
+        return f"leg {leg + 1} (node {self.node_ids[leg]} on {self.cfg.drives[leg].bus})"
+
+    def _configure(self, leg: int, node: canopen.RemoteNode) -> None:
+        cfg, sdo, nid = self.cfg, node.sdo, node.id
+        step = "controlword"
+        try:
+            sdo[0x6040].raw = CW_DISABLE_VOLTAGE
+            step = "target voltage"
+            sdo[cc.OBJ_TARGET_VOLTAGE].raw = 0
+            step = "mode of operation"
+            sdo[0x6060].raw = cc.MODE_VOLTAGE
+            step = "quick stop option"
+            sdo[0x605A].raw = cfg.quick_stop_option
+            step = "RPDO1 mapping"
+            self._map_pdo(sdo, 0x1400, 0x1600, cc.COB_RPDO1 + nid, cc.RPDO1_MAPPING, 0)
+            step = "TPDO1 mapping"
+            self._map_pdo(sdo, 0x1800, 0x1A00, cc.COB_TPDO1 + nid, cc.TPDO1_MAPPING, 0x40000000)
+            step = "communication cycle period"
+            sdo[0x1006].raw = round(self.period_s * 1e6)
+            step = "heartbeat producer"
+            sdo[0x1017].raw = round(cfg.drive_heartbeat_s * 1000)
+            step = "heartbeat consumer"
+            sdo[0x1016][1].raw = (cfg.controller_node_id << 16) | round(cfg.drive_consumer_timeout_s * 1000)
+            step = "mode of operation display"
+            shown = sdo[0x6061].raw
+        except canopen.SdoError as exc:
+            raise DriveStartError(f"{self._where(leg)}: SDO {step}: {exc}") from exc
+        if shown != cc.MODE_VOLTAGE:
+            raise DriveStartError(f"{self._where(leg)}: mode display 0x6061 is {shown}, not voltage mode -1")
+
+    @staticmethod
+    def _map_pdo(sdo, comm: int, mapping: int, cob: int, entries: tuple[int, ...], flags: int) -> None:  # noqa: ANN001
+        """CiA 301 PDO re-mapping: invalidate, clear, map, count, synchronous every SYNC, validate."""
+        sdo[comm][1].raw = cob | 0x80000000 | flags
+        sdo[mapping][0].raw = 0
+        for k, entry in enumerate(entries, 1):
+            sdo[mapping][k].raw = entry
+        sdo[mapping][0].raw = len(entries)
+        sdo[comm][2].raw = 1  # transmission type 1: synchronous, every SYNC
+        sdo[comm][1].raw = cob | flags
+
+    def _enable_over_sdo(self, leg: int, node: canopen.RemoteNode, timeout_s: float) -> None:
+        sdo = node.sdo
+        deadline = time.monotonic() + timeout_s
+        try:
+            state = decode_state(sdo[0x6041].raw)
+            if state in _FAULTY:
+                sdo[0x6040].raw = CW_DISABLE_VOLTAGE
+                sdo[0x6040].raw = CW_FAULT_RESET
+            while True:
+                state = decode_state(sdo[0x6041].raw)
+                if state == State402.OPERATION_ENABLED:
+                    return
+                if state in _FAULTY or time.monotonic() > deadline:
+                    raise DriveStartError(f"{self._where(leg)}: cannot reach Operation enabled, stuck in {state.name}")
+                sdo[0x6040].raw = controlword_towards(Target.ENABLED, state)
+        except canopen.SdoError as exc:
+            raise DriveStartError(f"{self._where(leg)}: SDO enabling: {exc}") from exc
+
+    # --- the cycle ------------------------------------------------------------------------------
+    def deadline(self) -> int:
+        """clock_ns() value until which collect() waits: tpdo_deadline_fraction of the period from now."""
+        return self.clock_ns() + self._deadline_ns
+
+    def send_sync(self) -> None:
+        """Start a cycle: anything still queued is from the previous SYNC (late); SYNC; heartbeat."""
+        self._drain(True)
+        self.cycle += 1
+        fresh = self.fb.fresh
+        for i in range(self.n):
+            fresh[i] = False
+        self._pending = self.n
+        self._wrote = False
+        for b in range(len(self.buses)):
+            self._send(b, self._sync_msgs[b])
+        if (self.cycle - 1) % self._hb_every == 0:
+            for b in range(len(self.buses)):
+                self._send(b, self._hb_msgs[b])
+
+    def collect(self, deadline_ns: int | None = None) -> LegFeedback:
+        """Read frames until every drive's TPDO for this SYNC is in or `deadline_ns` passes.
+
+        deadline_ns=None: drain once without waiting (lockstep: the emulator has already answered).
+        """
+        clock = self.clock_ns
+        self._drain(False)
+        if deadline_ns is not None:
+            while self._pending and clock() < deadline_ns:
+                self._drain(False)
+        now = clock()
+        fb = self.fb
+        fb.cycle = self.cycle
+        fresh, consec, lost, hb = fb.fresh, fb.consecutive_missing, fb.heartbeat_lost, self._hb_ns
+        limit = self.cfg.tpdo_missing_limit
+        enabled = fault = True
+        any_fault = False
+        for i in range(self.n):
+            if fresh[i]:
+                consec[i] = 0
+            elif self.started:
+                self._missing[i] += 1
+                consec[i] += 1
+                if consec[i] == limit:
+                    self.events.append(DriveEvent(self.cycle, i, FaultKind.TPDO_MISSING, consec[i]))
+            if hb[i] and not lost[i] and now - hb[i] > self._hb_timeout_ns:
+                lost[i] = True
+                self.events.append(DriveEvent(self.cycle, i, FaultKind.HEARTBEAT_LOST))
+            st = fb.state[i]
+            enabled = enabled and st is State402.OPERATION_ENABLED
+            fault = st is State402.FAULT or st is State402.FAULT_REACTION_ACTIVE
+            any_fault = any_fault or fault
+        fb.all_fresh = self._pending == 0
+        fb.all_enabled = enabled
+        fb.any_fault = any_fault
+        return fb
+
+    def write(self, volts: Sequence[float]) -> None:
+        """Send every drive's RPDO: the controlword for its target and the armature voltage (V)."""
+        states = self.fb.state
+        target, reset, last = self._target, self._reset_pending, self._last_cw
+        for i in range(self.n):
+            t = target[i]
+            if reset[i]:
+                if last[i] & CW_FAULT_RESET:
+                    cw = CW_DISABLE_VOLTAGE  # give the drive a rising edge next time
+                else:
+                    cw = CW_FAULT_RESET
+                    reset[i] = False
+            else:
+                cw = _CW[t][states[i]]
+            mv = 0
+            if t is Target.ENABLED:
+                v = volts[i]
+                if v != v:  # NaN from upstream: never put it on the wire
+                    self._nan += 1
+                else:
+                    mv = round(v * 1000.0)
+                    if mv > cc.INT16_MAX:
+                        mv = cc.INT16_MAX
+                    elif mv < cc.INT16_MIN:
+                        mv = cc.INT16_MIN
+            msg = self._rpdo_msgs[i]
+            cc.RPDO1.pack_into(msg.data, 0, cw, mv)
+            last[i] = cw
+            self._send(self._bus_of[i], msg)
+        self._wrote = True
+
+    def quick_stop(self, legs: Sequence[int] | None = None) -> None:
+        """Quick stop (CiA 402 transition 11); in this cycle's RPDO, re-sent now if already written."""
+        self._set_target(Target.QUICK_STOP, legs)
+        if self._wrote:
+            self.write(self._zeros)
+
+    def disable(self, legs: Sequence[int] | None = None) -> None:
+        """Disable voltage: amplifiers off (the drive coasts)."""
+        self._set_target(Target.DISABLED, legs)
+        if self._wrote:
+            self.write(self._zeros)
+
+    def enable(self, legs: Sequence[int] | None = None) -> None:
+        """Walk (via the RPDO controlword, one transition per cycle) to and hold Operation enabled."""
+        self._set_target(Target.ENABLED, legs)
+
+    def fault_reset(self, legs: Sequence[int] | None = None) -> None:
+        """A 0->1 edge on controlword bit 7; the drive then sits in Switch on disabled until enable()."""
+        for i in range(self.n) if legs is None else legs:
+            self._reset_pending[i] = True
+            self._target[i] = Target.DISABLED
+
+    def _set_target(self, target: Target, legs: Sequence[int] | None) -> None:
+        for i in range(self.n) if legs is None else legs:
+            self._target[i] = target
+
+    # --- frames in/out --------------------------------------------------------------------------
+    def _send(self, b: int, msg: can.Message) -> None:
+        try:
+            self.buses[b].send(msg, 0.0)
+        except (can.CanError, OSError):
+            self._tx_errors[b] += 1
+            self.fb.tx_errors += 1
+            if not self._tx_fault[b]:
+                self._tx_fault[b] = True
+                self.events.append(DriveEvent(self.cycle, -1, FaultKind.TX_ERROR, b))
+        else:
+            if self._tx_fault[b]:
+                self._tx_fault[b] = False
+
+    def _drain(self, late: bool) -> None:
+        for b, bus in enumerate(self.buses):
+            table = self._tables[b]
+            while True:
+                msg = bus.recv(0.0)
+                if msg is None:
+                    break
+                entry = table.get(msg.arbitration_id)
+                if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+                    self._unknown[b] += 1
+                    continue
+                kind, leg = entry >> 3, entry & 7
+                data = msg.data
+                if kind == _TPDO:
+                    if len(data) != cc.TPDO1_DLC:
+                        self._malformed[leg] += 1
+                        continue
+                    self._on_tpdo(leg, data, late)
+                elif kind == _HB:
+                    if len(data) != cc.HEARTBEAT_DLC:
+                        self._malformed[leg] += 1
+                        continue
+                    self._on_heartbeat(leg, data[0] & 0x7F)
+                elif kind == _EMCY:
+                    if len(data) != cc.EMCY_DLC:
+                        self._malformed[leg] += 1
+                        continue
+                    self._on_emcy(leg, data)
+                # _SDO: a late SDO response after start-up; nothing waits for it.
+
+    def _on_tpdo(self, leg: int, data: bytearray, late: bool) -> None:
+        fb = self.fb
+        sw, counts, vel = cc.TPDO1.unpack_from(data)
+        fb.statusword[leg] = sw
+        fb.counts[leg] = counts
+        fb.length_m[leg] = self.length_min + counts * self.mpc
+        fb.velocity_m_per_s[leg] = vel * self._vscale
+        st = _STATES[sw & 0x7F]
+        if st is not fb.state[leg]:
+            self._on_state_change(leg, fb.state[leg], st, sw)
+        self._received[leg] += 1
+        if late:
+            self._late[leg] += 1
+        elif fb.fresh[leg]:
+            self._dup[leg] += 1
+        else:
+            fb.fresh[leg] = True
+            self._pending -= 1
+
+    def _on_state_change(self, leg: int, old: State402, new: State402, sw: int) -> None:
+        self.fb.state[leg] = new
+        if new in _FAULTY:
+            if old not in _FAULTY:
+                self.events.append(DriveEvent(self.cycle, leg, FaultKind.DRIVE_FAULT, sw))
+            self._target[leg] = Target.DISABLED  # a reset drive stays off until enable()
+        elif old is State402.OPERATION_ENABLED and self._target[leg] is Target.ENABLED:
+            self.events.append(DriveEvent(self.cycle, leg, FaultKind.LEFT_ENABLED, sw))
+            self._target[leg] = Target.DISABLED
+
+    def _on_heartbeat(self, leg: int, state: int) -> None:
+        self._hb_ns[leg] = self.clock_ns()
+        self.fb.heartbeat_lost[leg] = False
+        if state != self._nmt[leg]:
+            self._nmt[leg] = state
+            if self.started and state != cc.NMT_STATE_OPERATIONAL:
+                self.events.append(DriveEvent(self.cycle, leg, FaultKind.NMT_NOT_OPERATIONAL, state))
+
+    def _on_emcy(self, leg: int, data: bytearray) -> None:
+        e = cc.decode_emcy(data)
+        self.emcy_log.append(EmcyRecord(self.cycle, leg, e.code, e.register, e.data))
+        if not e.is_reset:
+            self.events.append(DriveEvent(self.cycle, leg, FaultKind.EMCY, e.code))
+
+    # --- reporting ------------------------------------------------------------------------------
+    def drain_events(self) -> list[DriveEvent]:
+        """Events since the last call, oldest first (the supervisor polls this once per cycle)."""
+        if not self.events:
+            return []
+        out = list(self.events)
+        self.events.clear()
+        return out
+
+    def health(self) -> DriveHealth:
+        return DriveHealth(
+            cycle=self.cycle,
+            state=tuple(self.fb.state),
+            target=tuple(self._target),
+            nmt_state=tuple(self._nmt),
+            heartbeat_lost=tuple(self.fb.heartbeat_lost),
+            tpdo_received=tuple(self._received),
+            tpdo_missing=tuple(self._missing),
+            tpdo_late=tuple(self._late),
+            tpdo_duplicate=tuple(self._dup),
+            malformed=tuple(self._malformed),
+            unknown_frames=tuple(self._unknown),
+            tx_errors=tuple(self._tx_errors),
+            nan_commands=self._nan,
+            emcy_log=tuple(self.emcy_log),
+        )
+
+    def close(self) -> None:
+        for bus in self.buses:
+            bus.shutdown()
