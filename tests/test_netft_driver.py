@@ -233,10 +233,15 @@ def test_stream_restart_is_followed(emu, source):
     drv = started(emu)
     for _ in range(2000):
         step(emu, drv)
-    drv.start()  # a second start: the sensor restarts rdt_sequence at 1
-    emu.handle_commands()
-    s = step(emu, drv)
-    assert s.fresh and s.rdt_sequence == 1
+    drv._send(rdt.CMD_START_REALTIME, 0)  # e.g. another tool re-requested: rdt_sequence restarts at 1
+    for expected in (1, 2):
+        s = step(emu, drv)
+        assert s.fresh and s.rdt_sequence == expected
+    for _ in range(5):  # a restart after a short stream, too
+        step(emu, drv)
+    drv._send(rdt.CMD_START_REALTIME, 0)
+    assert step(emu, drv).rdt_sequence == 1 and step(emu, drv).fresh
+    assert drv.counters.restarts == 2 and drv.counters.out_of_order == 0
     drv.close()
 
 
@@ -247,7 +252,7 @@ def test_stream_restart_is_followed(emu, source):
 def test_malformed_datagrams_are_dropped_and_counted(emu, source, kind, counter):
     drv = started(emu)
     source.wrench = [0.0, 0.0, 1.0, 0.0, 0.0, 0.0]
-    for _ in range(3):
+    for _ in range(5):  # out_of_order resends rdt_sequence 3: older, and not a new stream's 1
         step(emu, drv)
     emu.inject(kind)
     assert drv.wait(WAIT)
@@ -258,7 +263,7 @@ def test_malformed_datagrams_are_dropped_and_counted(emu, source, kind, counter)
         assert c.short + c.long == 1
     else:
         assert getattr(c, counter) == 1
-    assert c.dropped == 1 and c.records == 3
+    assert c.dropped == 1 and c.records == 5
     assert step(emu, drv).fresh  # the stream carries on
     drv.close()
 

@@ -79,7 +79,9 @@ def test_sequence_newer_modulo_2_32(last, step):
 
 @given(u32, st.integers(1, rdt.REORDER_WINDOW))
 def test_sequence_older_within_window_is_out_of_order(last, back):
-    assert rdt.classify_sequence((last - back) % 2**32, last) == (rdt.SEQ_OLD, 0)
+    new = (last - back) % 2**32
+    expected = rdt.SEQ_RESTART if new == 1 else rdt.SEQ_OLD  # 1 is how every new stream begins
+    assert rdt.classify_sequence(new, last) == (expected, 0)
 
 
 def test_sequence_wrap_and_special_cases():
@@ -87,3 +89,5 @@ def test_sequence_wrap_and_special_cases():
     assert rdt.classify_sequence(3, 2**32 - 2) == (rdt.SEQ_GAP, 4)
     assert rdt.classify_sequence(5, 5) == (rdt.SEQ_DUPLICATE, 0)
     assert rdt.classify_sequence(1, 5_000_000) == (rdt.SEQ_RESTART, 0)
+    assert rdt.classify_sequence(1, 7) == (rdt.SEQ_RESTART, 0)  # a new stream after a short one
+    assert rdt.classify_sequence(2, 7) == (rdt.SEQ_OLD, 0)

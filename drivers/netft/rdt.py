@@ -93,7 +93,7 @@ SEQ_NEXT = 0  # exactly last + 1
 SEQ_GAP = 1  # newer, with skipped numbers (lost datagrams)
 SEQ_DUPLICATE = 2  # same number again
 SEQ_OLD = 3  # older by at most the reorder window: arrived out of order
-SEQ_RESTART = 4  # far behind: the sensor started a new stream (rdt_sequence restarts at 1)
+SEQ_RESTART = 4  # 1 or far behind: the sensor started a new stream (rdt_sequence restarts at 1)
 
 REORDER_WINDOW = 1024  # UDP on a LAN reorders by a few datagrams; far further back is a new stream
 
@@ -107,6 +107,6 @@ def classify_sequence(new: int, last: int) -> tuple[int, int]:
         return SEQ_DUPLICATE, 0
     if delta < UINT32_MOD // 2:
         return SEQ_GAP, delta - 1
-    if UINT32_MOD - delta <= REORDER_WINDOW:
-        return SEQ_OLD, 0
-    return SEQ_RESTART, 0
+    if new == 1 or UINT32_MOD - delta > REORDER_WINDOW:  # a stream's first record, or far behind
+        return SEQ_RESTART, 0
+    return SEQ_OLD, 0
