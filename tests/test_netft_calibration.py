@@ -8,7 +8,7 @@ import pytest
 
 from drivers.netft.calibration import CalibrationError, fetch_calibration, parse_netftapi2
 from hil_sim.netft_emulator import NetFTEmulator
-from rtcontrol.errors import DriverError
+from rtcontrol.errors import DeviceTimeout, DriverError
 
 
 def doc(**fields: str) -> str:
@@ -64,3 +64,14 @@ def test_fetch_without_server_is_a_driver_error():
     s.close()  # nothing listens there now
     with pytest.raises(DriverError):
         fetch_calibration(f"http://127.0.0.1:{port}/netftapi2.xml", 2.0)
+
+
+def test_fetch_from_a_silent_server_times_out():
+    srv = socket.socket()
+    srv.bind(("127.0.0.1", 0))
+    srv.listen(1)  # the kernel completes the connection; nobody ever answers
+    try:
+        with pytest.raises(DeviceTimeout):
+            fetch_calibration(f"http://127.0.0.1:{srv.getsockname()[1]}/netftapi2.xml", 0.3)
+    finally:
+        srv.close()

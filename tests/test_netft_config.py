@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 import yaml
 
@@ -18,7 +20,7 @@ def parse(**over):
 
 
 def test_project_devices_yaml_parses():
-    cfg = NetFTConfig.from_yaml("config/devices.yaml")
+    cfg = NetFTConfig.from_yaml(Path(__file__).resolve().parents[1] / "config" / "devices.yaml")
     assert cfg.port == 49152 and cfg.timeout_periods >= 1
 
 

@@ -109,6 +109,15 @@ def test_auto_calibration_over_http(source):
         drv.close()
 
 
+def test_mixed_manual_and_auto_calibration(source):
+    with NetFTEmulator(source, counts_per_force=1_000_000, counts_per_torque=4_000) as emu:
+        drv = started(emu, counts_per_force=1_000_000.0, counts_per_torque=None)
+        assert drv.calibration.counts_per_torque == 4_000
+        source.wrench = [1.0, 0.0, 0.0, 0.0, 0.0, 0.5]
+        assert step(emu, drv).wrench == pytest.approx(source.wrench, abs=1e-3)
+        drv.close()
+
+
 def test_wrong_manual_calibration_scales_the_reading(source):
     # The configured number is used as is (no hidden 1e6): a 2x counts-per-force halves the force.
     with NetFTEmulator(source, counts_per_force=1_000_000) as emu:

@@ -138,20 +138,19 @@ class NetFTSensor:
         """Calibrate, open the socket, request real-time streaming, apply bias_on_start."""
         cfg = self.config
         if cfg.auto_calibration:
-            fetched = fetch_calibration(cfg.url, cfg.http_timeout_s)
+            # Whatever is configured wins; only the `auto` values come from the box, in its units.
+            got = fetch_calibration(cfg.url, cfg.http_timeout_s)
+            manual_f, manual_t = cfg.counts_per_force is not None, cfg.counts_per_torque is not None
             cal = Calibration(
-                cfg.counts_per_force or fetched.counts_per_force,
-                cfg.counts_per_torque or fetched.counts_per_torque,
-                fetched.force_unit if cfg.counts_per_force is None else "N",
-                fetched.torque_unit if cfg.counts_per_torque is None else "Nm",
-                fetched.rdt_rate_hz,
+                cfg.counts_per_force if manual_f else got.counts_per_force,  # type: ignore[arg-type]
+                cfg.counts_per_torque if manual_t else got.counts_per_torque,  # type: ignore[arg-type]
+                "N" if manual_f else got.force_unit,
+                "Nm" if manual_t else got.torque_unit,
+                got.rdt_rate_hz,
             )
-            # A mix of configured and fetched values keeps each one's own unit.
-            self._fs = cal.force_scale if cfg.counts_per_force is None else 1.0 / cfg.counts_per_force
-            self._ts = cal.torque_scale if cfg.counts_per_torque is None else 1.0 / cfg.counts_per_torque
         else:
             cal = Calibration(cfg.counts_per_force, cfg.counts_per_torque)  # type: ignore[arg-type]
-            self._fs, self._ts = cal.force_scale, cal.torque_scale
+        self._fs, self._ts = cal.force_scale, cal.torque_scale
         self.calibration = cal
         if self._sock is None:
             try:
