@@ -18,6 +18,7 @@ from collections.abc import Callable
 PARTS: tuple[tuple[str, str], ...] = (
     ("rtcontrol.model_bench", "kinematics and control-law maths"),
     ("rtcontrol.fuzzy_bench", "fuzzy inference against scikit-fuzzy"),
+    ("drivers.netft.bench", "Net F/T sample read, transform and filter"),
 )
 
 
