@@ -154,6 +154,7 @@ class StewartPlant:
         self._forces = [0.0] * 6  # last applied leg forces (N)
         self._lengths = [0.0] * 6
         self._ldot = [0.0] * 6
+        self._refreshes = 0
         self._step_cache: dict[float, tuple[float, float, int, int]] = {}
         self._refresh()
 
@@ -310,8 +311,14 @@ class StewartPlant:
 
     def _refresh(self) -> None:
         """Exact leg lengths, Jacobian, mass matrix (and LU) and leg rates at the current state."""
-        r, p = self._R, self._p
-        # re-orthonormalise R (Gram-Schmidt on rows' columns) against rounding drift
+        self._refreshes += 1
+        if self._refreshes % 64 == 0:
+            self._orthonormalise()
+        self._refresh_rest()
+
+    def _orthonormalise(self) -> None:
+        """Gram-Schmidt on R's columns: Rodrigues updates keep R orthonormal only to rounding."""
+        r = self._R
         c0 = [r[0], r[3], r[6]]
         n0 = 1.0 / math.sqrt(c0[0] ** 2 + c0[1] ** 2 + c0[2] ** 2)
         c0 = [c0[0] * n0, c0[1] * n0, c0[2] * n0]
@@ -322,6 +329,9 @@ class StewartPlant:
         c1 = [c1[0] * n1, c1[1] * n1, c1[2] * n1]
         c2 = [c0[1] * c1[2] - c0[2] * c1[1], c0[2] * c1[0] - c0[0] * c1[2], c0[0] * c1[1] - c0[1] * c1[0]]
         r[:] = [c0[0], c1[0], c2[0], c0[1], c1[1], c2[1], c0[2], c1[2], c2[2]]
+
+    def _refresh_rest(self) -> None:
+        r, p = self._R, self._p
         rows, lengths, arms = [], [], []
         for (tx, ty, tz), (bx, by, bz) in zip(self._top, self._base, strict=True):
             ax = r[0] * tx + r[1] * ty + r[2] * tz
@@ -439,7 +449,7 @@ class StewartPlant:
         has_contacts = len(contacts) > 0
         ext = self._ext
         tool = self.tool
-        tanh = math.tanh
+        gws = gear / ws
         phx = phy = phz = 0.0  # rotation accumulated over the block (rad, base frame)
         for _ in range(count):
             vx, vy, vz, wx, wy, wz = xi
@@ -456,8 +466,10 @@ class StewartPlant:
                         i = -ilim
                     cur[k] = i
                     fm = kf * i  # motor force on the leg
-                    if loss > 0.0:  # screw losses: (1 - eta) of it, opposing motion
-                        fm -= loss * abs(fm) * tanh(ld * gear / ws)
+                    if loss > 0.0:  # screw losses: (1 - eta) of it, opposing motion, built up over ws
+                        x = ld * gws
+                        x = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
+                        fm -= loss * (fm if fm > 0.0 else -fm) * x
                     f = fm - bd * ld + direct[k]
                 else:
                     f = direct[k] - bd * ld
