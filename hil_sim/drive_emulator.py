@@ -520,7 +520,6 @@ class DriveEmulator:
         velocities = self.plant.leg_velocities()
         for d in self._by_bus[b]:
             d.on_sync(velocities[d.leg])
-        self._apply_outputs()
 
     def _sample(self) -> None:
         lengths = self.plant.leg_lengths()

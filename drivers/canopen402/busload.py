@@ -56,7 +56,8 @@ def cyclic_load(
     """
     sync = frame_bits(0, worst_case=worst_case)
     hb = frame_bits(HEARTBEAT_DLC, worst_case=worst_case)
-    per_cycle = sync + drives * (frame_bits(rpdo_dlc, worst_case=worst_case) + frame_bits(tpdo_dlc, worst_case=worst_case))
+    pdo_pair = frame_bits(rpdo_dlc, worst_case=worst_case) + frame_bits(tpdo_dlc, worst_case=worst_case)
+    per_cycle = sync + drives * pdo_pair
     bits = per_cycle * rate_hz
     if drive_heartbeat_s > 0:
         bits += drives * hb / drive_heartbeat_s

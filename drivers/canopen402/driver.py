@@ -28,6 +28,7 @@ from enum import Enum
 
 import can
 import canopen
+from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import CanConfig
@@ -41,6 +42,7 @@ from drivers.canopen402.statemachine import (
 )
 from rtcontrol.errors import DriverError
 
+SdoError = (SdoAbortedError, SdoCommunicationError)
 _TPDO, _EMCY, _HB, _SDO = 1, 2, 3, 4
 _STATES = tuple(decode_state(v) for v in range(128))  # sw & 0x7F -> state, without a call
 _CW = tuple(tuple(controlword_towards(t, s) for s in State402) for t in Target)
@@ -152,7 +154,7 @@ class LegDrives:
         self._vscale = metres_per_count * cc.VELOCITY_UNIT_COUNTS_PER_S
         self._deadline_ns = int(cfg.tpdo_deadline_fraction * period_s * 1e9)
         self._hb_timeout_ns = int(cfg.drive_heartbeat_timeout_s * 1e9)
-        self._hb_every = max(1, round(cfg.controller_heartbeat_s / period_s))
+        self._hb_period_ns = round(cfg.controller_heartbeat_s * 1e9)
         n = self.n = len(cfg.drives)
         self.node_ids = [d.node_id for d in cfg.drives]
         self._bus_of = [cfg.bus_index(d.bus) for d in cfg.drives]
@@ -204,6 +206,8 @@ class LegDrives:
         self._last_cw = [CW_DISABLE_VOLTAGE] * n
         self._pending = 0
         self._wrote = False
+        self._hb_due = True
+        self._last_own_hb_ns = 0
         self._hb_ns = [0] * n
         self._nmt = [-1] * n
         self._received = [0] * n
@@ -244,7 +248,7 @@ class LegDrives:
                     self._enable_over_sdo(leg, node, timeout_s)
             for net in networks:
                 net.nmt.send_command(cc.NMT_START)
-        except (canopen.SdoError, can.CanError, OSError) as exc:
+        except (*SdoError, can.CanError, OSError) as exc:
             raise DriveStartError(f"CAN drive start-up failed: {exc}") from exc
         finally:
             for net in networks:
@@ -282,7 +286,7 @@ class LegDrives:
             sdo[0x1016][1].raw = (cfg.controller_node_id << 16) | round(cfg.drive_consumer_timeout_s * 1000)
             step = "mode of operation display"
             shown = sdo[0x6061].raw
-        except canopen.SdoError as exc:
+        except SdoError as exc:
             raise DriveStartError(f"{self._where(leg)}: SDO {step}: {exc}") from exc
         if shown != cc.MODE_VOLTAGE:
             raise DriveStartError(f"{self._where(leg)}: mode display 0x6061 is {shown}, not voltage mode -1")
@@ -313,7 +317,7 @@ class LegDrives:
                 if state in _FAULTY or time.monotonic() > deadline:
                     raise DriveStartError(f"{self._where(leg)}: cannot reach Operation enabled, stuck in {state.name}")
                 sdo[0x6040].raw = controlword_towards(Target.ENABLED, state)
-        except canopen.SdoError as exc:
+        except SdoError as exc:
             raise DriveStartError(f"{self._where(leg)}: SDO enabling: {exc}") from exc
 
     # --- the cycle ------------------------------------------------------------------------------
@@ -322,7 +326,7 @@ class LegDrives:
         return self.clock_ns() + self._deadline_ns
 
     def send_sync(self) -> None:
-        """Start a cycle: anything still queued is from the previous SYNC (late); SYNC; heartbeat."""
+        """Start a cycle: anything still queued is from the previous SYNC (late); SYNC; our heartbeat."""
         self._drain(True)
         self.cycle += 1
         fresh = self.fb.fresh
@@ -332,7 +336,12 @@ class LegDrives:
         self._wrote = False
         for b in range(len(self.buses)):
             self._send(b, self._sync_msgs[b])
-        if (self.cycle - 1) % self._hb_every == 0:
+        # Our heartbeat goes out with the SYNC when due. Timed by the clock, not by counting cycles,
+        # so cycles the loop skips after a stall do not stretch it towards the drives' timeout.
+        now = self.clock_ns()
+        if self._hb_due or now - self._last_own_hb_ns >= self._hb_period_ns:
+            self._hb_due = False
+            self._last_own_hb_ns = now
             for b in range(len(self.buses)):
                 self._send(b, self._hb_msgs[b])
 
@@ -351,7 +360,7 @@ class LegDrives:
         fb.cycle = self.cycle
         fresh, consec, lost, hb = fb.fresh, fb.consecutive_missing, fb.heartbeat_lost, self._hb_ns
         limit = self.cfg.tpdo_missing_limit
-        enabled = fault = True
+        enabled = True
         any_fault = False
         for i in range(self.n):
             if fresh[i]:
@@ -425,6 +434,7 @@ class LegDrives:
         for i in range(self.n) if legs is None else legs:
             self._reset_pending[i] = True
             self._target[i] = Target.DISABLED
+        self._hb_due = True  # a drive faulted by our lost heartbeat needs to see it before the reset edge
 
     def _set_target(self, target: Target, legs: Sequence[int] | None) -> None:
         for i in range(self.n) if legs is None else legs:
