@@ -139,3 +139,25 @@ def test_chunking_does_not_change_result(msgs: list[tuple[int, bytes]], chunk: i
 def test_encoder_rejects_oversized_payload() -> None:
     with pytest.raises(ValueError):
         sf.FrameEncoder(1, struct.Struct("<65s"))
+
+
+def test_worked_examples_in_the_protocol_doc_are_valid_frames() -> None:
+    import re
+    from pathlib import Path
+
+    from drivers import estop, haptic
+
+    text = (Path(__file__).resolve().parents[1] / "docs" / "serial-protocols.md").read_text()
+    blocks = re.findall(r"```\n(A5 01 [0-9A-F \n]+?)\n```", text)
+    assert len(blocks) >= 6
+    types = {
+        estop.MSG_STATUS: estop.STATUS.size,
+        estop.MSG_CONTROL: estop.CONTROL.size,
+        haptic.MSG_POSE: haptic.POSE.size,
+        haptic.MSG_FORCE: haptic.FORCE.size,
+    }
+    for block in blocks:
+        raw = bytes.fromhex(block.replace("\n", " "))
+        p = sf.FrameParser(types)
+        p.feed(raw)
+        assert p.next_frame() == raw[2] and p.frame_bytes() == raw and p.garbage_bytes == 0
