@@ -53,3 +53,18 @@ ft_sensor:
   range_Nm: [10.0, 10.0, 10.0]
   tool_mass_kg: 0.12        # what hangs below the sensor's measuring face (probe + flange)
   tool_com_m: [0.0, 0.0, 0.030]  # in the sensor frame
+
+simulation:
+  # HIL plant only (hil_sim.plant; the controller never reads this). docs/plant.md explains them.
+  physics_rate_hz: 5000          # semi-implicit Euler sub-step rate (5 sub-steps per 1 ms period)
+  mass_matrix_refresh_hz: 1000   # Jacobian / mass matrix / Coriolis terms re-evaluated at this rate
+  end_stop_stiffness_N_per_m: 1.0e+7  # leg end stops: one-sided spring-damper on leg length
+  end_stop_damping_N_s_per_m: 4.0e+4  # ~0.45 critical damping against the 188 kg reflected leg mass
+  friction_smoothing_rad_per_s: 2.0   # motor speed over which the screw's Coulomb loss builds up
+  ft_sensor:                     # the simulated sensor's own imperfections (hil_sim.sensors.FtSampler)
+    rate_hz: 7000                # Net F/T internal sample rate
+    noise_std_N: 0.02            # Gamma SI-130-10 resolution is 1/40 N
+    noise_std_Nm: 0.0005
+    bias_N: [0.0, 0.0, 0.0]
+    bias_Nm: [0.0, 0.0, 0.0]
+    seed: 1

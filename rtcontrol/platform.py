@@ -80,7 +80,7 @@ class Platform:
 
     @classmethod
     def from_section(cls, s: Section) -> Platform:
-        s.reject_unknown({"geometry", "legs", "moving_mass", "actuator", "ft_sensor", "kinematics"})
+        s.reject_unknown({"geometry", "legs", "moving_mass", "actuator", "ft_sensor", "kinematics", "simulation"})
         kin = s.section("kinematics", {})
         kin.reject_unknown({"fk_tolerance", "fk_max_iterations"})
         return cls(
