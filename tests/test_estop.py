@@ -287,3 +287,14 @@ def test_bench_reports_figures() -> None:
     figures = bench()
     assert set(figures) == {"estop_poll_idle_us", "estop_poll_status_us"}
     assert all(v > 0 for v in figures.values())
+
+
+def test_missing_port_is_pressed_and_retried_at_the_reconnect_interval(tmp_path: Path) -> None:
+    drv = EStopBoard(EStopConfig(port=str(tmp_path / "ttyNONE"), reconnect_interval_ms=100))
+    assert drv.poll(0) and drv.reason & EStopReason.PORT_CLOSED
+    assert drv.port_errors == 1
+    for t_ms in range(1, 100):
+        drv.poll(t_ms * MS)
+    assert drv.port_errors == 1  # no re-open attempt inside the interval (opening is not cycle work)
+    drv.poll(100 * MS)
+    assert drv.port_errors == 2 and not drv.reset(100 * MS)

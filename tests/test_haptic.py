@@ -189,3 +189,10 @@ def test_bench_reports_figures() -> None:
     figures = bench()
     assert set(figures) == {"haptic_mapping_update_us", "haptic_step_pose_us"}
     assert all(v > 0 for v in figures.values())
+
+
+def test_missing_port_never_engages(tmp_path) -> None:  # noqa: ANN001
+    drv = HapticBridge(HapticConfig(port=str(tmp_path / "ttyNONE")))
+    for i in range(5):
+        assert drv.step(i * MS, DT, 1.0, 1.0, 1.0) == [0.0] * 6
+    assert drv.port_errors == 1 and not drv.fresh and drv.tx_frames == 0
