@@ -212,8 +212,9 @@ def clipped_centroid(sets: Sequence[_SetParams], levels: Any) -> tuple[float, fl
         elif n == 2:
             xc = m - (v1 - v2) / (s1 - s2) if s1 != s2 else x0
             if x0 < xc < x1:
-                # The lines cross inside: the one below at x0 takes over after xc.
-                if v1 - 0.5 * (x1 - x0) * s1 >= v2 - 0.5 * (x1 - x0) * s2:
+                # They cross inside: the flatter line is on top before xc, the steeper after (decided by
+                # slope, not by values at x0, which tie when xc rounds to just inside the segment).
+                if s1 < s2:
                     da, dm = _line_piece(v1, s1, m, x0, xc)
                     db, dn = _line_piece(v2, s2, m, xc, x1)
                 else:
@@ -343,6 +344,7 @@ class FuzzyController:
         self._n_gain = len(self._g_sets)
         chain = level_coefficients(self._g_sets)  # None: general sets, the slower exact envelope
         self._g_coefs, self._g_pairs = chain if chain is not None else (None, ())
+        self.method = "sliced" if chain is not None else "envelope"  # which exact centroid evaluate() uses
 
     # --- construction -------------------------------------------------------------------
 
