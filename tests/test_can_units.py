@@ -169,3 +169,12 @@ def test_config_errors_name_key_and_value(mutate, match):
 def test_with_interface_keeps_layout():
     cfg = load_can_config(CONFIG / "devices.yaml").with_interface("virtual", "t-")
     assert [(b.interface, b.channel) for b in cfg.buses] == [("virtual", f"t-{i}") for i in range(3)]
+
+
+def test_bench_reports_the_cycle_figures():
+    from drivers.canopen402.bench import bench
+
+    figures = bench(cycles=50)
+    assert set(figures) == {"can_cycle_us", "can_cycle_driver_only_us", "can_virtual_send_us"}
+    assert all(v > 0 for v in figures.values())
+    assert figures["can_cycle_us"] > figures["can_cycle_driver_only_us"]
