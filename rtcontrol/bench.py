@@ -19,6 +19,8 @@ PARTS: tuple[tuple[str, str], ...] = (
     ("rtcontrol.model_bench", "kinematics and control-law maths"),
     ("rtcontrol.fuzzy_bench", "fuzzy inference against scikit-fuzzy"),
     ("drivers.netft.bench", "Net F/T sample read, transform and filter"),
+    ("drivers.estop", "e-stop board poll over a pty"),
+    ("drivers.haptic", "haptic bridge poll, mapping and force feedback over a pty"),
 )
 
 
