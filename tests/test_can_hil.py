@@ -108,8 +108,7 @@ def test_ten_thousand_cycles_without_a_missing_frame_and_feedback_tracks_the_pla
 
 
 def test_voltage_reaches_the_amplifier_in_millivolts(rig):
-    rig.step([1.2345, -30.0, 40.0, float("nan"), 0.0, -0.0004])
-    got = [d.command_mV for d in rig.emulator.drives]  # latched at the next SYNC
+    rig.step([1.2345, -30.0, 40.0, float("nan"), 0.0, -0.0004])  # latched at the next SYNC
     rig.step([1.2345, -30.0, 40.0, float("nan"), 0.0, -0.0004])
     got = [d.command_mV for d in rig.emulator.drives]
     assert got == [1234, -30000, 32767, 0, 0, 0]  # clamped to INT16, NaN -> 0 V
@@ -227,7 +226,6 @@ def test_missing_and_late_tpdos_are_counted_and_reported(rig):
     assert fb.consecutive_missing[1] == 10 and not fb.fresh[1] and fb.fresh[0]
     ev = kinds(d.drain_events())
     assert ev.count((1, FaultKind.TPDO_MISSING)) == 1
-    assert (1, FaultKind.NMT_NOT_OPERATIONAL) in ev or d.health().nmt_state[1] == -1 or True
 
 
 def test_stopped_drive_heartbeat_reports_nmt_state(rig):
