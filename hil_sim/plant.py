@@ -64,6 +64,135 @@ def _generate_gram() -> Callable:
 _plus_scaled_gram = _generate_gram()
 
 
+def _generate_ldl() -> tuple[Callable, Callable]:
+    """Straight-line LDL^T factorisation and solve of a symmetric positive definite 6x6 (the mass
+    matrix): no pivoting needed, half the work of a general LU."""
+    n = 6
+    f = ["def ldl_factor6(m):"]
+    for j in range(n):
+        f.append(f"    d{j} = m[{j}][{j}]" + "".join(f" - l{j}{k} * l{j}{k} * d{k}" for k in range(j)))
+        f.append(f"    u{j} = 1.0 / d{j}")
+        for i in range(j + 1, n):
+            terms = "".join(f" - l{i}{k} * l{j}{k} * d{k}" for k in range(j))
+            f.append(f"    l{i}{j} = (m[{i}][{j}]{terms}) * u{j}")
+    names = [f"l{i}{j}" for i in range(n) for j in range(i)]
+    f.append("    return (" + ", ".join(names) + "), (" + ", ".join(f"u{j}" for j in range(n)) + ")")
+    inv = ", ".join(f"u{j}" for j in range(n))
+    s = ["def ldl_solve6(fac, b):", "    (" + ", ".join(names) + f"), ({inv}) = fac"]
+    for i in range(n):
+        s.append(f"    y{i} = b[{i}]" + "".join(f" - l{i}{j} * y{j}" for j in range(i)))
+    for i in reversed(range(n)):
+        s.append(f"    x{i} = y{i} * u{i}" + "".join(f" - l{j}{i} * x{j}" for j in range(i + 1, n)))
+    s.append("    return [" + ", ".join(f"x{i}" for i in range(n)) + "]")
+    namespace: dict = {}
+    exec("\n".join(f) + "\n\n" + "\n".join(s), namespace)  # noqa: S102 - our own generated code
+    return namespace["ldl_factor6"], namespace["ldl_solve6"]
+
+
+ldl_factor6, ldl_solve6 = _generate_ldl()
+
+
+def _generate_block() -> Callable:
+    """Straight-line code for one block of sub-steps, generated once at import.
+
+    Same arithmetic as ``StewartPlant._substeps_reference`` (which the tests compare it with), but
+    with the six legs unrolled and the held Jacobian, LU factors and the whole state in local
+    variables for the duration of the block: CPython's local access is several times cheaper
+    than list indexing, which is what brings one 1 ms period (5 sub-steps) under ~50 us.
+    """
+    legs = range(6)
+    src = ["def block(pl, h, decay, count):"]
+    add = src.append
+    add("    " + ", ".join("(" + ", ".join(f"j{k}{c}" for c in legs) + ")" for k in legs) + " = pl._rows")
+    lnames = [f"m{i}{j}" for i in legs for j in range(i)]
+    add("    (" + ", ".join(lnames) + "), (" + ", ".join(f"u{i}" for i in legs) + ") = pl._ldl")
+    for name, attr in (("l", "_lengths"), ("d", "_ldot"), ("i", "_i"), ("e", "_enabled"), ("g", "_direct"),
+                       ("w", "_wconst")):  # fmt: skip
+        add("    " + ", ".join(f"{name}{k}" for k in legs) + f" = pl.{attr}")
+    add("    ra = pl.R_a")
+    add("    " + ", ".join(f"vr{k}" for k in legs) + " = [v / ra for v in pl._volts]")
+    add("    v0, v1, v2, v3, v4, v5 = pl._xi")
+    add("    px, py, pz = pl._p")
+    add("    kf, kr, bd, ilim = pl.force_per_amp, pl.emf_per_speed / ra, pl.leg_damping, pl.i_limit")
+    add("    loss, gws = pl.friction_loss, pl.gear / pl.sim.friction_smoothing")
+    add("    lmin, lmax, ks, cs = pl.length_min, pl.length_max, pl.sim.end_stop_stiffness, pl.sim.end_stop_damping")
+    add("    gdec = 1.0 - decay")
+    add("    contacts = pl.contacts if len(pl.contacts) else None")
+    add("    ext = pl._ext")
+    add("    has_ext = any(ext)")
+    add("    r = pl._R")
+    add("    tx, ty, tz = pl.tool")
+    add("    phx = phy = phz = 0.0")
+    add("    for _ in range(count):")
+    for k in legs:
+        add(f"        if e{k}:")
+        add(f"            i{k} = i{k} * decay + (vr{k} - kr * d{k}) * gdec")
+        add(f"            if i{k} > ilim:")
+        add(f"                i{k} = ilim")
+        add(f"            elif i{k} < -ilim:")
+        add(f"                i{k} = -ilim")
+        add(f"            fm = kf * i{k}")
+        add("            if loss > 0.0:")
+        add(f"                x = d{k} * gws")
+        add("                x = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)")
+        add("                fm -= loss * (fm if fm > 0.0 else -fm) * x")
+        add(f"            f{k} = fm - bd * d{k} + g{k}")
+        add("        else:")
+        add(f"            f{k} = g{k} - bd * d{k}")
+        add(f"        if l{k} < lmin:")
+        add(f"            stop = ks * (lmin - l{k}) - cs * d{k}")
+        add("            if stop > 0.0:")
+        add(f"                f{k} += stop")
+        add(f"        elif l{k} > lmax:")
+        add(f"            stop = -ks * (l{k} - lmax) - cs * d{k}")
+        add("            if stop < 0.0:")
+        add(f"                f{k} += stop")
+    for c in legs:
+        add(f"        r{c} = w{c} + " + " + ".join(f"j{k}{c} * f{k}" for k in legs))
+    add("        if contacts is not None:")
+    add("            cf, ctx, cty = contacts.evaluate(px, py, pz, r, (v0, v1, v2, v3, v4, v5), phx, phy, phz)")
+    add("            r2 += cf")
+    add("            r3 += ctx")
+    add("            r4 += cty")
+    add("        if has_ext:")
+    add("            ax = r[0] * tx + r[1] * ty + r[2] * tz")
+    add("            ay = r[3] * tx + r[4] * ty + r[5] * tz")
+    add("            az = r[6] * tx + r[7] * ty + r[8] * tz")
+    add("            ax, ay, az = ax + phy * az - phz * ay, ay + phz * ax - phx * az, az + phx * ay - phy * ax")
+    add("            ex, ey, ez = ext[0], ext[1], ext[2]")
+    add("            r0 += ex")
+    add("            r1 += ey")
+    add("            r2 += ez")
+    add("            r3 += ext[3] + ay * ez - az * ey")
+    add("            r4 += ext[4] + az * ex - ax * ez")
+    add("            r5 += ext[5] + ax * ey - ay * ex")
+    for i in legs:  # L y = r, then x = D^-1 y - L^T x
+        add(f"        y{i} = r{i}" + "".join(f" - m{i}{j} * y{j}" for j in range(i)))
+    for i in reversed(legs):
+        add(f"        x{i} = y{i} * u{i}" + "".join(f" - m{j}{i} * x{j}" for j in range(i + 1, 6)))
+    for c in legs:
+        add(f"        v{c} += h * x{c}")
+    add("        px += h * v0")
+    add("        py += h * v1")
+    add("        pz += h * v2")
+    add("        phx += h * v3")
+    add("        phy += h * v4")
+    add("        phz += h * v5")
+    for k in legs:
+        add(f"        d{k} = " + " + ".join(f"j{k}{c} * v{c}" for c in legs))
+        add(f"        l{k} += h * d{k}")
+    for name, attr in (("l", "_lengths"), ("d", "_ldot"), ("i", "_i"), ("f", "_forces"), ("v", "_xi")):
+        add(f"    pl.{attr}[:] = (" + ", ".join(f"{name}{k}" for k in legs) + ")")
+    add("    pl._p[:] = (px, py, pz)")
+    add("    pl._rotate(phx, phy, phz)")
+    namespace: dict = {}
+    exec("\n".join(src), namespace)  # noqa: S102 - our own generated code
+    return namespace["block"]
+
+
+_block = _generate_block()
+
+
 @dataclass(frozen=True)
 class SimulationParams:
     """The ``simulation:`` section of config/platform.yaml (all keys optional)."""
@@ -332,26 +461,47 @@ class StewartPlant:
 
     def _refresh_rest(self) -> None:
         r, p = self._R, self._p
-        rows, lengths, arms = [], [], []
+        r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
+        px, py, pz = p
+        vx, vy, vz, wx, wy, wz = self._xi
+        ww = wx * wx + wy * wy + wz * wz
+        ma = self.leg_mass
+        rows, lengths, arms, ldot = [], [], [], []
+        # per leg: eq 7 vector, eq 8 row, rate, and the reflected leg inertia's velocity term
+        # m_a (Jdot xi)_i with Jdot xi = n.(w x (w x a)) + (|Ldot|^2 - ldot^2) / l, held over the block
+        s0 = s1 = s2 = s3 = s4 = s5 = 0.0
         for (tx, ty, tz), (bx, by, bz) in zip(self._top, self._base, strict=True):
-            ax = r[0] * tx + r[1] * ty + r[2] * tz
-            ay = r[3] * tx + r[4] * ty + r[5] * tz
-            az = r[6] * tx + r[7] * ty + r[8] * tz
-            lx, ly, lz = ax + p[0] - bx, ay + p[1] - by, az + p[2] - bz
+            ax = r0 * tx + r1 * ty + r2 * tz
+            ay = r3 * tx + r4 * ty + r5 * tz
+            az = r6 * tx + r7 * ty + r8 * tz
+            lx, ly, lz = ax + px - bx, ay + py - by, az + pz - bz
             length = math.sqrt(lx * lx + ly * ly + lz * lz)
-            nx, ny, nz = lx / length, ly / length, lz / length
+            inv = 1.0 / length
+            nx, ny, nz = lx * inv, ly * inv, lz * inv
+            mx, my, mz = ay * nz - az * ny, az * nx - ax * nz, ax * ny - ay * nx
+            ld = nx * vx + ny * vy + nz * vz + mx * wx + my * wy + mz * wz
             lengths.append(length)
             arms.append((ax, ay, az))
-            rows.append((nx, ny, nz, ay * nz - az * ny, az * nx - ax * nz, ax * ny - ay * nx))
-        self._rows, self._arms, self._lengths = rows, arms, lengths
+            rows.append((nx, ny, nz, mx, my, mz))
+            ldot.append(ld)
+            sx, sy, sz = vx + wy * az - wz * ay, vy + wz * ax - wx * az, vz + wx * ay - wy * ax  # Ldot
+            f = ma * (
+                (nx * wx + ny * wy + nz * wz) * (wx * ax + wy * ay + wz * az) - ww * (nx * ax + ny * ay + nz * az)
+                + (sx * sx + sy * sy + sz * sz - ld * ld) * inv
+            )  # fmt: skip
+            s0 += f * nx
+            s1 += f * ny
+            s2 += f * nz
+            s3 += f * mx
+            s4 += f * my
+            s5 += f * mz
+        self._rows, self._arms, self._lengths, self._ldot = rows, arms, lengths, ldot
         # plate mass matrix about the origin: [[m I, -m [c]x], [m [c]x, I_w - m [c]x [c]x]],
         # with [c]x [c]x = c c^T - |c|^2 I; plus the legs' reflected inertia m_a J^T J (eq 14)
         m = self.mass
         cx, cy, cz = self.com
-        c = (r[0] * cx + r[1] * cy + r[2] * cz, r[3] * cx + r[4] * cy + r[5] * cz, r[6] * cx + r[7] * cy + r[8] * cz)
-        c0, c1, c2 = c
+        c0, c1, c2 = r0 * cx + r1 * cy + r2 * cz, r3 * cx + r4 * cy + r5 * cz, r6 * cx + r7 * cy + r8 * cz
         i1, i2, i3 = self.inertia
-        r0, r1, r2, r3, r4, r5, r6, r7, r8 = r
         iw = (
             r0 * r0 * i1 + r1 * r1 * i2 + r2 * r2 * i3, r0 * r3 * i1 + r1 * r4 * i2 + r2 * r5 * i3,
             r0 * r6 * i1 + r1 * r7 * i2 + r2 * r8 * i3, r3 * r0 * i1 + r4 * r1 * i2 + r5 * r2 * i3,
@@ -369,49 +519,23 @@ class StewartPlant:
             (mc2, 0.0, -mc0, iw[3] - mc1 * c0, iw[4] - mc1 * c1 + m * cc, iw[5] - mc1 * c2),
             (-mc1, mc0, 0.0, iw[6] - mc2 * c0, iw[7] - mc2 * c1, iw[8] - mc2 * c2 + m * cc),
         )
-        ma = self.leg_mass
         mat = _plus_scaled_gram(plate, ma, rows)
         self._m = mat
-        self._lu = lu_factor6(mat)
-        xi = self._xi
-        vx, vy, vz, wx, wy, wz = xi
-        ldot = [
-            row[0] * vx + row[1] * vy + row[2] * vz + row[3] * wx + row[4] * wy + row[5] * wz for row in rows
-        ]
-        self._ldot = ldot
-        # velocity-product terms, held over the block like M: plate m w x (w x c), w x I_w w + c x that,
-        # and the leg inertia's m_a (Jdot xi)_i with Jdot xi = n.(w x (w x a)) + (|Ldot|^2 - ldot^2) / l
+        self._ldl = ldl_factor6(mat)
+        # plate velocity terms m w x (w x c) and w x I_w w + c x that; with gravity and the leg
+        # terms above, the wrench held constant over the block
         ux, uy, uz = wy * c2 - wz * c1, wz * c0 - wx * c2, wx * c1 - wy * c0
         qx, qy, qz = m * (wy * uz - wz * uy), m * (wz * ux - wx * uz), m * (wx * uy - wy * ux)
         hx = iw[0] * wx + iw[1] * wy + iw[2] * wz
         hy = iw[3] * wx + iw[4] * wy + iw[5] * wz
         hz = iw[6] * wx + iw[7] * wy + iw[8] * wz
         g = self._gravity_wrench()
-        w = [
-            g[0] - qx, g[1] - qy, g[2] - qz,
-            g[3] - (wy * hz - wz * hy + c1 * qz - c2 * qy),
-            g[4] - (wz * hx - wx * hz + c2 * qx - c0 * qz),
-            g[5] - (wx * hy - wy * hx + c0 * qy - c1 * qx),
+        self._wconst = [
+            g[0] - qx - s0, g[1] - qy - s1, g[2] - qz - s2,
+            g[3] - (wy * hz - wz * hy + c1 * qz - c2 * qy) - s3,
+            g[4] - (wz * hx - wx * hz + c2 * qx - c0 * qz) - s4,
+            g[5] - (wx * hy - wy * hx + c0 * qy - c1 * qx) - s5,
         ]  # fmt: skip
-        ww = wx * wx + wy * wy + wz * wz
-        if ww > 0.0 or vx or vy or vz:
-            s0 = s1 = s2 = s3 = s4 = s5 = 0.0
-            for row, (ax, ay, az), length, ld in zip(rows, arms, lengths, ldot, strict=True):
-                ux, uy, uz = wy * az - wz * ay, wz * ax - wx * az, wx * ay - wy * ax  # w x a
-                sx, sy, sz = vx + ux, vy + uy, vz + uz  # Ldot
-                n0, n1, n2 = row[0], row[1], row[2]
-                n_w = n0 * wx + n1 * wy + n2 * wz
-                n_a = n0 * ax + n1 * ay + n2 * az
-                w_a = wx * ax + wy * ay + wz * az
-                f = ma * (n_w * w_a - ww * n_a + (sx * sx + sy * sy + sz * sz - ld * ld) / length)
-                s0 += f * n0
-                s1 += f * n1
-                s2 += f * n2
-                s3 += f * row[3]
-                s4 += f * row[4]
-                s5 += f * row[5]
-            w = [w[0] - s0, w[1] - s1, w[2] - s2, w[3] - s3, w[4] - s4, w[5] - s5]
-        self._wconst = w
 
     def advance(self, dt: float) -> None:
         """Integrate dt seconds: ceil(dt * physics_rate) equal sub-steps, refreshing M and J as configured."""
@@ -429,14 +553,17 @@ class StewartPlant:
         done = 0
         while done < n:
             block = min(every, n - done)
-            self._substeps(h, decay, block)
+            _block(self, h, decay, block)
             done += block
             self._refresh()
         self.time += dt
 
-    def _substeps(self, h: float, decay: float, count: int) -> None:
-        """``count`` semi-implicit Euler sub-steps of length h with the held J, M, arms and gravity."""
-        rows, lu = self._rows, self._lu
+    def _substeps_reference(self, h: float, decay: float, count: int) -> None:
+        """``count`` semi-implicit Euler sub-steps of length h with the held J, M and velocity terms.
+
+        The readable form of the generated ``_block`` that ``advance`` runs (tests compare them).
+        """
+        rows, ldl = self._rows, self._ldl
         lengths, ldot, cur, volts, enabled, direct, forces = (
             self._lengths, self._ldot, self._i, self._volts, self._enabled, self._direct, self._forces,
         )  # fmt: skip
@@ -511,7 +638,7 @@ class StewartPlant:
                 rhs[3] += ext[3] + ay * ez - az * ey
                 rhs[4] += ext[4] + az * ex - ax * ez
                 rhs[5] += ext[5] + ax * ey - ay * ex
-            acc = lu_solve6(lu, rhs)
+            acc = ldl_solve6(ldl, rhs)
             vx += h * acc[0]
             vy += h * acc[1]
             vz += h * acc[2]

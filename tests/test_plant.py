@@ -282,3 +282,29 @@ def test_advance_matches_finer_physics(loaded):
     motion = np.abs(b - platform.home).max()
     assert motion > 1e-3
     assert np.abs(a - b).max() < 0.01 * motion
+
+
+def test_generated_block_matches_the_reference_sub_steps(loaded):
+    """advance() runs generated straight-line code; it must compute what the readable loop does."""
+    from hil_sim.plant import _block
+
+    platform, sim = loaded
+    objects = [ContactObject(z=-0.0005, stiffness=4700.0, damping=50.0, x=0.01)]
+    plants = [StewartPlant(platform, sim, objects) for _ in range(2)]
+    for plant in plants:
+        plant.set_state(platform.home, [0.01, 0.0, 0.02, 0.1, 0.05, 0.0])
+        plant.set_all_enabled(True)
+        plant.set_amplifier_enabled(4, False)
+        plant.set_voltages([v + 0.3 * (i - 2) for i, v in enumerate(plant.holding_voltages())])
+        plant.set_leg_forces([0.0, 0.0, 0.0, 0.0, 3.0, 0.0])
+        plant.set_external_wrench([1.0, 2.0, 3.0, 0.1, 0.2, 0.3])
+    a, b = plants
+    for _ in range(50):
+        a._substeps_reference(2e-4, 0.48, 5)
+        a._refresh()
+        _block(b, 2e-4, 0.48, 5)
+        b._refresh()
+    np.testing.assert_allclose(a.pose(), b.pose(), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.currents(), b.currents(), rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(a.leg_forces(), b.leg_forces(), rtol=1e-12, atol=1e-12)
+    assert np.abs(np.array(a.pose()) - platform.home).max() > 1e-4  # they did move
