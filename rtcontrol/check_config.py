@@ -27,7 +27,15 @@ def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
         law = ControlLaw.from_yaml(p, config_dir / "controller.yaml")
         return f"{1 / law.dt:.0f} Hz, impedance wn {law.impedance.natural_frequency:.0f} rad/s"
 
-    return [("platform.yaml", platform), ("controller.yaml", controller)]
+    def can() -> str:
+        from drivers.canopen402.config import load_can_config
+        from rtcontrol.config import load_yaml
+
+        rate = load_yaml(config_dir / "controller.yaml").number("rate_hz", gt=0)
+        loads = load_can_config(config_dir / "devices.yaml").check_bus_load(rate)
+        return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads)
+
+    return [("platform.yaml", platform), ("controller.yaml", controller), ("devices.yaml can", can)]
 
 
 def main(config_dir: Path, experiments: Sequence[str] = ()) -> int:
