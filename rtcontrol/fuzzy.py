@@ -56,6 +56,7 @@ class FuzzyVariable:
         sets_s.reject_unknown(set(LABELS))
         sets = []
         prev_centre = -math.inf
+        prev_label = ""
         for label in LABELS:
             a, b, c, d = sets_s.vector(label, 4)
             shown = [a, b, c, d]
@@ -67,8 +68,10 @@ class FuzzyVariable:
                 raise sets_s.error(label, f"lies outside the universe [{lo:g}, {hi:g}]", shown)
             centre = 0.5 * (b + c)
             if not centre > prev_centre:
-                raise sets_s.error(label, f"core centre must lie right of the previous set's ({prev_centre:g})", shown)
+                problem = f"core centre {centre:g} must lie right of {prev_label}'s ({prev_centre:g}): sets go NL..PL"
+                raise sets_s.error(label, problem, shown)
             prev_centre = centre
+            prev_label = label
             sets.append((a, b, c, d))
         return cls(name, (lo, hi), tuple(sets))
 
@@ -485,12 +488,15 @@ def _parse_rules(s: Section) -> tuple[tuple[int, ...], ...]:
     names = {lab.lower(): k for k, lab in enumerate(LABELS)}
     expected = ", ".join(lab.lower() for lab in LABELS)
     table = s.raw("rules")
-    if not isinstance(table, list) or len(table) != len(LABELS):
+    if not isinstance(table, list):
         raise s.error("rules", "must be a list of 7 rows (force error NL..PL)", table)
+    if len(table) != len(LABELS):
+        raise s.error("rules", f"must be a list of 7 rows (force error NL..PL), not {len(table)} rows")
     rows = []
     for i, row in enumerate(table):
         if not isinstance(row, list) or len(row) != len(LABELS):
-            raise s.error(f"rules[{i}]", "must be a list of 7 gain set names (rate of force NL..PL)", row)
+            n = f", not {len(row)}" if isinstance(row, list) else ""
+            raise s.error(f"rules[{i}]", f"must be a list of 7 gain set names (rate of force NL..PL){n}", row)
         out = []
         for j, name in enumerate(row):
             k = names.get(name.lower()) if isinstance(name, str) else None
