@@ -11,10 +11,10 @@ Model (docs/plant.md has the derivation and the choices):
   ``m_a = J_m (2 pi/p)^2 + m_leg`` along each leg, giving the eq 14 mass matrix
   ``M = M_plate + J^T m_a J`` and the velocity term ``J^T m_a Jdot xi``.
 * Leg force: ``f = (2 pi/p)(Kt i - B_m theta_dot - tau_friction) + f_stop + f_direct``, with
-  ``tau_friction = (1 - eta)|Kt i| tanh(theta_dot / w_s)`` (the screw's efficiency as a load-
-  dependent Coulomb loss that always opposes motion), ``f_stop`` the one-sided spring-damper end
-  stops at legs.length_min_m / length_max_m and ``f_direct`` an optional force input (tests and
-  the MuJoCo cross-check drive the legs with it while the amplifiers are off).
+  ``tau_friction = (1 - eta)|Kt i| sat(theta_dot / w_s)`` (the screw's efficiency as a load-
+  dependent Coulomb loss that always opposes motion, ramped in linearly over +-w_s), ``f_stop``
+  the one-sided spring-damper end stops at legs.length_min_m / length_max_m and ``f_direct`` an
+  optional force input (tests and the MuJoCo cross-check drive the legs with it, amplifiers off).
 * Armature (eq 11): ``L di/dt = V - R i - Kb theta_dot`` integrated exactly over each sub-step
   with theta_dot held (exponential update), current clamped at the amplifier limit, voltage
   saturated at the supply; a disabled amplifier leaves the armature open (i = 0).
@@ -36,7 +36,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from hil_sim.contact import ContactObject, ContactSet
-from hil_sim.sensors import FtMountModel
+from hil_sim.sensors import FtMountModel, FtSampler
 from rtcontrol.config import Section, load_yaml
 from rtcontrol.errors import ConfigError
 from rtcontrol.linalg import lu_factor6, lu_solve6, rotation_rpy, rpy_from_rotation
@@ -308,6 +308,16 @@ class StewartPlant:
     def set_all_enabled(self, enabled: bool) -> None:
         for k in range(6):
             self.set_amplifier_enabled(k, enabled)
+
+    def step(self, volts: Sequence[float], dt: float) -> None:
+        """One control period: latch the six amplifier voltages, then advance dt seconds."""
+        self.set_voltages(volts)
+        self.advance(dt)
+
+    def ft_sampler(self, sim_section: Section | None = None) -> FtSampler:
+        """An F/T sampler (rate, noise, bias, range) from ``simulation.ft_sensor`` and the mount's range."""
+        section = sim_section.section("ft_sensor", {}) if sim_section is not None else Section({}, "<defaults>", "")
+        return FtSampler.from_section(section, self.platform.ft_sensor)
 
     def set_leg_forces(self, forces: Sequence[float]) -> None:
         """Direct leg force input (N, + extends) added to the actuators' force; held until changed."""

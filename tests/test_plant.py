@@ -63,26 +63,34 @@ def test_holding_voltage_balances_gravity_without_drift(loaded, offset):
 # --- energy bookkeeping ---------------------------------------------------------------------------
 @pytest.mark.parametrize("refresh_hz", [5000.0, 1000.0])
 def test_energy_is_conserved_with_inputs_and_damping_off(loaded, refresh_hz):
+    """5 s of free motion (amplifiers off, no viscous friction, undamped stops and spring).
+
+    The plate tumbles, sinks and bounces off the end stops (stiff: 1e7 N/m) and presses a spring.
+    Semi-implicit Euler conserves a shadow energy: inside a stiff stop the true energy wobbles by
+    O(omega h) of the stored energy, and comes back when the leg leaves it. So the drift is judged
+    between impacts, the wobble during them more loosely.
+    """
     platform, sim = loaded
     sim = dataclasses.replace(sim, end_stop_damping=0.0, mass_matrix_refresh_hz=refresh_hz)
     spring = ContactObject(z=0.004, stiffness=5000.0)
     plant = StewartPlant(lossless(platform), sim, [spring])  # amplifiers disabled: armature open
-    twist = [0.01, -0.008, 0.03, 0.15, -0.1, 0.2]
-    plant.set_state(platform.home, twist)
+    plant.set_state(platform.home, [0.01, -0.008, 0.03, 0.15, -0.1, 0.2])
     e0 = plant.energy()
-    energies, kinetic = [], []
-    z = []
+    free, during, kinetic = [], [], []
+    impacts, was_in = 0, False
     for _ in range(5000):
         plant.advance(PERIOD)
-        energies.append(plant.energy())
-        z.append(plant.pose()[2])
+        lengths = plant.leg_lengths()
+        in_stop = min(lengths) < plant.length_min or max(lengths) > plant.length_max
+        impacts += in_stop and not was_in
+        was_in = in_stop
+        (during if in_stop else free).append(abs(plant.energy() - e0))
         xi = np.array(plant.twist())
         kinetic.append(0.5 * xi @ np.array(plant._m) @ xi)
-    # the run exchanges energy between motion, gravity, the spring and the end stops it hits
-    assert max(kinetic) > 0.05 and min(z) < platform.home[2] - 0.02
-    assert min(plant.leg_lengths()) < plant.length_min + 0.01 or min(z) < platform.home[2] - 0.04
-    drift = max(abs(e - e0) for e in energies)
-    assert drift < 0.01 * max(kinetic), (drift, max(kinetic))
+    scale = max(kinetic)
+    assert scale > 0.5 and impacts >= 5  # energy really moved between motion, gravity and the stops
+    assert max(free) < 0.005 * scale, (max(free), scale)
+    assert max(during) < 0.02 * scale, (max(during), scale)
 
 
 def test_energy_balance_with_leg_force_input(loaded):

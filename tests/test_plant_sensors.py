@@ -135,9 +135,15 @@ def test_simulation_section_is_validated():
 
 
 def test_plant_loads_from_the_shared_config():
-    plant = StewartPlant.from_yaml(CONFIG)
+    platform, sim, section = load_simulation(CONFIG)
+    plant = StewartPlant(platform, sim)
     assert plant.sim.physics_rate_hz >= 5000
     assert plant.leg_lengths() == pytest.approx(list(plant.platform.inverse(plant.platform.home)))
+    ft = plant.ft_sampler(section)
+    assert ft.period == pytest.approx(1.0 / section.section("ft_sensor").number("rate_hz"))
+    assert ft.range[2] == platform.ft_sensor.range_N[2]
+    plant.step([1.0] * 6, 0.001)  # disabled amplifiers: the voltage is latched but not applied
+    assert plant.voltages() == [0.0] * 6 and plant.time == pytest.approx(0.001)
 
 
 # --- real time ----------------------------------------------------------------------------------
