@@ -10,13 +10,21 @@ impedance:
   natural_frequency_rad_per_s: 500.0
 
 force_law:
-  # eq 20: x = x_r + K_f u_fz z_out + K_int * integral(K_f u_fz z_out)
+  # eq 20: x = x_r + K_f u_fz z_out + K_int * integral(K_f u_fz z_out). Tuned once, in lockstep on the
+  # simulator, against the paper's four contact scenarios together (Figs 9, 10, 18, 19); the same
+  # numbers serve every object (no per-scenario tuning).
   k_f: 20.0                    # fuzzy output gain (dimensionless: z_out is already in m)
-  k_int_per_s: 50.0            # integrator gain
+  k_int_per_s: 300.0           # integrator gain
   contact_threshold_N: 0.3     # integrator enabled above, reset below (contact lost)
   integral_limit_mm: 8.0       # clamp on K_int * integral (position modification)
-  gain_rate_limit_per_s: 200.0 # the fuzzy gain may change by at most this per second
-  force_rate_filter_hz: 60.0   # first-order low-pass on df/dt (the fuzzy controller's 2nd input)
+  gain_rate_limit_per_s: 500.0 # the fuzzy gain may change by at most this per second
+  force_rate_filter_hz: 200.0  # first-order low-pass on df/dt (the fuzzy controller's 2nd input)
+  force_band_N: 0.5            # |f_r - f| within this counts as the FORCE phase in the record
+
+shaping:
+  # Every move starts from the measured pose; references are rate-limited per axis.
+  max_speed_mm_per_s: 30.0     # also the approach speed onto an object
+  max_rate_deg_per_s: 10.0
 
 servo:
   # eq 21 with the paper's PSO gains; units: e in mm, ldot in mm/s, u in V at the amplifier.

@@ -8,9 +8,17 @@
 
 The force acts along the base z axis: `force` is the contact force the object exerts on the
 tool, positive when pressing (the F/T driver delivers it in that sign). The modification is
-applied to the z coordinate of the reference pose. With no force reference (force control off)
-the modification is zero and the law is pure position control; in free space (f = 0) z_out = 0, so
-it is pure position control even with a force reference set (the paper's point).
+applied to the z coordinate of the reference pose.
+
+Guarded approach (our decision; the paper leaves the reference's own motion in contact open):
+while in contact under force control, the z reference may not advance further into the object
+(+z) than where it was when contact began; it may still withdraw (and the guard follows it). The
+force law alone then decides how far to press, so a reference that keeps moving into the surface
+is not a ramp disturbance the integrator has to chase. Contact lost -> the guard is released.
+
+With no force reference (force control off) the modification is zero and the law is pure
+position control; in free space (f = 0) z_out = 0, so it is pure position control even with a
+force reference set (the paper's point).
 """
 
 from __future__ import annotations
@@ -69,6 +77,7 @@ class ControlLaw:
         self.z_out = 0.0
         self.phase = Phase.FREE_SPACE
         self._last_force = 0.0
+        self.guard_z = math.inf  # z the reference may not exceed while in contact (inf: no contact)
 
     @classmethod
     def from_yaml(cls, platform: Platform, path: str | Path) -> ControlLaw:
@@ -110,6 +119,7 @@ class ControlLaw:
         self.z_out = 0.0
         self._last_force = 0.0
         self.phase = Phase.FREE_SPACE
+        self.guard_z = math.inf
 
     def estimate_pose(self, lengths: Sequence[float]) -> list[float]:
         """FK of the measured legs, warm-started from the last estimate (raises KinematicsError)."""
@@ -144,7 +154,14 @@ class ControlLaw:
             target = self.fuzzy.evaluate(force_reference - force, self.force_rate)
             step = self.gain_step
             target = min(self.u_fz + step, max(self.u_fz - step, target))
-            cmd[2] = self.force_law.step(reference_pose[2], target, self.z_out, force, dt)
+            z_ref = reference_pose[2]
+            if force > self.force_law.contact_threshold:
+                if z_ref < self.guard_z:
+                    self.guard_z = z_ref
+                z_ref = self.guard_z
+            else:
+                self.guard_z = math.inf
+            cmd[2] = self.force_law.step(z_ref, target, self.z_out, force, dt)
         self.u_fz = target
         if force <= self.force_law.contact_threshold:
             self.phase = Phase.FREE_SPACE
