@@ -1,0 +1,183 @@
+"""The HIL simulator: plant + emulated drives + Net F/T + e-stop board + haptic bridge, one object.
+
+Embedded (in the controller's process, `rtcontrol run --sim`) it is stepped in lockstep by the
+loop: `after_sync()` right after the controller sent SYNC (the drives advance the plant one period
+and answer with TPDOs; the F/T emulator publishes that step's sample; the serial boards step),
+`after_write()` after the RPDOs went out (the drives latch the commands for the next SYNC). In
+wall-clock mode the same emulators run their own threads (`start_free_running`).
+
+The wire is real everywhere except CAN in one process, which uses an in-process python-can bus
+(`virtual`, or the leaner `inproc` when available); across processes it is SocketCAN.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import itertools
+import time
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from drivers.canopen402.config import CanConfig
+from hil_sim.contact import parse_environment
+from hil_sim.drive_emulator import DriveEmulator
+from hil_sim.estop_emulator import EStopEmulator
+from hil_sim.haptic_emulator import HapticEmulator
+from hil_sim.netft_emulator import NetFTEmulator
+from hil_sim.plant import StewartPlant, load_simulation
+from rtcontrol.config import Section
+
+_run_ids = itertools.count()
+
+
+class SimClock:
+    """Simulated time for lockstep runs: advanced by exactly one period per cycle."""
+
+    def __init__(self, start_ns: int = 1_000_000_000) -> None:
+        self.t_ns = start_ns
+
+    def advance(self, dt_ns: int) -> None:
+        self.t_ns += dt_ns
+
+    def ns(self) -> int:
+        return self.t_ns
+
+    def seconds(self) -> float:
+        return self.t_ns * 1e-9
+
+
+class Simulator:
+    """Everything the controller's drivers talk to, built from the same config files."""
+
+    def __init__(
+        self,
+        platform_yaml: str | Path,
+        device_config: Any,  # rtcontrol.devices.DeviceConfig (typed loosely: hil_sim does not import rtcontrol's loop)
+        environment: Mapping[str, Any] | None,
+        period_s: float,
+        *,
+        clock: SimClock | None = None,
+        can_interface: str = "virtual",
+        environment_file: str = "<experiment>",
+        seed: int = 1,
+    ) -> None:
+        platform, physics, sim_section = load_simulation(platform_yaml)
+        self.platform = platform
+        self.period_s = period_s
+        self.clock = clock or SimClock()
+        objects = parse_environment(Section(dict(environment or {}), environment_file, "environment"))
+        self.plant = StewartPlant(platform, physics, objects)
+        self.sampler = self.plant.ft_sampler(sim_section)
+        prefix = f"sim{next(_run_ids)}-{time.monotonic_ns() % 1_000_000}-"
+        can_cfg: CanConfig = device_config.can
+        if can_interface in ("virtual", "inproc"):
+            can_cfg = can_cfg.with_interface(can_interface, prefix)
+        self.can_config = can_cfg
+        self.drives = DriveEmulator.from_config(can_cfg, self.plant, platform, period_s, clock=self.clock.seconds)
+        ft_cfg = device_config.ft
+        cpf = ft_cfg.counts_per_force or 1_000_000.0
+        cpt = ft_cfg.counts_per_torque or 1_000_000.0
+        self.ft = NetFTEmulator(self._sensor_sample, host="127.0.0.1", port=0, http_port=0,
+                                counts_per_force=cpf, counts_per_torque=cpt, rate_hz=1.0 / period_s)
+        hb = device_config.estop.heartbeat_hz if device_config.estop is not None else 100.0
+        self.estop = EStopEmulator(heartbeat_hz=hb)
+        self.haptic = HapticEmulator()
+        self._power = None
+        self._can_log: Any = None
+        self._log_buses: list[Any] = []
+        self.steps = 0
+        self.events: list[tuple[float, Callable[[], None], str]] = []
+
+    # --- the addresses the controller's drivers must use ---------------------------------------
+    def device_config(self, base: Any) -> Any:
+        """`base` (a DeviceConfig) with every address pointed at this simulator."""
+        host, port = self.ft.address
+        http = self.ft.http_address
+        ft = dataclasses.replace(base.ft, host=host, port=port,
+                                 url=f"http://{http[0]}:{http[1]}/netftapi2.xml" if http else base.ft.url)
+        estop = dataclasses.replace(base.estop, port=self.estop.path) if base.estop is not None else None
+        haptic = dataclasses.replace(base.haptic, port=self.haptic.path) if base.haptic is not None else None
+        return dataclasses.replace(base, can=self.can_config, ft=ft, estop=estop, haptic=haptic)
+
+    # --- lockstep -------------------------------------------------------------------------------
+    def after_sync(self) -> None:
+        """The controller has sent SYNC: boards step, drives advance the plant and answer, F/T publishes."""
+        now = self.clock.ns()
+        self._run_events()
+        self.estop.step(now)
+        self._sync_power()
+        self.haptic.step(now)
+        self.drives.poll()
+        self.ft.publish()
+        self.steps += 1
+
+    def after_write(self) -> None:
+        """The controller's RPDOs are on the bus: the drives latch them for the next SYNC."""
+        self.drives.poll()
+        self.estop.step(self.clock.ns())
+        if self._can_log is not None:
+            self._drain_can_log()
+
+    # --- CAN traffic record (the simulator side sees every frame; nothing in the controller's cycle) --
+    def start_can_log(self, path: str | Path) -> None:
+        """Record every frame on the simulator's buses to `path` (python-can Logger: .log = candump -L)."""
+        import can
+
+        from drivers.canopen402.bus import open_bus
+
+        self._log_buses = [open_bus(b) for b in self.can_config.buses]
+        self._log_t0 = self.clock.seconds()
+        self._can_log = can.Logger(str(path))
+
+    def _drain_can_log(self) -> None:
+        t = self.clock.seconds()
+        for bus, cfg in zip(self._log_buses, self.can_config.buses, strict=True):
+            while (msg := bus.recv(0.0)) is not None:
+                msg.timestamp = t  # lockstep: frames carry simulated time
+                msg.channel = cfg.name
+                self._can_log.on_message_received(msg)
+
+    def stop_can_log(self) -> None:
+        if self._can_log is not None:
+            self._drain_can_log()
+            self._can_log.stop()
+            self._can_log = None
+        for bus in self._log_buses:
+            bus.shutdown()
+        self._log_buses = []
+
+    def _sync_power(self) -> None:
+        power = self.estop.amplifier_power
+        if power != self._power:
+            self._power = power
+            self.drives.set_amplifier_power(power)
+
+    def _sensor_sample(self) -> list[float]:
+        return self.sampler.update(self.plant.time, self.plant.sensor_wrench)
+
+    # --- scripted plant/device events (fault injection) ------------------------------------------
+    def at(self, t_s: float, action: Callable[[], None], name: str) -> None:
+        """Run `action` once simulated plant time reaches t_s."""
+        self.events.append((t_s, action, name))
+        self.events.sort(key=lambda e: e[0])
+
+    def _run_events(self) -> None:
+        while self.events and self.events[0][0] <= self.plant.time:
+            _, action, _ = self.events.pop(0)
+            action()
+
+    # --- free-running (wall clock) ---------------------------------------------------------------
+    def start_service_threads(self) -> None:
+        """Serve SDO/NMT while the controller's blocking start-up runs (lockstep or not)."""
+        self.drives.start_thread()
+
+    def stop_service_threads(self) -> None:
+        self.drives.stop_thread()
+
+    def close(self) -> None:
+        self.stop_can_log()
+        for part in (self.drives, self.ft, self.estop, self.haptic):
+            with contextlib.suppress(Exception):  # closing everything regardless
+                part.close()
