@@ -9,6 +9,7 @@ is for tests and this benchmark only, never the control loop.
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -72,9 +73,14 @@ def skfuzzy_outputs(sim: Any, fuzzy: Mapping[str, Any], e: Any, rate: Any) -> np
     r_lo, r_hi = fuzzy["force_rate"]["universe"]
     e = np.clip(np.asarray(e, dtype=float), e_lo, e_hi)
     rate = np.clip(np.asarray(rate, dtype=float), r_lo, r_hi)
-    sim.input["force_error"] = e if e.ndim else float(e)
-    sim.input["force_rate"] = rate if rate.ndim else float(rate)
-    sim.compute()
+    with warnings.catch_warnings():
+        # Both inputs are always replaced together, so a change of array shape is harmless; and
+        # skfuzzy 0.5 calls np.maximum(a, b, out) positionally, which numpy 2 deprecates.
+        warnings.filterwarnings("ignore", "Input array is shape", UserWarning)
+        warnings.filterwarnings("ignore", "Passing more than 2 positional", DeprecationWarning)
+        sim.input["force_error"] = e if e.ndim else float(e)
+        sim.input["force_rate"] = rate if rate.ndim else float(rate)
+        sim.compute()
     return np.asarray(sim.output["gain"], dtype=float)
 
 

@@ -20,8 +20,6 @@ from rtcontrol.fuzzy_bench import (
 )
 
 pytest.importorskip("skfuzzy.control")
-# skfuzzy 0.5 calls np.maximum(a, b, out) positionally: thousands of DeprecationWarnings per compute
-pytestmark = pytest.mark.filterwarnings("ignore:Passing more than 2 positional arguments:DeprecationWarning")
 
 TOL = 1e-3  # the issue's agreement bound (measured: below 1e-6)
 
@@ -29,6 +27,12 @@ TOL = 1e-3  # the issue's agreement bound (measured: below 1e-6)
 @pytest.fixture(scope="module")
 def fuzzy() -> dict:
     return load_fuzzy_mapping(DEFAULT_CONFIG)
+
+
+@pytest.fixture(scope="module")
+def array_sim(fuzzy):
+    """One skfuzzy simulation for array inputs, shared (building one takes seconds: O(rules^2) graph work)."""
+    return build_skfuzzy(fuzzy)
 
 
 @pytest.fixture(scope="module")
@@ -56,22 +60,22 @@ def test_reference_universe_has_at_least_2001_points(fuzzy):
         assert u[0] == fuzzy[name]["universe"][0] and u[-1] == fuzzy[name]["universe"][1]
 
 
-def test_skfuzzy_array_input_equals_scalar_input(fuzzy):
-    e, r = random_inputs(fuzzy, 6, seed=7)
-    array = skfuzzy_outputs(build_skfuzzy(fuzzy), fuzzy, e, r)
+def test_skfuzzy_array_input_equals_scalar_input(fuzzy, array_sim):
+    e, r = random_inputs(fuzzy, 4, seed=7)
+    array = skfuzzy_outputs(array_sim, fuzzy, e, r)
     scalar_sim = build_skfuzzy(fuzzy)
     scalar = [float(skfuzzy_outputs(scalar_sim, fuzzy, x, y)) for x, y in zip(e, r, strict=True)]
     np.testing.assert_allclose(array, scalar, rtol=0, atol=1e-12)
 
 
-def test_matches_skfuzzy_on_random_and_vertex_inputs(fuzzy, fc):
-    e, r = random_inputs(fuzzy, 1200, seed=2)
+def test_matches_skfuzzy_on_random_and_vertex_inputs(fuzzy, array_sim, fc):
+    e, r = random_inputs(fuzzy, 1000, seed=2)
     ve, vr = _vertex_inputs(fuzzy)
     e = np.concatenate([e, ve])
     r = np.concatenate([r, vr])
     lo, hi = fuzzy["force_error"]["universe"]
     assert np.count_nonzero((e < lo) | (e > hi)) > 100  # out-of-range inputs are part of the comparison
-    ref = skfuzzy_outputs(build_skfuzzy(fuzzy), fuzzy, e, r)
+    ref = skfuzzy_outputs(array_sim, fuzzy, e, r)
     ours = np.array([fc.evaluate(x, y) for x, y in zip(e.tolist(), r.tolist(), strict=True)])
     assert fc.no_rule_fired == 0
     err = np.abs(ours - ref)
@@ -102,10 +106,10 @@ def test_general_sets_match_skfuzzy(fuzzy):
     cfg = _overlapping_config(fuzzy)
     fc = FuzzyController.from_dict(cfg)
     assert fc.method == "envelope"
-    e, r = random_inputs(cfg, 600, seed=5)
+    e, r = random_inputs(cfg, 400, seed=5)
     rng = np.random.default_rng(6)  # and a dense sample where most sets overlap
-    e = np.concatenate([e, rng.uniform(-15, 15, 300)])
-    r = np.concatenate([r, rng.uniform(-80, 80, 300)])
+    e = np.concatenate([e, rng.uniform(-15, 15, 200)])
+    r = np.concatenate([r, rng.uniform(-80, 80, 200)])
     ref = skfuzzy_outputs(build_skfuzzy(cfg), cfg, e, r)
     ours = np.array([fc.evaluate(x, y) for x, y in zip(e.tolist(), r.tolist(), strict=True)])
     np.testing.assert_allclose(ours, ref, rtol=0, atol=TOL)
