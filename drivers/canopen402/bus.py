@@ -1,4 +1,4 @@
-"""Open the python-can buses named in the `can:` config (any interface: socketcan, virtual, ...)."""
+"""Open the python-can buses named in the `can:` config (any interface: socketcan, virtual, inproc, ...)."""
 
 from __future__ import annotations
 
@@ -14,9 +14,13 @@ class CanBusOpenError(DriverError):
 
 def open_bus(cfg: BusConfig, *, receive_own_messages: bool = False) -> can.BusABC:
     kwargs = dict(cfg.options)
-    if cfg.interface not in ("socketcan", "virtual"):
+    if cfg.interface not in ("socketcan", "virtual", "inproc"):
         kwargs.setdefault("bitrate", cfg.bitrate)  # socketcan's bitrate is set with `ip link`
     try:
+        if cfg.interface == "inproc":  # drivers.canbus_inproc: same-process bus, no entry point needed
+            from drivers.canbus_inproc import InprocBus
+
+            return InprocBus(cfg.channel, receive_own_messages=receive_own_messages, **kwargs)
         return can.Bus(
             interface=cfg.interface, channel=cfg.channel, receive_own_messages=receive_own_messages, **kwargs
         )
