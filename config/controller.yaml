@@ -26,6 +26,30 @@ shaping:
   max_speed_mm_per_s: 30.0     # also the approach speed onto an object
   max_rate_deg_per_s: 10.0
 
+limits:
+  # The safety supervisor's limits (leg length and speed come from platform.yaml legs).
+  workspace:                   # pose offset from home
+    x_mm: [-40.0, 40.0]
+    y_mm: [-40.0, 40.0]
+    z_mm: [-30.0, 30.0]
+    roll_deg: [-10.0, 10.0]
+    pitch_deg: [-10.0, 10.0]
+    yaw_deg: [-15.0, 15.0]
+  max_force_N: 60.0            # hard maximum contact force (an experiment may only lower it)
+  tracking_error_mm: 3.0       # leg reference minus measured
+  overruns_in_a_row: 20        # consecutive missed deadlines -> fault (libfranka's 20)
+  feedback_timeout_periods: 3  # F/T samples / drive TPDOs missing this many periods -> fault
+  enable_timeout_s: 2.0        # drives must reach Operation enabled this fast after arm
+  stop_speed_mm_per_s: 1.0     # STOPPING ends once every leg is slower than this
+
+timing:
+  # Real-time host setup for wall-clock mode (each applied when permitted, a warning when not).
+  sched_fifo_priority: 80
+  cpu: 1                       # pin the control thread; null = leave the affinity alone
+  lock_memory: true
+  freeze_gc: true
+  dma_latency: true
+
 servo:
   # eq 21 with the paper's PSO gains; units: e in mm, ldot in mm/s, u in V at the amplifier.
   kp_V_per_mm: 17.993

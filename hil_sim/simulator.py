@@ -61,7 +61,7 @@ class Simulator:
         clock: SimClock | None = None,
         can_interface: str = "virtual",
         environment_file: str = "<experiment>",
-        seed: int = 1,
+        haptic: bool = False,
     ) -> None:
         platform, physics, sim_section = load_simulation(platform_yaml)
         self.platform = platform
@@ -84,6 +84,8 @@ class Simulator:
         hb = device_config.estop.heartbeat_hz if device_config.estop is not None else 100.0
         self.estop = EStopEmulator(heartbeat_hz=hb)
         self.haptic = HapticEmulator()
+        # Streaming into a pty nobody reads costs ms per write once its buffer is full: only when used.
+        self.haptic_active = haptic
         self._power = None
         self._can_log: Any = None
         self._log_buses: list[Any] = []
@@ -108,7 +110,8 @@ class Simulator:
         self._run_events()
         self.estop.step(now)
         self._sync_power()
-        self.haptic.step(now)
+        if self.haptic_active:
+            self.haptic.step(now)
         self.drives.poll()
         self.ft.publish()
         self.steps += 1

@@ -36,6 +36,7 @@ class FaultKind(IntEnum):
     ESTOP_BUTTON = 1  # the board reports the e-stop chain pressed
     ESTOP_SOFTWARE = 2  # `rtcontrol estop`: the same path as the board's
     ESTOP_LINK = 3  # board heartbeat lost, CRC-broken stream or port closed (fail-safe: pressed)
+    ESTOP_POWER_CUT = 4  # the board's relay opened (amplifier power cut) while the drives were armed
     DRIVE_FAULT = 10  # a drive reports Fault (statusword) or an EMCY
     DRIVE_HEARTBEAT_LOST = 11
     DRIVE_FEEDBACK_TIMEOUT = 12  # TPDOs missing for longer than the configured periods
@@ -54,7 +55,9 @@ class FaultKind(IntEnum):
     ENABLE_TIMEOUT = 41  # drives did not reach Operation enabled in time
 
 
-ESTOP_KINDS = frozenset({FaultKind.ESTOP_BUTTON, FaultKind.ESTOP_SOFTWARE, FaultKind.ESTOP_LINK})
+ESTOP_KINDS = frozenset(
+    {FaultKind.ESTOP_BUTTON, FaultKind.ESTOP_SOFTWARE, FaultKind.ESTOP_LINK, FaultKind.ESTOP_POWER_CUT}
+)
 
 
 @dataclass(frozen=True)
@@ -131,10 +134,12 @@ class Supervisor:
         self.active: FaultEvent | None = None  # the fault/e-stop that latched the current state
         self.max_force = limits.max_force
         self.transitions = 0
+        self._seen: set[FaultKind] = set()
 
     # --- operator requests (never called from inside a check) -------------------------------
     def arm(self) -> bool:
         if self.state is State.DISABLED:
+            self._seen.clear()
             self._go(State.ENABLING)
             return True
         return False
@@ -170,6 +175,7 @@ class Supervisor:
         """Leave FAULT/ESTOP for DISABLED, only once the cause is gone. Never moves anything."""
         if self.state in (State.FAULT, State.ESTOP) and cause_cleared:
             self.active = None
+            self._seen.clear()
             self._go(State.DISABLED)
             return True
         return False
@@ -183,8 +189,10 @@ class Supervisor:
         e-stop. Faults while DISABLED are recorded (visible in status) but only e-stops latch.
         """
         event = FaultEvent(kind, cycle, float(value), float(limit), index)
-        if len(self.events) < self.MAX_EVENTS:
-            self.events.append(event)
+        if kind not in self._seen:  # one event per onset: a latched cause is not re-logged every cycle
+            self._seen.add(kind)
+            if len(self.events) < self.MAX_EVENTS:
+                self.events.append(event)
         if kind in ESTOP_KINDS:
             if self.state is not State.ESTOP:
                 self.active = event

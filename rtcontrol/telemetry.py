@@ -39,7 +39,8 @@ _HEADER = struct.Struct("<8Q")
 class TelemetryRing:
     """Single-producer single-consumer ring in POSIX shared memory."""
 
-    def __init__(self, capacity: int = 8192, name: str | None = None, create: bool = True) -> None:
+    def __init__(self, capacity: int = 8192, name: str | None = None, create: bool = True,
+                 untrack: bool = True) -> None:
         self.nfields = len(FIELDS)
         self.record = struct.Struct(f"<{self.nfields}d")
         if create:
@@ -50,8 +51,10 @@ class TelemetryRing:
             self.shm = shared_memory.SharedMemory(name=name, create=False)
             # Python < 3.13 registers attached segments with the resource tracker, which would
             # unlink the producer's ring when this consumer exits; only the creator owns it.
-            with contextlib.suppress(Exception):
-                resource_tracker.unregister(self.shm._name, "shared_memory")  # type: ignore[attr-defined]
+            # (A forked child shares the creator's tracker: there, unregistering would drop the creator's entry.)
+            if untrack:
+                with contextlib.suppress(Exception):
+                    resource_tracker.unregister(self.shm._name, "shared_memory")  # type: ignore[attr-defined]
             _, capacity, nf, *_ = _HEADER.unpack_from(self.shm.buf, 0)
             if nf != self.nfields:
                 raise ValueError(f"telemetry ring has {nf} fields, this build expects {self.nfields}")
@@ -104,9 +107,11 @@ def format_row(row: tuple[float, ...]) -> str:
     return ",".join(f"{v:.10g}" for v in row)
 
 
-def drain_to_csv(ring_name: str, csv_path: str, flush_s: float = 0.05, parent_pid: int | None = None) -> None:
+def drain_to_csv(
+    ring_name: str, csv_path: str, flush_s: float = 0.05, parent_pid: int | None = None, forked: bool = True
+) -> None:
     """Drainer process body: append ring records to csv_path until stopped or the parent dies."""
-    ring = TelemetryRing(name=ring_name, create=False)
+    ring = TelemetryRing(name=ring_name, create=False, untrack=not forked)
     seen = 0
     parent = parent_pid or os.getppid()
     path = Path(csv_path)

@@ -1,0 +1,267 @@
+"""`rtcontrol run EXPERIMENT.yaml [--sim] [--lockstep] [--out DIR]`: one experiment, one run folder.
+
+A run folder holds:
+    config/                 the resolved experiment, platform, controller and device files
+    telemetry.csv           one row per cycle (written by the drainer process, flushed every 0.05 s)
+    can.log                 the CAN traffic, python-can/candump -L format (simulator runs)
+    plot.png                force and z position against time with their references
+    summary.json            rtcontrol.metrics definitions, plus timing and safety
+
+Sequence: bring the devices up (SDO configuration of the drives, F/T streaming and software
+bias, e-stop board), reset the e-stop chain (the board closes its relay), arm (drives to
+Operation enabled, the law re-seeded from the measured pose), run the experiment, stop, hold,
+disarm.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import multiprocessing
+import shutil
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import yaml
+
+from rtcontrol import metrics, rt
+from rtcontrol.config import load_yaml
+from rtcontrol.control_law import ControlLaw
+from rtcontrol.devices import DeviceConfig
+from rtcontrol.errors import ConfigError, RtControlError
+from rtcontrol.experiment import Experiment
+from rtcontrol.impedance import stability_margin
+from rtcontrol.loop import ControlLoop, Devices
+from rtcontrol.platform import Platform
+from rtcontrol.shaping import RateLimiter
+from rtcontrol.supervisor import Limits, State, Supervisor
+from rtcontrol.telemetry import TelemetryRing, drain_to_csv
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+
+
+@dataclass
+class RunResult:
+    folder: Path
+    summary: dict
+
+
+@dataclass
+class Setup:
+    """Everything a run needs, loaded and validated once."""
+
+    experiment: Experiment
+    platform_file: Path
+    controller_file: Path
+    devices_file: Path
+    platform: Platform
+    law: ControlLaw
+    limits: Limits
+    shaper: RateLimiter
+    devices: DeviceConfig
+    timing: rt.RtSettings
+
+    @classmethod
+    def load(cls, experiment_file: str | Path, config_dir: Path = CONFIG_DIR) -> Setup:
+        exp = Experiment.from_yaml(experiment_file)
+        pf = exp.platform_file or config_dir / "platform.yaml"
+        cf = exp.controller_file or config_dir / "controller.yaml"
+        df = config_dir / "devices.yaml"
+        platform = Platform.from_yaml(pf)
+        ctl = load_yaml(cf)
+        law = ControlLaw.from_section(platform, ctl)
+        limits = Limits.from_sections(platform.legs, ctl.section("limits"))
+        shaper = RateLimiter.from_section(ctl.section("shaping"), law.dt)
+        t = ctl.section("timing", {})
+        t.reject_unknown({"sched_fifo_priority", "cpu", "lock_memory", "freeze_gc", "dma_latency"})
+        cpu = t.raw("cpu", None)
+        if cpu is not None and (not isinstance(cpu, int) or isinstance(cpu, bool) or cpu < 0):
+            raise t.error("cpu", "must be a CPU number or null", cpu)
+        timing = rt.RtSettings(
+            priority=t.integer("sched_fifo_priority", 80, ge=0, le=99),
+            cpu=cpu,
+            lock_memory=t.boolean("lock_memory", True),
+            freeze_gc=t.boolean("freeze_gc", True),
+            dma_latency=t.boolean("dma_latency", True),
+        )
+        check_environment(exp, law)
+        return cls(exp, Path(pf), Path(cf), df, platform, law, limits, shaper, DeviceConfig.from_yaml(df), timing)
+
+
+def check_environment(exp: Experiment, law: ControlLaw) -> None:
+    """Eq 19 for a declared object: xi >= 0.5 (sqrt(1 + 2 K_e/K) - 1), else a config error."""
+    obj = exp.environment.get("object") if isinstance(exp.environment, dict) else None
+    objects = [obj] if isinstance(obj, dict) else []
+    objects += [o for o in exp.environment.get("objects", []) if isinstance(o, dict)]
+    for o in objects:
+        ke = o.get("stiffness_N_per_m")
+        if isinstance(ke, int | float) and ke > 0:
+            xi = law.impedance.damping_ratio
+            margin = stability_margin(xi, float(ke), law.impedance.stiffness)
+            if margin < 0:
+                need = xi - margin
+                raise ConfigError(exp.file, "environment.object.stiffness_N_per_m",
+                                  f"eq 19 stability needs xi >= {need:.3f} against the filter's K = "
+                                  f"{law.impedance.stiffness:g} N/m, the controller has xi = {xi:.3f}", ke)
+
+
+def _run_folder(out: Path, name: str) -> Path:
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    folder = out / f"{name}-{stamp}"
+    n = 1
+    while folder.exists():
+        n += 1
+        folder = out / f"{name}-{stamp}-{n}"
+    (folder / "config").mkdir(parents=True)
+    return folder
+
+
+def _write_resolved_config(folder: Path, s: Setup, devices: DeviceConfig) -> None:
+    cfg = folder / "config"
+    shutil.copyfile(s.experiment.file, cfg / "experiment.yaml")
+    shutil.copyfile(s.platform_file, cfg / "platform.yaml")
+    shutil.copyfile(s.controller_file, cfg / "controller.yaml")
+    shutil.copyfile(s.devices_file, cfg / "devices.yaml")
+    resolved = {
+        "can": [dataclasses.asdict(b) for b in devices.can.buses],
+        "ft_sensor": {"host": devices.ft.host, "port": devices.ft.port, "url": devices.ft.url},
+        "estop": devices.estop.port if devices.estop else None,
+        "haptic": devices.haptic.port if devices.haptic else None,
+    }
+    (cfg / "addresses.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
+
+
+def run_experiment(
+    experiment_file: str | Path,
+    out: str | Path = "runs",
+    *,
+    sim: bool = True,
+    lockstep: bool = True,
+    config_dir: Path = CONFIG_DIR,
+    plot: bool = True,
+    progress=None,  # noqa: ANN001 - callable(str) or None
+) -> RunResult:
+    s = Setup.load(experiment_file, config_dir)
+    if not sim:
+        raise RtControlError("runs on the real platform go through `rtcontrol daemon`; use --sim here")
+    if lockstep is False:
+        raise RtControlError("wall-clock runs against the embedded simulator: use `rtcontrol qualify`")
+    from drivers.canopen402.driver import LegDrives
+    from drivers.estop import EStopBoard
+    from drivers.haptic import HapticBridge
+    from drivers.netft.driver import NetFTSensor
+    from hil_sim.simulator import SimClock, Simulator
+
+    folder = _run_folder(Path(out), s.experiment.name)
+    dt = s.law.dt
+    cycles = int(round(s.experiment.duration_s / dt))
+    ring = TelemetryRing(capacity=1 << 15)
+    ctx = multiprocessing.get_context("fork")  # before any thread exists; the drainer only reads shm
+    drainer = ctx.Process(target=drain_to_csv, args=(ring.name, str(folder / "telemetry.csv")), daemon=True)
+    drainer.start()
+    clock = SimClock()
+    simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=clock,
+                          environment_file=s.experiment.file, haptic=s.experiment.source == "haptic")
+    loop = None
+    try:
+        devices = simulator.device_config(s.devices)
+        _write_resolved_config(folder, s, devices)
+        simulator.start_can_log(folder / "can.log")
+        drives = LegDrives.from_config(devices.can, s.platform, dt, clock_ns=clock.ns)
+        simulator.start_service_threads()
+        try:
+            drives.start(enable=False)
+            ft = NetFTSensor(devices.ft, s.platform.ft_sensor, rate_hz=1.0 / dt,
+                             gravity=s.platform.moving_mass.gravity)
+            ft.start(orientation=tuple(s.platform.home[3:]))
+        finally:
+            simulator.stop_service_threads()
+        estop = EStopBoard(devices.estop) if devices.estop is not None else None
+        haptic = None
+        if s.experiment.source == "haptic" and devices.haptic is not None:
+            haptic = HapticBridge(devices.haptic)
+            haptic.open()
+        sup = Supervisor(s.limits)
+        loop = ControlLoop(s.law, sup, Devices(drives, ft, estop, haptic, simulator), s.shaper, ring,
+                           lockstep=True, clock_ns=clock.ns, advance_clock=clock.advance)
+        if progress:
+            loop.on_event = progress
+        script(loop, s, cycles, simulator)
+    finally:
+        ring.request_stop()
+        drainer.join(timeout=10)
+        simulator.close()
+        if loop is not None:
+            for part in (loop.dev.drives, loop.dev.ft, loop.dev.estop, loop.dev.haptic):
+                if part is not None:
+                    part.close()
+        ring.close()
+    summary = summarize(folder, s, loop)
+    if plot:
+        from rtcontrol.plot import load_csv, plot_run
+
+        obj = s.experiment.environment.get("object", {}) if isinstance(s.experiment.environment, dict) else {}
+        plot_run(load_csv(folder / "telemetry.csv"), folder / "plot.png", s.experiment.name,
+                 float(s.platform.home[2]), obj.get("z_mm") if isinstance(obj, dict) else None)
+    return RunResult(folder, summary)
+
+
+def script(loop: ControlLoop, s: Setup, cycles: int, simulator) -> None:  # noqa: ANN001
+    """The operator's sequence for a scripted run, in lockstep cycles."""
+    sup = loop.sup
+    rate = 1.0 / s.law.dt
+    ft = loop.dev.ft
+    # bias the F/T sensor at rest and let the e-stop board's heartbeat come in
+    loop.run_lockstep(int(rate * 0.5), until=lambda: not ft.biasing and loop.cycle > 20)
+    loop.command("reset")
+    estop = loop.dev.estop
+    loop.run_lockstep(int(rate * 0.5), until=lambda: sup.state is State.DISABLED and not (estop and estop.pressed))
+    loop.command("arm")
+    loop.run_lockstep(int(rate * (s.limits.enable_timeout_s + 0.5)), until=lambda: sup.state is not State.ENABLING)
+    if sup.state is not State.HOLD:
+        return
+    loop.run_lockstep(int(rate * 0.05))
+    loop.command("start", s.experiment)
+    loop.run_lockstep(cycles + 1, until=lambda: sup.state is not State.RUNNING)
+    loop.run_lockstep(int(rate * 1.0), until=lambda: sup.state is not State.STOPPING)
+    loop.run_lockstep(int(rate * 0.05))
+    loop.command("disarm")
+    loop.run_lockstep(5)
+
+
+def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
+    from rtcontrol.plot import load_csv
+
+    cols = load_csv(folder / "telemetry.csv")
+    # metrics cover the experiment itself: the RUNNING cycles
+    running = cols["state"] == int(State.RUNNING)
+    if running.any():
+        t0 = cols["t_s"][running][0]
+        sel = {k: v[running] for k, v in cols.items()}
+        sel["t_s"] = sel["t_s"] - t0
+    else:
+        sel = cols
+    summary = {"name": s.experiment.name, "experiment": str(s.experiment.file)}
+    summary.update(metrics.summarize(sel, s.law.force_law.contact_threshold))
+    summary["timing"]["mode"] = "lockstep"
+    sup = loop.sup if loop is not None else None
+    summary["safety"] = {
+        "final_state": sup.state.name if sup else "UNKNOWN",
+        "events": [e.as_dict() for e in sup.events] if sup else [],
+        "completed": bool(loop is not None and loop.finished_runs > 0),
+    }
+    summary["reference"] = {"force_N": s.experiment.force_N}
+    (folder / "summary.json").write_text(json.dumps(_clean(summary), indent=2, sort_keys=True))
+    return summary
+
+
+def _clean(obj):  # noqa: ANN001, ANN202 - JSON has no NaN
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, list):
+        return [_clean(v) for v in obj]
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None
+    return obj
