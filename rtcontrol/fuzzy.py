@@ -77,7 +77,7 @@ class FuzzyVariable:
 
     def membership(self, label: str, x: float) -> float:
         """Membership of x (not clipped) in one set: slow, for tests and plots."""
-        return _membership(_params(self.sets[LABELS.index(label)]), x)
+        return _membership(trapezoid_params(self.sets[LABELS.index(label)]), x)
 
     def peak(self, label: str) -> float:
         """The centre of a set's core (membership 1 there)."""
@@ -103,7 +103,8 @@ class FuzzyDetail:
     gain_levels: tuple[float, ...]  # clip level alpha_k of each gain set (max over its rules)
 
 
-def _params(t: Sequence[float]) -> _SetParams:
+def trapezoid_params(t: Sequence[float]) -> _SetParams:
+    """[a, b, c, d] -> (a, b, c, d, rising slope, falling slope), the form every function here takes."""
     a, b, c, d = (float(v) for v in t)
     return (a, b, c, d, 1.0 / (b - a) if b > a else 0.0, 1.0 / (d - c) if d > c else 0.0)
 
@@ -337,9 +338,9 @@ class FuzzyController:
 
         self._e_lo, self._e_hi = force_error.universe
         self._r_lo, self._r_hi = force_rate.universe
-        self._e_sets = tuple(_params(t) for t in force_error.sets)
-        self._r_sets = tuple(_params(t) for t in force_rate.sets)
-        self._g_sets = tuple(_params(t) for t in gain.sets)
+        self._e_sets = tuple(trapezoid_params(t) for t in force_error.sets)
+        self._r_sets = tuple(trapezoid_params(t) for t in force_rate.sets)
+        self._g_sets = tuple(trapezoid_params(t) for t in gain.sets)
         self._e_edges, self._e_cands = _candidates(self._e_sets, self._e_lo, self._e_hi)
         self._r_edges, self._r_cands = _candidates(self._r_sets, self._r_lo, self._r_hi)
         self._e_last = len(self._e_cands) - 1

@@ -207,7 +207,6 @@ def test_rule_names_are_case_insensitive(base):
 
 
 def test_bench_reports_both_figures():
-    pytest.importorskip("skfuzzy.control")
-    out = bench(calls=50, skfuzzy_calls=2)
+    out = bench(calls=50, skfuzzy_calls=2)  # scikit-fuzzy is a test dependency: skfuzzy_us must be there
     assert set(out) == {"fuzzy_us", "skfuzzy_us"}
     assert out["fuzzy_us"] > 0 and out["skfuzzy_us"] > out["fuzzy_us"]

@@ -9,7 +9,18 @@ import random
 import numpy as np
 import pytest
 
-from rtcontrol.fuzzy import LABELS, FuzzyController, _params, clipped_centroid, level_coefficients, sliced_moments
+# scikit-fuzzy is a declared test dependency: its absence fails here rather than skipping the comparison.
+# (skfuzzy.control needs networkx, which scikit-fuzzy 0.5.0 does not declare.)
+import skfuzzy.control  # noqa: F401
+
+from rtcontrol.fuzzy import (
+    LABELS,
+    FuzzyController,
+    clipped_centroid,
+    level_coefficients,
+    sliced_moments,
+    trapezoid_params,
+)
 from rtcontrol.fuzzy_bench import (
     DEFAULT_CONFIG,
     build_skfuzzy,
@@ -18,8 +29,6 @@ from rtcontrol.fuzzy_bench import (
     reference_universe,
     skfuzzy_outputs,
 )
-
-pytest.importorskip("skfuzzy.control")
 
 TOL = 1e-3  # the issue's agreement bound (measured: below 1e-6)
 
@@ -134,7 +143,7 @@ def _chain_set_families() -> list[list[list[float]]]:
 
 @pytest.mark.parametrize("family", range(3))
 def test_sliced_centroid_equals_general_envelope(family):
-    sets = [_params(t) for t in _chain_set_families()[family]]
+    sets = [trapezoid_params(t) for t in _chain_set_families()[family]]
     chain = level_coefficients(sets)
     assert chain is not None
     coefs, pairs = chain
@@ -155,7 +164,7 @@ def test_general_envelope_against_dense_numeric_integral():
     """The envelope with vertical edges and triple overlaps, against a dense trapezoid-rule integral."""
     raw = list(_overlapping_config(load_fuzzy_mapping(DEFAULT_CONFIG))["gain"]["sets"].values())
     raw[2] = [-0.6, -0.6, -0.3, -0.3]  # a rectangle: vertical edges inside the universe
-    sets = [_params(t) for t in raw]
+    sets = [trapezoid_params(t) for t in raw]
     assert level_coefficients(sets) is None
     y = np.linspace(-1.0, 1.0, 400_001)
     mus = []
