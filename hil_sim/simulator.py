@@ -59,7 +59,7 @@ class Simulator:
         period_s: float,
         *,
         clock: SimClock | None = None,
-        can_interface: str = "virtual",
+        can_interface: str = "inproc",
         environment_file: str = "<experiment>",
         haptic: bool = False,
     ) -> None:

@@ -19,9 +19,69 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from rtcontrol import model_demo
+    """The paper's Fig 9 experiment on the embedded simulator, in lockstep."""
+    if args.model:
+        from rtcontrol import model_demo
 
-    return model_demo.main(Path(args.out), Path(args.config))
+        return model_demo.main(Path(args.out) / "model-demo", Path(args.config))
+    return _run(Path(args.config) / "experiments" / "fig9-sponge-5N.yaml", args.out, Path(args.config), False)
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    if not args.sim:
+        print("rtcontrol run: without --sim the experiment goes to the daemon (`rtcontrol start`)", file=sys.stderr)
+        return 2
+    return _run(Path(args.experiment), args.out, Path(args.config), args.json)
+
+
+def _run(experiment: Path, out: str, config: Path, as_json: bool) -> int:
+    import json
+
+    from rtcontrol.run import run_experiment
+
+    result = run_experiment(experiment, out, config_dir=config,
+                            progress=None if as_json else lambda m: print(f"  {m}", file=sys.stderr))
+    s = result.summary
+    if as_json:
+        print(json.dumps(s, sort_keys=True, default=str))
+    else:
+        f, c, t = s["force"], s["contact"], s["timing"]
+        events = len(s["safety"]["events"])
+        print(f"run {s['name']}: final state {s['safety']['final_state']}, {events} safety event(s)")
+        if c["time_s"] is not None:
+            print(f"  contact at {c['time_s']:.3f} s; force overshoot {f['overshoot_N']:.3f} N, "
+                  f"settling {_fmt(f['settling_time_s'], 's')}, steady-state error {f['steady_state_error_N']:.4f} N")
+        print(f"  position steady-state error {_fmt(s['position']['steady_state_error_um'], 'um')}, "
+              f"orientation {_fmt(s['orientation']['steady_state_error_udeg'], 'udeg')}")
+        print(f"  compute p50/p99/max {t['compute_us']['p50']}/{t['compute_us']['p99']}/{t['compute_us']['max']} us, "
+              f"{t['cycles']} cycles")
+        print(f"  folder {result.folder}")
+        print(f"  plot   {result.folder / 'plot.png'}")
+    ok = s["safety"]["completed"]
+    return 0 if ok else 1
+
+
+def _fmt(v: object, unit: str) -> str:
+    return "n/a" if v is None else f"{v:.4g} {unit}"
+
+
+def _cmd_plot(args: argparse.Namespace) -> int:
+    import json
+
+    from rtcontrol.platform import Platform
+    from rtcontrol.plot import load_csv, plot_run
+
+    folder = Path(args.run)
+    summary = json.loads((folder / "summary.json").read_text())
+    platform = Platform.from_yaml(folder / "config" / "platform.yaml")
+    from rtcontrol.experiment import Experiment
+
+    exp = Experiment.from_yaml(folder / "config" / "experiment.yaml")
+    obj = exp.environment.get("object", {})
+    out = plot_run(load_csv(folder / "telemetry.csv"), folder / "plot.png", summary.get("name", folder.name),
+                   float(platform.home[2]), obj.get("z_mm") if isinstance(obj, dict) else None)
+    print(out)
+    return 0
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
@@ -38,10 +98,24 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.set_defaults(func=_cmd_bench)
 
-    p = sub.add_parser("demo", help="demo of the platform model (filter step, fuzzy surface) as PNGs")
-    p.add_argument("--out", default="runs/model-demo", help="output folder (default runs/model-demo)")
+    p = sub.add_parser("demo", help="the paper's Fig 9 experiment (5 N on a sponge) on the embedded simulator")
+    p.add_argument("--out", default="runs", help="runs folder (default runs/)")
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
+    p.add_argument("--model", action="store_true", help="only the model demo: filter step and fuzzy surface PNGs")
     p.set_defaults(func=_cmd_demo)
+
+    p = sub.add_parser("run", help="run an experiment YAML and leave a run folder")
+    p.add_argument("experiment", help="experiment YAML (see config/experiments/)")
+    p.add_argument("--sim", action="store_true", help="start the HIL simulator alongside (lockstep unless told)")
+    p.add_argument("--lockstep", action="store_true", default=True, help="lockstep with the simulator (default)")
+    p.add_argument("--out", default="runs", help="runs folder (default runs/)")
+    p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
+    p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("plot", help="(re)draw plot.png of a run folder")
+    p.add_argument("run", help="run folder")
+    p.set_defaults(func=_cmd_plot)
 
     p = sub.add_parser("check-config", help="validate every configuration file the daemon reads")
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
