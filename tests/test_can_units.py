@@ -175,6 +175,7 @@ def test_bench_reports_the_cycle_figures():
     from drivers.canopen402.bench import bench
 
     figures = bench(cycles=50)
-    assert set(figures) == {"can_cycle_us", "can_cycle_driver_only_us", "can_virtual_send_us"}
+    assert set(figures) == {"can_cycle_us", "can_cycle_virtual_us", "can_cycle_driver_only_us", "can_inproc_send_us",
+                            "can_virtual_send_us"}  # fmt: skip
     assert all(v > 0 for v in figures.values())
     assert figures["can_cycle_us"] > figures["can_cycle_driver_only_us"]
