@@ -27,8 +27,9 @@ a queue.Queue with its locks, and a notify per receiver:
   expects; pass time.monotonic or a test clock), or the sender's own with preserve_timestamps.
 - `state`: settable. PASSIVE (listen-only) or ERROR (bus-off) make send() raise
   can.CanOperationError, to exercise a caller's transmit-error path; receiving still works.
-- recv() skips BusABC.recv's per-frame bookkeeping (wall-clock read, level-9 logging) when no
-  filters are set; with filters it is BusABC.recv over _recv_internal.
+- recv() takes queued frames without BusABC.recv's per-frame bookkeeping (wall-clock read, level-9
+  logging), applying can_filters itself, so recv(0) skips all rejected frames queued (BusABC.recv(0)
+  returns None after the first); only a recv that must wait goes through BusABC.recv.
 
 `register()` adds "inproc" to python-can's backend table (no entry point needed for
 `can.Bus(interface="inproc", ..., ignore_config=True)`; without ignore_config python-can checks its
@@ -140,13 +141,25 @@ class InprocBus(can.BusABC):
 
     # --- receive --------------------------------------------------------------------------------
     def recv(self, timeout: float | None = None) -> can.Message | None:
-        if self._filters is None and self._open:
-            try:
-                return self._queue.popleft()
-            except IndexError:
-                if timeout == 0:
-                    return None
-        return super().recv(timeout)
+        if self._open:
+            q = self._queue
+            if self._filters is None:
+                try:
+                    return q.popleft()
+                except IndexError:
+                    pass
+            else:
+                # Skip every queued frame the filters reject (BusABC.recv(0) gives up after the first).
+                while q:
+                    try:
+                        m = q.popleft()
+                    except IndexError:
+                        break
+                    if self._matches_filters(m):
+                        return m
+            if timeout == 0:
+                return None
+        return super().recv(timeout)  # waits (BusABC filters what _recv_internal returns), or raises if closed
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if not self._open:
