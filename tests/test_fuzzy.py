@@ -65,19 +65,23 @@ def test_every_rule_fires_alone_at_its_set_peaks(fc, i, j):
 
 
 def test_inputs_outside_the_universe_are_clipped(fc):
-    for r in (-700.0, -60.0, 0.0, 3.0, 250.0):
-        assert fc.evaluate(1e6, r) == fc.evaluate(50.0, r)
-        assert fc.evaluate(-math.inf, r) == fc.evaluate(-50.0, r)
+    e_lo, e_hi = fc.force_error.universe
+    r_lo, r_hi = fc.force_rate.universe
+    for r in (2 * r_lo, 0.1 * r_lo, 0.0, 0.01 * r_hi, 0.5 * r_hi):
+        assert fc.evaluate(1e6, r) == fc.evaluate(e_hi, r)
+        assert fc.evaluate(-math.inf, r) == fc.evaluate(e_lo, r)
     for e in (-30.0, -0.4, 2.0):
-        assert fc.evaluate(e, 1e9) == fc.evaluate(e, 500.0)
-        assert fc.evaluate(e, -501.0) == fc.evaluate(e, -500.0)
-    d = fc.evaluate_detail(80.0, -900.0)
-    assert (d.force_error, d.force_rate) == (50.0, -500.0)
+        assert fc.evaluate(e, 1e9) == fc.evaluate(e, r_hi)
+        assert fc.evaluate(e, r_lo - 1.0) == fc.evaluate(e, r_lo)
+    d = fc.evaluate_detail(e_hi + 30.0, r_lo - 400.0)
+    assert (d.force_error, d.force_rate) == (e_hi, r_lo)
 
 
 def test_output_stays_in_the_gain_universe_and_varies(fc):
     rng = np.random.default_rng(4)
-    out = [fc.evaluate(e, r) for e, r in zip(rng.uniform(-60, 60, 500), rng.uniform(-600, 600, 500), strict=True)]
+    r_lo, r_hi = fc.force_rate.universe
+    rates = rng.uniform(1.2 * r_lo, 1.2 * r_hi, 500)
+    out = [fc.evaluate(e, r) for e, r in zip(rng.uniform(-60, 60, 500), rates, strict=True)]
     assert min(out) >= -1.0 and max(out) <= 1.0
     assert max(out) - min(out) > 1.0
 
@@ -101,7 +105,8 @@ def test_no_rule_fired_gives_the_centre_of_the_gain_universe_and_counts(base):
     assert not fc.last_fired and fc.no_rule_fired == 1
     d = fc.evaluate_detail(3.0, 10.0)
     assert not d.fired and d.output == 1.0 and not any(d.gain_levels)
-    assert fc.evaluate(1.5, -300.0) > 1.5  # below the gap PS fires: rule (PS, NL) -> PL
+    # at the PS peak, below the gap, with the rate at NL's peak only rule (PS, NL) -> PL fires
+    assert fc.evaluate(1.0, fc.force_rate.peak("NL")) > 1.5
     assert fc.last_fired and fc.no_rule_fired == 1
     assert fc.evaluate(math.nan, 0.0) == 1.0 and fc.evaluate(0.0, math.nan) == 1.0
     assert not fc.last_fired and fc.no_rule_fired == 3
@@ -121,7 +126,7 @@ def test_surface_is_evaluate_on_the_grid_and_leaves_diagnostics(base):
     fc = FuzzyController.from_dict(_gappy(base))
     fc.evaluate(3.0, 0.0)
     e = [-60.0, -3.0, 0.2, 3.0, 1.5, 60.0]
-    r = np.linspace(-600, 600, 7)
+    r = np.linspace(*fc.force_rate.universe, 7)
     s = fc.surface(e, r)
     assert s.shape == (6, 7)
     assert fc.no_rule_fired == 1 and not fc.last_fired  # untouched by the surface's own gap points
