@@ -51,11 +51,15 @@ timing:
   dma_latency: true
 
 servo:
-  # eq 21 with the paper's PSO gains; units: e in mm, ldot in mm/s, u in V at the amplifier.
+  # eq 21; units: e in mm, ldot in mm/s, u in V at the amplifier. K_p, K_d, K_u are the paper's PSO
+  # gains. Its K_i = 0.0255 would take ~40 s (K_u/K_i) to remove the ~1 um leg error that holding
+  # the plate's weight costs on this platform; K_i = 2 /s does it in ~0.5 s with no visible change
+  # to the step response (PI zero at 2 rad/s against a ~190 rad/s position loop). `rtcontrol tune`
+  # retunes all four on the simulator.
   kp_V_per_mm: 17.993
   kd_V_s_per_mm: 0.0256
   ku: 1.0128
-  ki_per_s: 0.0255
+  ki_per_s: 2.0
 
 fuzzy:
   # Mamdani max-min, centroid (rtcontrol/fuzzy.py). Each set is a trapezoid [a, b, c, d] (a triangle when
@@ -76,19 +80,22 @@ fuzzy:
       PM: [1, 5, 5, 20]
       PL: [5, 20, 50, 50]
   force_rate:
-    # df/dt in N/s (after the force_law.force_rate_filter_hz low-pass). Contact at approach speed v
-    # into stiffness K gives df/dt ~ K v: 4700 N/m x 20 mm/s ~ 100 N/s, the paper's stiffest object
-    # (5000 N/m) at 0.1 m/s ~ 500 N/s, hence +-500 N/s. Peaks at 0, +-5, +-25, +-100 N/s: Z (+-5 N/s)
-    # is "settled" (0.5 N drift in 0.1 s), PL/NL from 100 N/s is an impact at approach speed.
-    universe: [-500, 500]
+    # df/dt in N/s (after the force_law.force_rate_filter_hz low-pass). The rate input only matters at
+    # impacts and releases: contact at the approach speed v into stiffness K gives df/dt ~ K v
+    # (4700 N/m x 30 mm/s ~ 140 N/s; 5000 N/m at 0.1 m/s, 500 N/s), while the force ripple of a held
+    # contact (sensor noise 0.02 N through the 100 Hz filter, differentiated) stays well inside Z.
+    # A Z set much narrower than that ripple turns the Table's derivative action into a limit cycle
+    # (measured: +-5 N/s sets oscillate at ~40 Hz), hence Z = +-160 N/s, peaks at 160 / 800 / 3200 N/s.
+    # Chosen with the force-law gains by lockstep sweeps over the paper's four contact scenarios.
+    universe: [-6400, 6400]
     sets:
-      NL: [-500, -500, -100, -25]
-      NM: [-100, -25, -25, -5]
-      NS: [-25, -5, -5, 0]
-      Z: [-5, 0, 0, 5]
-      PS: [0, 5, 5, 25]
-      PM: [5, 25, 25, 100]
-      PL: [25, 100, 500, 500]
+      NL: [-6400, -6400, -3200, -800]
+      NM: [-3200, -800, -800, -160]
+      NS: [-800, -160, -160, 0]
+      Z: [-160, 0, 0, 160]
+      PS: [0, 160, 160, 800]
+      PM: [160, 800, 800, 3200]
+      PL: [800, 3200, 6400, 6400]
   gain:
     # The impedance filter gain u_fz (scaled by force_law.k_f). 7 sets with peaks evenly spaced by
     # 0.25 and shoulders from +-0.75 to the ends (binary fractions: exact in YAML and on any grid).

@@ -105,6 +105,7 @@ class ControlLoop:
         self.volts = [0.0] * 6
         self.zeros = [0.0] * 6
         self.leg_reference = self.platform.inverse_list(self.home)
+        self.reference = self.hold_pose  # the pose reference of this cycle (recorded)
         self._last_state = supervisor.state
         self._stop_cycle = -1
         self._enable_cycle = 0
@@ -201,7 +202,8 @@ class ControlLoop:
             reason = int(estop.reason)  # type: ignore[attr-defined]
             latched = reason & ~_RELAY_OPEN
             if latched:
-                kind = FaultKind.ESTOP_BUTTON if latched & _BUTTON else FaultKind.ESTOP_LINK
+                # a dead link is reported as such even though the driver also assumes the button pressed
+                kind = FaultKind.ESTOP_LINK if latched & ~_BUTTON else FaultKind.ESTOP_BUTTON
                 sup.trip(kind, k, float(reason), 0.0)
             elif reason & _RELAY_OPEN and sup.state in _ARMED:
                 sup.trip(FaultKind.ESTOP_POWER_CUT, k, float(reason), 0.0)
@@ -235,6 +237,7 @@ class ControlLoop:
         self._last_state = state
         volts = self.zeros
         force_ref: float | None = None
+        self.reference = self.hold_pose
         if state is State.ESTOP or state is State.FAULT:
             if entered:
                 drives.quick_stop()  # type: ignore[attr-defined]  # in this cycle's RPDO
@@ -265,6 +268,7 @@ class ControlLoop:
             if exp.source == "haptic" and dev.haptic is not None:  # type: ignore[union-attr]
                 target = self._haptic_target(now, target)
             ref = self.shaper.step(target)
+            self.reference = ref
             force_ref = track.force if exp.force_control else None  # type: ignore[union-attr]
             volts = law.step(ref, force_ref, fb.length_m, fb.velocity_m_per_s, self.force)
             sup.check_tracking(k, law.leg_reference, fb.length_m)
@@ -273,6 +277,7 @@ class ControlLoop:
         elif state is State.STOPPING:
             if entered:
                 self.hold_pose = list(law.command_pose)
+                self.reference = self.hold_pose
             volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, self.force)
             if all(-sup.limits.stop_speed < v < sup.limits.stop_speed for v in fb.velocity_m_per_s):
                 sup.stopped()
@@ -315,7 +320,7 @@ class ControlLoop:
         v[5] = self.compute_us
         v[6] = 1.0 if self._missed_this_cycle else 0.0
         v[7] = self.missed_total
-        ref = self.shaper.value if self.sup.state is State.RUNNING else self.hold_pose
+        ref = self.reference
         cmd = law.command_pose
         mp = law.measured_pose
         for i in range(6):

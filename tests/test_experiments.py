@@ -1,0 +1,82 @@
+"""The paper's experiments in lockstep HIL through the real drivers and wire protocols.
+
+Bounds from the control-loop issue, asserted on each run's summary.json, with the shipped config
+and no per-scenario tuning.
+"""
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rtcontrol.plot import load_csv
+from rtcontrol.run import run_experiment
+
+EXPERIMENTS = Path(__file__).resolve().parents[1] / "config" / "experiments"
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
+    """Each scenario once per test session (every run is deterministic)."""
+    out = tmp_path_factory.mktemp("runs")
+    cache: dict = {}
+
+    def get(name: str) -> tuple[dict, Path]:
+        if name not in cache:
+            result = run_experiment(EXPERIMENTS / f"{name}.yaml", out)
+            summary = json.loads((result.folder / "summary.json").read_text())
+            cache[name] = (summary, result.folder)
+        return cache[name]
+
+    return get  # type: ignore[return-value]
+
+
+def assert_completed(s: dict) -> None:
+    assert s["safety"]["completed"], s["safety"]
+    kinds = [e["kind"] for e in s["safety"]["events"]]
+    # the only event allowed: the e-stop chain latched at start-up until the scripted reset
+    assert all(k == "ESTOP_LINK" for k in kinds), kinds
+
+
+def test_fig9_sponge_5N(runs) -> None:  # noqa: ANN001
+    s, folder = runs("fig9-sponge-5N")
+    assert_completed(s)
+    f = s["force"]
+    assert f["overshoot_N"] <= 0.5
+    assert f["settling_time_s"] is not None and f["settling_time_s"] <= 0.1
+    assert f["steady_state_error_N"] <= 0.05
+    for name in ("telemetry.csv", "can.log", "plot.png", "summary.json", "config/experiment.yaml"):
+        assert (folder / name).exists(), name
+
+
+@pytest.mark.parametrize("name", ["fig10-sponge-10N", "fig18-spring-2300", "fig19-spring-5000"])
+def test_other_objects_and_forces(runs, name: str) -> None:  # noqa: ANN001
+    s, _ = runs(name)
+    assert_completed(s)
+    f = s["force"]
+    assert f["overshoot_N"] <= 0.5
+    assert f["settling_time_s"] is not None and f["settling_time_s"] <= 0.3
+    assert f["steady_state_error_N"] <= 0.05
+
+
+def test_fig17_leaves_contact_without_spike(runs) -> None:  # noqa: ANN001
+    s, folder = runs("fig17-leave-contact")
+    assert_completed(s)
+    cols = load_csv(folder / "telemetry.csv")
+    running = cols["state"] == 3
+    force, ref = cols["force_N"][running], cols["force_ref_N"][running]
+    t = cols["t_s"][running] - cols["t_s"][running][0]
+    assert np.max(force) <= np.max(ref) + 0.5  # no spike above the reference
+    # it was in force control, then left the object and ended in free space
+    held = (t > 0.9) & (t < 1.2)
+    assert np.all(np.abs(force[held] - 10.0) < 0.5)
+    assert np.all(force[t > 2.0] < 0.3)
+    assert cols["meas_z"][running][-1] - cols["meas_z"][0] < 0.5e-3
+
+
+def test_free_space_precision(runs) -> None:  # noqa: ANN001
+    s, _ = runs("free-space-precision")
+    assert_completed(s)
+    assert s["contact"]["time_s"] is None
+    assert s["position"]["steady_state_error_um"] <= 0.5
