@@ -48,6 +48,19 @@ class SimClock:
         return self.t_ns * 1e-9
 
 
+class WallClock:
+    """The real monotonic clock behind the same interface (wall-clock HIL runs)."""
+
+    def advance(self, dt_ns: int) -> None:  # time passes by itself
+        pass
+
+    def ns(self) -> int:
+        return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
+
+    def seconds(self) -> float:
+        return time.clock_gettime_ns(time.CLOCK_MONOTONIC) * 1e-9
+
+
 class Simulator:
     """Everything the controller's drivers talk to, built from the same config files."""
 
@@ -58,7 +71,7 @@ class Simulator:
         environment: Mapping[str, Any] | None,
         period_s: float,
         *,
-        clock: SimClock | None = None,
+        clock: SimClock | WallClock | None = None,
         can_interface: str = "inproc",
         environment_file: str = "<experiment>",
         haptic: bool = False,

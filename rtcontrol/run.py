@@ -133,6 +133,94 @@ def _write_resolved_config(folder: Path, s: Setup, devices: DeviceConfig) -> Non
     (cfg / "addresses.yaml").write_text(yaml.safe_dump(resolved, sort_keys=False))
 
 
+class SimSession:
+    """The controller's drivers and loop against the embedded simulator, built from one Setup.
+
+    `lockstep=True`: a simulated clock advanced one period per cycle. `lockstep=False`: the real
+    monotonic clock with absolute-deadline sleeping; the simulator's hooks still run inline in the
+    same thread after SYNC and after the RPDOs (so the control process keeps one busy thread).
+    """
+
+    def __init__(self, s: Setup, folder: Path | None = None, *, lockstep: bool = True,
+                 telemetry: bool = True, progress=None) -> None:  # noqa: ANN001
+        from drivers.canopen402.driver import LegDrives
+        from drivers.estop import EStopBoard
+        from drivers.haptic import HapticBridge
+        from drivers.netft.driver import NetFTSensor
+        from hil_sim.simulator import SimClock, Simulator, WallClock
+
+        self.setup = s
+        dt = s.law.dt
+        self.ring: TelemetryRing | None = None
+        self.drainer = None
+        if telemetry and folder is not None:
+            self.ring = TelemetryRing(capacity=1 << 15)
+            ctx = multiprocessing.get_context("fork")  # before any thread exists; the drainer only reads shm
+            self.drainer = ctx.Process(target=drain_to_csv, args=(self.ring.name, str(folder / "telemetry.csv")),
+                                       daemon=True)
+            self.drainer.start()
+        self.clock = SimClock() if lockstep else WallClock()
+        clock_ns = self.clock.ns
+        self.simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=self.clock,
+                                   environment_file=s.experiment.file, haptic=s.experiment.source == "haptic")
+        self.loop: ControlLoop | None = None
+        try:
+            self.devices = self.simulator.device_config(s.devices)
+            if folder is not None:
+                _write_resolved_config(folder, s, self.devices)
+                self.simulator.start_can_log(folder / "can.log")
+            drives = LegDrives.from_config(self.devices.can, s.platform, dt, clock_ns=clock_ns)
+            self.simulator.start_service_threads()
+            try:
+                drives.start(enable=False)
+                ft = NetFTSensor(self.devices.ft, s.platform.ft_sensor, rate_hz=1.0 / dt,
+                                 gravity=s.platform.moving_mass.gravity)
+                ft.start(orientation=tuple(s.platform.home[3:]))
+            finally:
+                self.simulator.stop_service_threads()
+            estop = EStopBoard(self.devices.estop) if self.devices.estop is not None else None
+            haptic = None
+            if s.experiment.source == "haptic" and self.devices.haptic is not None:
+                haptic = HapticBridge(self.devices.haptic)
+                haptic.open()
+            sup = Supervisor(s.limits)
+            self.loop = ControlLoop(s.law, sup, Devices(drives, ft, estop, haptic, self.simulator), s.shaper,
+                                    self.ring, lockstep=lockstep, clock_ns=clock_ns,
+                                    advance_clock=self.clock.advance if lockstep else None)
+            if progress:
+                self.loop.on_event = progress
+        except BaseException:
+            self.close()
+            raise
+
+    def prepare(self) -> bool:
+        """F/T bias at rest, e-stop reset, arm: True once the loop holds the measured pose."""
+        loop, s = self.loop, self.setup
+        assert loop is not None
+        sup, rate, ft, estop = loop.sup, 1.0 / s.law.dt, loop.dev.ft, loop.dev.estop
+        run = loop.run_lockstep if loop.lockstep else loop.run_wallclock
+        run(int(rate * 0.5), until=lambda: not ft.biasing and loop.cycle > 20)  # type: ignore[attr-defined]
+        loop.command("reset")
+        run(int(rate * 0.5), until=lambda: sup.state is State.DISABLED and not (estop and estop.pressed))
+        loop.command("arm")
+        run(int(rate * (s.limits.enable_timeout_s + 0.5)), until=lambda: sup.state is not State.ENABLING)
+        return sup.state is State.HOLD
+
+    def close(self) -> None:
+        if self.ring is not None:
+            self.ring.request_stop()
+        if self.drainer is not None:
+            self.drainer.join(timeout=10)
+        self.simulator.close()
+        if self.loop is not None:
+            for part in (self.loop.dev.drives, self.loop.dev.ft, self.loop.dev.estop, self.loop.dev.haptic):
+                if part is not None:
+                    part.close()
+        if self.ring is not None:
+            self.ring.close()
+            self.ring = None
+
+
 def run_experiment(
     experiment_file: str | Path,
     out: str | Path = "runs",
@@ -148,56 +236,15 @@ def run_experiment(
         raise RtControlError("runs on the real platform go through `rtcontrol daemon`; use --sim here")
     if lockstep is False:
         raise RtControlError("wall-clock runs against the embedded simulator: use `rtcontrol qualify`")
-    from drivers.canopen402.driver import LegDrives
-    from drivers.estop import EStopBoard
-    from drivers.haptic import HapticBridge
-    from drivers.netft.driver import NetFTSensor
-    from hil_sim.simulator import SimClock, Simulator
-
     folder = _run_folder(Path(out), s.experiment.name)
-    dt = s.law.dt
-    cycles = int(round(s.experiment.duration_s / dt))
-    ring = TelemetryRing(capacity=1 << 15)
-    ctx = multiprocessing.get_context("fork")  # before any thread exists; the drainer only reads shm
-    drainer = ctx.Process(target=drain_to_csv, args=(ring.name, str(folder / "telemetry.csv")), daemon=True)
-    drainer.start()
-    clock = SimClock()
-    simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=clock,
-                          environment_file=s.experiment.file, haptic=s.experiment.source == "haptic")
-    loop = None
+    cycles = int(round(s.experiment.duration_s / s.law.dt))
+    session = SimSession(s, folder, progress=progress)
     try:
-        devices = simulator.device_config(s.devices)
-        _write_resolved_config(folder, s, devices)
-        simulator.start_can_log(folder / "can.log")
-        drives = LegDrives.from_config(devices.can, s.platform, dt, clock_ns=clock.ns)
-        simulator.start_service_threads()
-        try:
-            drives.start(enable=False)
-            ft = NetFTSensor(devices.ft, s.platform.ft_sensor, rate_hz=1.0 / dt,
-                             gravity=s.platform.moving_mass.gravity)
-            ft.start(orientation=tuple(s.platform.home[3:]))
-        finally:
-            simulator.stop_service_threads()
-        estop = EStopBoard(devices.estop) if devices.estop is not None else None
-        haptic = None
-        if s.experiment.source == "haptic" and devices.haptic is not None:
-            haptic = HapticBridge(devices.haptic)
-            haptic.open()
-        sup = Supervisor(s.limits)
-        loop = ControlLoop(s.law, sup, Devices(drives, ft, estop, haptic, simulator), s.shaper, ring,
-                           lockstep=True, clock_ns=clock.ns, advance_clock=clock.advance)
-        if progress:
-            loop.on_event = progress
-        script(loop, s, cycles, simulator)
+        if session.prepare():
+            script(session.loop, s, cycles)  # type: ignore[arg-type]
     finally:
-        ring.request_stop()
-        drainer.join(timeout=10)
-        simulator.close()
-        if loop is not None:
-            for part in (loop.dev.drives, loop.dev.ft, loop.dev.estop, loop.dev.haptic):
-                if part is not None:
-                    part.close()
-        ring.close()
+        session.close()
+    loop = session.loop
     summary = summarize(folder, s, loop)
     if plot:
         from rtcontrol.plot import load_csv, plot_run
@@ -208,20 +255,10 @@ def run_experiment(
     return RunResult(folder, summary)
 
 
-def script(loop: ControlLoop, s: Setup, cycles: int, simulator) -> None:  # noqa: ANN001
-    """The operator's sequence for a scripted run, in lockstep cycles."""
+def script(loop: ControlLoop, s: Setup, cycles: int) -> None:
+    """The operator's sequence once the loop holds: start, run, stop, hold, disarm (lockstep cycles)."""
     sup = loop.sup
     rate = 1.0 / s.law.dt
-    ft = loop.dev.ft
-    # bias the F/T sensor at rest and let the e-stop board's heartbeat come in
-    loop.run_lockstep(int(rate * 0.5), until=lambda: not ft.biasing and loop.cycle > 20)
-    loop.command("reset")
-    estop = loop.dev.estop
-    loop.run_lockstep(int(rate * 0.5), until=lambda: sup.state is State.DISABLED and not (estop and estop.pressed))
-    loop.command("arm")
-    loop.run_lockstep(int(rate * (s.limits.enable_timeout_s + 0.5)), until=lambda: sup.state is not State.ENABLING)
-    if sup.state is not State.HOLD:
-        return
     loop.run_lockstep(int(rate * 0.05))
     loop.command("start", s.experiment)
     loop.run_lockstep(cycles + 1, until=lambda: sup.state is not State.RUNNING)
