@@ -143,11 +143,14 @@ class InprocBus(can.BusABC):
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._open:
             q = self._queue
+            # `if q` first: an empty recv(0), twice per bus and cycle, must not raise IndexError (~1 us).
+            # The try only covers another consumer thread emptying the queue in between.
             if self._filters is None:
-                try:
-                    return q.popleft()
-                except IndexError:
-                    pass
+                if q:
+                    try:
+                        return q.popleft()
+                    except IndexError:
+                        pass
             else:
                 # Skip every queued frame the filters reject (BusABC.recv(0) gives up after the first).
                 while q:
@@ -165,11 +168,13 @@ class InprocBus(can.BusABC):
         if not self._open:
             raise can.CanOperationError("Cannot operate on a closed bus")
         q = self._queue
-        try:
-            return q.popleft(), False
-        except IndexError:
-            if timeout is not None and timeout <= 0:
-                return None, False
+        if q:
+            try:
+                return q.popleft(), False
+            except IndexError:
+                pass
+        if timeout is not None and timeout <= 0:
+            return None, False
         deadline = None if timeout is None else time.monotonic() + timeout
         with self._cond:
             self._waiters += 1
@@ -179,10 +184,11 @@ class InprocBus(can.BusABC):
                     # either queued before the check (we see the frame) or sees _waiters and notifies.
                     if not self._open:
                         raise can.CanOperationError("Cannot operate on a closed bus")
-                    try:
-                        return q.popleft(), False
-                    except IndexError:
-                        pass
+                    if q:
+                        try:
+                            return q.popleft(), False
+                        except IndexError:
+                            pass
                     left = None if deadline is None else deadline - time.monotonic()
                     if left is not None and left <= 0:
                         return None, False
