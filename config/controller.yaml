@@ -13,17 +13,18 @@ force_law:
   # eq 20: x = x_r + K_f u_fz z_out + K_int * integral(K_f u_fz z_out). Tuned once, in lockstep on the
   # simulator, against the paper's four contact scenarios together (Figs 9, 10, 18, 19); the same
   # numbers serve every object (no per-scenario tuning).
-  k_f: 20.0                    # fuzzy output gain (dimensionless: z_out is already in m)
-  k_int_per_s: 300.0           # integrator gain
+  k_f: 16.0                    # fuzzy output gain (dimensionless: z_out is already in m)
+  k_int_per_s: 200.0           # integrator gain
   contact_threshold_N: 0.3     # integrator enabled above, reset below (contact lost)
   integral_limit_mm: 8.0       # clamp on K_int * integral (position modification)
-  gain_rate_limit_per_s: 500.0 # the fuzzy gain may change by at most this per second
-  force_rate_filter_hz: 200.0  # first-order low-pass on df/dt (the fuzzy controller's 2nd input)
+  release_speed_mm_per_s: 40.0 # contact lost: the integrator's offset ramps out at this speed (no step)
+  gain_rate_limit_per_s: 1000.0 # the fuzzy gain may change by at most this per second
+  force_rate_filter_hz: 400.0  # first-order low-pass on df/dt (the fuzzy controller's 2nd input)
   force_band_N: 0.5            # |f_r - f| within this counts as the FORCE phase in the record
 
 shaping:
   # Every move starts from the measured pose; references are rate-limited per axis.
-  max_speed_mm_per_s: 30.0     # also the approach speed onto an object
+  max_speed_mm_per_s: 40.0     # also the approach speed onto an object
   max_rate_deg_per_s: 10.0
 
 limits:
@@ -82,20 +83,20 @@ fuzzy:
   force_rate:
     # df/dt in N/s (after the force_law.force_rate_filter_hz low-pass). The rate input only matters at
     # impacts and releases: contact at the approach speed v into stiffness K gives df/dt ~ K v
-    # (4700 N/m x 30 mm/s ~ 140 N/s; 5000 N/m at 0.1 m/s, 500 N/s), while the force ripple of a held
-    # contact (sensor noise 0.02 N through the 100 Hz filter, differentiated) stays well inside Z.
-    # A Z set much narrower than that ripple turns the Table's derivative action into a limit cycle
-    # (measured: +-5 N/s sets oscillate at ~40 Hz), hence Z = +-160 N/s, peaks at 160 / 800 / 3200 N/s.
+    # (4700 N/m x 40 mm/s ~ 190 N/s; 5000 N/m at 0.25 m/s ~ 1250 N/s), while the ripple of a held
+    # contact (sensor noise through the 100 Hz filter, differentiated) stays inside Z. A Z set much
+    # narrower than that ripple turns the Table's derivative action into a limit cycle (measured:
+    # +-5 N/s sets oscillate at ~40 Hz), hence Z = +-320 N/s and peaks at 320 / 1600 / 6400 N/s.
     # Chosen with the force-law gains by lockstep sweeps over the paper's four contact scenarios.
-    universe: [-6400, 6400]
+    universe: [-12800, 12800]
     sets:
-      NL: [-6400, -6400, -3200, -800]
-      NM: [-3200, -800, -800, -160]
-      NS: [-800, -160, -160, 0]
-      Z: [-160, 0, 0, 160]
-      PS: [0, 160, 160, 800]
-      PM: [160, 800, 800, 3200]
-      PL: [800, 3200, 6400, 6400]
+      NL: [-12800, -12800, -6400, -1600]
+      NM: [-6400, -1600, -1600, -320]
+      NS: [-1600, -320, -320, 0]
+      Z: [-320, 0, 0, 320]
+      PS: [0, 320, 320, 1600]
+      PM: [320, 1600, 1600, 6400]
+      PL: [1600, 6400, 12800, 12800]
   gain:
     # The impedance filter gain u_fz (scaled by force_law.k_f). 7 sets with peaks evenly spaced by
     # 0.25 and shoulders from +-0.75 to the ends (binary fractions: exact in YAML and on any grid).

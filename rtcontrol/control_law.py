@@ -14,7 +14,9 @@ Guarded approach (our decision; the paper leaves the reference's own motion in c
 while in contact under force control, the z reference may not advance further into the object
 (+z) than where it was when contact began; it may still withdraw (and the guard follows it). The
 force law alone then decides how far to press, so a reference that keeps moving into the surface
-is not a ramp disturbance the integrator has to chase. Contact lost -> the guard is released.
+is not a ramp disturbance the integrator has to chase. While the reference withdraws below the
+guard the force law's integrator is held, so the platform follows the reference out of contact
+instead of chasing the falling force. Contact lost -> the guard is released.
 
 With no force reference (force control off) the modification is zero and the law is pure
 position control; in free space (f = 0) z_out = 0, so it is pure position control even with a
@@ -89,7 +91,7 @@ class ControlLaw:
         rate = s.number("rate_hz", gt=0, le=20000)
         dt = 1.0 / rate
         fl = s.section("force_law")
-        law_keys = {"k_f", "k_int_per_s", "contact_threshold_N", "integral_limit_mm"}
+        law_keys = {"k_f", "k_int_per_s", "contact_threshold_N", "integral_limit_mm", "release_speed_mm_per_s"}
         extra = {"gain_rate_limit_per_s", "force_rate_filter_hz", "force_band_N"}
         law = ForceLaw.from_section(Section({k: v for k, v in fl.data.items() if k in law_keys}, fl.file, fl.prefix))
         fl.reject_unknown(law_keys | extra)
@@ -155,13 +157,15 @@ class ControlLaw:
             step = self.gain_step
             target = min(self.u_fz + step, max(self.u_fz - step, target))
             z_ref = reference_pose[2]
+            withdrawing = False
             if force > self.force_law.contact_threshold:
                 if z_ref < self.guard_z:
+                    withdrawing = self.guard_z != math.inf  # the reference moves out of the object
                     self.guard_z = z_ref
                 z_ref = self.guard_z
             else:
                 self.guard_z = math.inf
-            cmd[2] = self.force_law.step(z_ref, target, self.z_out, force, dt)
+            cmd[2] = self.force_law.step(z_ref, target, self.z_out, force, dt, hold=withdrawing)
         self.u_fz = target
         if force <= self.force_law.contact_threshold:
             self.phase = Phase.FREE_SPACE

@@ -134,3 +134,22 @@ def test_force_law_integrator_is_clamped() -> None:
     assert law.k_int * law.integral == pytest.approx(-0.002)
     law.step(0.0, u_fz=1.0, z_out=1e-7, force=10.0, dt=DT)  # leaves the clamp at once
     assert not law.clamped and law.k_int * law.integral > -0.002
+
+
+def test_force_law_release_is_a_ramp_and_hold_freezes() -> None:
+    law = ForceLaw(k_f=20.0, k_int=100.0, contact_threshold=0.5, integral_limit=0.01, release_speed=0.04)
+    for _ in range(200):
+        law.step(0.0, u_fz=1.0, z_out=1e-4, force=5.0, dt=DT)
+    offset = law.k_int * law.integral
+    assert offset > 0.002
+    frozen = law.integral
+    law.step(0.0, u_fz=1.0, z_out=1e-4, force=5.0, dt=DT, hold=True)
+    assert law.integral == frozen and not law.integrating
+    # contact lost: the offset falls by release_speed * dt per period, never in one jump
+    previous = offset
+    for _ in range(1000):
+        law.step(0.0, u_fz=0.0, z_out=0.0, force=0.0, dt=DT)
+        now = law.k_int * law.integral
+        assert previous - now <= 0.04 * DT + 1e-15
+        previous = now
+    assert law.integral == 0.0
