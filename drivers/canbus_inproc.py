@@ -14,8 +14,9 @@ a queue.Queue with its locks, and a notify per receiver:
   driver may keep re-packing one preallocated message in place and a receiver may mutate what it
   got; receivers on one channel do not alias each other either.
 - Threads: each receive queue is a collections.deque. CPython makes deque.append / popleft atomic
-  under the GIL, so any number of sending threads and one receiving thread per bus need no lock on
-  the data path (frames from one sender stay in order; frames from concurrent senders interleave).
+  under the GIL, so sending threads and the receiving thread of a bus (one is the intended use;
+  more are safe) need no lock on the data path (frames from one sender stay in order; frames from
+  concurrent senders interleave). An empty recv(0) checks the deque instead of catching IndexError.
   A blocking recv (timeout > 0 or None, e.g. canopen's notifier thread) waits on a
   threading.Condition; a sender takes that lock only when someone is waiting (`_waiters`).
   The channel's receiver list is an immutable tuple swapped under a module lock on open/shutdown,

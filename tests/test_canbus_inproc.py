@@ -158,6 +158,20 @@ def test_free_running_producer_thread_loses_and_reorders_nothing(chan):
         assert got == list(range(n))
 
 
+def test_blocking_recv_with_filters_waits_past_rejected_frames(chan):
+    flt = [{"can_id": 0x181, "can_mask": 0x7FF}]
+    with InprocBus(chan) as tx, InprocBus(chan, can_filters=flt) as rx:
+        got: list = []
+        t = threading.Thread(target=lambda: got.append(rx.recv(30.0)))
+        t.start()
+        while not rx._waiters:
+            time.sleep(0.001)
+        tx.send(msg(0x182))  # rejected: the receiver keeps waiting
+        tx.send(msg(0x181))
+        t.join(30.0)
+        assert not t.is_alive() and got[0].arbitration_id == 0x181 and rx.recv(0) is None
+
+
 def test_shutdown_wakes_a_blocked_receiver_with_an_error(chan):
     rx = InprocBus(chan)
     errors: list = []
