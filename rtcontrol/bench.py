@@ -19,8 +19,9 @@ PARTS: tuple[tuple[str, str], ...] = (
     ("rtcontrol.model_bench", "kinematics and control-law maths"),
     ("rtcontrol.fuzzy_bench", "fuzzy inference against scikit-fuzzy"),
     ("hil_sim.plant_bench", "HIL plant: lockstep 1 kHz, 5 kHz physics, real-time factor"),
-    ("drivers.canopen402.bench", "CAN leg drives cycle on python-can virtual"),
+    ("drivers.canopen402.bench", "CAN leg drives cycle on the inproc bus (and python-can virtual)"),
     ("drivers.netft.bench", "Net F/T sample read, transform and filter"),
+    ("rtcontrol.loop_bench", "whole control cycle, lockstep against the embedded simulator"),
     ("drivers.estop", "e-stop board poll over a pty"),
     ("drivers.haptic", "haptic bridge poll, mapping and force feedback over a pty"),
 )

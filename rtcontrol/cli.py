@@ -121,6 +121,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
     p.add_argument("experiment", nargs="*", help="experiment YAML files to check as well")
     p.set_defaults(func=_cmd_check_config)
+    try:  # the service's commands (daemon, status, arm, start, ...) live in their own module
+        from rtcontrol import cli_service
+    except ImportError:
+        cli_service = None  # type: ignore[assignment]
+    if cli_service is not None:
+        cli_service.add_subcommands(sub)
     return parser
 
 

@@ -34,7 +34,7 @@ from rtcontrol.config import Section, load_yaml
 from rtcontrol.force_law import ForceLaw
 from rtcontrol.fuzzy import FuzzyController
 from rtcontrol.impedance import ImpedanceFilter
-from rtcontrol.platform import Platform
+from rtcontrol.platform import ForwardTracker, Platform
 from rtcontrol.servo import LegServo
 
 
@@ -72,6 +72,7 @@ class ControlLaw:
         self._rate_alpha = 1.0 - math.exp(-2.0 * math.pi * force_rate_cutoff_hz * dt) if force_rate_cutoff_hz else 1.0
         self.force_band = force_band
         self.measured_pose = list(platform.home)
+        self.fk = ForwardTracker(platform)
         self.command_pose = list(platform.home)
         self.leg_reference = platform.inverse_list(platform.home)
         self.force_rate = 0.0
@@ -114,6 +115,7 @@ class ControlLaw:
         self.force_law.reset()
         self.servo.reset()
         self.measured_pose = [float(v) for v in measured_pose]
+        self.fk.reset(self.measured_pose)
         self.command_pose = list(self.measured_pose)
         self.leg_reference = self.platform.inverse_list(self.measured_pose)
         self.force_rate = 0.0
@@ -125,7 +127,7 @@ class ControlLaw:
 
     def estimate_pose(self, lengths: Sequence[float]) -> list[float]:
         """FK of the measured legs, warm-started from the last estimate (raises KinematicsError)."""
-        self.measured_pose = self.platform.forward_list(lengths, self.measured_pose)
+        self.measured_pose = self.fk.update(lengths)
         return self.measured_pose
 
     def step(

@@ -244,3 +244,75 @@ class Platform:
             r[3] * tx + r[4] * ty + r[5] * tz + y,
             r[6] * tx + r[7] * ty + r[8] * tz + z,
         ])  # fmt: skip
+
+
+class ForwardTracker:
+    """Forward kinematics along a trajectory (the control cycle's FK), warm in every sense.
+
+    It keeps the last pose *and* the last Jacobian factorisation: between consecutive 1 kHz samples
+    the legs move by micrometres, so a chord step with the previous factorisation converges as
+    fast as a fresh Newton step at a fraction of the cost, and identical encoder readings cost
+    nothing. The factorisation is refreshed whenever a step contracts the residual less than
+    a thousandfold (a fresh one contracts it ~1e4-fold between samples). A constant-velocity
+    predictor seeds each solve. Results meet the same tolerance as Platform.forward, and it raises
+    KinematicsError likewise.
+    """
+
+    def __init__(self, platform: Platform, pose: PoseLike | None = None) -> None:
+        self.platform = platform
+        self.reset(platform.home if pose is None else pose)
+
+    def reset(self, pose: PoseLike) -> None:
+        self.pose = [float(v) for v in pose]
+        self._lengths: list[float] | None = None
+        self._previous: list[float] | None = None
+        self._lu = None
+        self.iterations = 0
+        self.refreshes = 0
+
+    def update(self, lengths: PoseLike) -> list[float]:
+        p = self.platform
+        target = [float(v) for v in lengths]
+        if target == self._lengths:
+            self.iterations = 0
+            return self.pose
+        tol = p.fk_tolerance
+        last, prev = self.pose, self._previous
+        # predictor: constant velocity from the last two solutions (a smooth trajectory's next pose
+        # is then off by its acceleration only); convergence is judged on the true residual anyway
+        pose = [2.0 * a - b for a, b in zip(last, prev, strict=True)] if prev is not None else list(last)
+        current = p.inverse_list(pose)
+        res = [c - t for c, t in zip(current, target, strict=True)]
+        residual = max(abs(v) for v in res)
+        lu = self._lu
+        steps = 0
+        while residual > tol:
+            if steps >= p.fk_max_iterations:
+                raise KinematicsError(
+                    f"forward kinematics did not converge in {steps} iterations (residual {residual:.3e} m)",
+                    steps, residual)
+            if lu is None:
+                _, rows = p._rows_rpy(pose)
+                try:
+                    lu = lu_factor6(rows)
+                except ZeroDivisionError:
+                    raise KinematicsError("forward kinematics: singular Jacobian", steps, residual) from None
+                self.refreshes += 1
+            step = lu_solve6(lu, res)
+            for k in range(6):
+                pose[k] -= step[k]
+            steps += 1
+            if not all(math.isfinite(v) for v in pose) or abs(pose[4]) >= math.pi / 2:
+                raise KinematicsError("forward kinematics diverged", steps, residual)
+            previous = residual
+            current = p.inverse_list(pose)
+            res = [c - t for c, t in zip(current, target, strict=True)]
+            residual = max(abs(v) for v in res)
+            if residual > 1e-3 * previous:
+                lu = None  # the stored Jacobian has drifted: a fresh one converges in one or two steps
+        self._lu = lu
+        self._previous = self.pose
+        self.pose = pose
+        self._lengths = target
+        self.iterations = steps
+        return pose

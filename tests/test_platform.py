@@ -166,3 +166,21 @@ def _rot_vec(w: np.ndarray) -> np.ndarray:
 def _ik(platform: Platform, p: np.ndarray, rot: np.ndarray) -> np.ndarray:
     legs = (rot @ platform.top_joints.T).T + p - platform.base_joints
     return np.linalg.norm(legs, axis=1)
+
+
+def test_forward_tracker_follows_a_trajectory_to_tolerance(platform: Platform) -> None:
+    from rtcontrol.model_bench import trajectory
+    from rtcontrol.platform import ForwardTracker
+
+    poses = trajectory(platform, 2000)
+    tracker = ForwardTracker(platform, poses[0])
+    iterations = []
+    for pose in poses[1:]:
+        got = tracker.update(platform.inverse_list(pose))
+        iterations.append(tracker.iterations)
+        np.testing.assert_allclose(got, pose, atol=1e-9)
+    assert np.mean(iterations) < 3  # warm: pose predictor + reused factorisation
+    same = tracker.update(platform.inverse_list(poses[-1]))
+    assert tracker.iterations == 0 and same == tracker.pose  # unchanged encoders cost nothing
+    with pytest.raises(KinematicsError):
+        tracker.update([0.05] * 6)
