@@ -184,7 +184,7 @@ class ControlLoop:
         sim_ns = 0
 
         drives.send_sync()  # type: ignore[attr-defined]
-        if dev.sim is not None and self.lockstep:
+        if dev.sim is not None:  # the embedded simulator runs inline, after SYNC and after the RPDOs
             t0 = time.perf_counter_ns()
             dev.sim.after_sync()  # type: ignore[attr-defined]
             sim_ns += time.perf_counter_ns() - t0
@@ -290,7 +290,7 @@ class ControlLoop:
 
         # --- write -----------------------------------------------------------------------------
         drives.write(volts)  # type: ignore[attr-defined]
-        if dev.sim is not None and self.lockstep:
+        if dev.sim is not None:  # the embedded simulator runs inline, after SYNC and after the RPDOs
             t0 = time.perf_counter_ns()
             dev.sim.after_write()  # type: ignore[attr-defined]
             sim_ns += time.perf_counter_ns() - t0
