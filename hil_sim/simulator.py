@@ -48,6 +48,29 @@ class SimClock:
         return self.t_ns * 1e-9
 
 
+def parse_stylus(s: Section, key: str) -> list[tuple[float, list[float], list[float], int]]:
+    """`haptic: {waypoints: [{t_s, x_mm, y_mm, z_mm, roll_deg, pitch_deg, yaw_deg, buttons}, ...]}`.
+
+    Times count from the simulator's first step; positions are the stylus's (mm, degrees).
+    """
+    h = s.section(key)
+    h.reject_unknown({"waypoints"})
+    raw = h.raw("waypoints")
+    if not isinstance(raw, list) or not raw:
+        raise h.error("waypoints", "must be a non-empty list of mappings", raw)
+    out = []
+    for i, item in enumerate(raw):
+        if not isinstance(item, dict):
+            raise h.error(f"waypoints[{i}]", "must be a mapping", item)
+        w = Section(item, h.file, h.key(f"waypoints[{i}]"))
+        w.reject_unknown({"t_s", "x_mm", "y_mm", "z_mm", "roll_deg", "pitch_deg", "yaw_deg", "buttons"})
+        out.append((w.number("t_s", ge=0),
+                    [w.number("x_mm", 0.0), w.number("y_mm", 0.0), w.number("z_mm", 0.0)],
+                    [w.number("roll_deg", 0.0), w.number("pitch_deg", 0.0), w.number("yaw_deg", 0.0)],
+                    w.integer("buttons", 0, ge=0, le=255)))
+    return out
+
+
 class WallClock:
     """The real monotonic clock behind the same interface (wall-clock HIL runs)."""
 
@@ -80,7 +103,9 @@ class Simulator:
         self.platform = platform
         self.period_s = period_s
         self.clock = clock or SimClock()
-        objects = parse_environment(Section(dict(environment or {}), environment_file, "environment"))
+        env = dict(environment or {})
+        stylus = env.pop("haptic", None)  # a scripted stylus for teleoperation runs
+        objects = parse_environment(Section(env, environment_file, "environment"))
         self.plant = StewartPlant(platform, physics, objects)
         self.sampler = self.plant.ft_sampler(sim_section)
         prefix = f"sim{next(_run_ids)}-{time.monotonic_ns() % 1_000_000}-"
@@ -97,6 +122,9 @@ class Simulator:
         hb = device_config.estop.heartbeat_hz if device_config.estop is not None else 100.0
         self.estop = EStopEmulator(heartbeat_hz=hb)
         self.haptic = HapticEmulator()
+        if stylus is not None:
+            self.haptic.play_waypoints(parse_stylus(Section({"haptic": stylus}, environment_file, "environment"),
+                                                    "haptic"))
         # Streaming into a pty nobody reads costs ms per write once its buffer is full: only when used.
         self.haptic_active = haptic
         self._power = None

@@ -302,7 +302,8 @@ class ControlLoop:
             self._record(fb, ft)
 
     def _haptic_target(self, now: int, target: list[float]) -> list[float]:
-        ref = self.dev.haptic.step(now, self.law.dt, 0.0, 0.0, self.force)  # type: ignore[union-attr]
+        # the object pushes the platform down: the operator feels that force along -z
+        ref = self.dev.haptic.step(now, self.law.dt, 0.0, 0.0, -self.force)  # type: ignore[union-attr]
         out = self._haptic_ref
         for i in range(3):
             out[i] = target[i] + ref[i] * 1e-3

@@ -80,3 +80,29 @@ def test_free_space_precision(runs) -> None:  # noqa: ANN001
     assert_completed(s)
     assert s["contact"]["time_s"] is None
     assert s["position"]["steady_state_error_um"] <= 0.5
+
+
+def test_haptic_teleoperation_moves_the_platform_and_feeds_force_back(tmp_path: Path) -> None:
+    from rtcontrol.run import CONFIG_DIR, Setup, SimSession
+
+    s = Setup.load(EXPERIMENTS / "haptic-teleoperation.yaml", CONFIG_DIR)
+    (tmp_path / "config").mkdir()
+    session = SimSession(s, tmp_path)
+    try:
+        assert session.prepare()
+        loop, sim = session.loop, session.simulator
+        peak_z, peak_force = -1.0, 0.0
+        loop.command("start", s.experiment)
+        for _ in range(int(s.experiment.duration_s / s.law.dt)):
+            loop.step()
+            peak_z = max(peak_z, loop.law.measured_pose[2] - float(s.platform.home[2]))
+            peak_force = max(peak_force, loop.force)
+        feedback = [f for f in sim.haptic.forces if f[4]]  # frames with the enable flag
+    finally:
+        session.close()
+    # stylus +100 mm at scale 0.1 -> platform +10 mm, 1 mm into the 4700 N/m sponge
+    assert 9.5e-3 < peak_z < 10.5e-3
+    assert 3.0 < peak_force < 6.0
+    # the operator felt it: scale 0.2 -> about 1 N, pushing the stylus down (-z)
+    assert feedback and min(f[3] for f in feedback) < -0.6
+    assert all(abs(f[1]) <= 3.0 and abs(f[2]) <= 3.0 and abs(f[3]) <= 3.0 for f in feedback)
