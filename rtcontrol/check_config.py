@@ -46,6 +46,14 @@ def main(config_dir: Path, experiments: Sequence[str] = ()) -> int:
         except RtControlError as exc:
             failures += 1
             print(f"FAIL  {name}: {exc}", file=sys.stdout)
-    for path in experiments:
-        print(f"skip  {path}: experiment checks arrive with the control loop")
+    from rtcontrol.run import Setup
+
+    paths = list(experiments) or sorted(str(p) for p in (config_dir / "experiments").glob("*.yaml"))
+    for path in paths:
+        try:
+            s = Setup.load(path, config_dir)  # the experiment's schema, its files, eq 19 for its objects
+            print(f"ok    {path}: {s.experiment.name}, {s.experiment.duration_s:g} s")
+        except RtControlError as exc:
+            failures += 1
+            print(f"FAIL  {path}: {exc}")
     return 1 if failures else 0

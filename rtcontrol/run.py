@@ -30,7 +30,7 @@ from rtcontrol import metrics, rt
 from rtcontrol.config import load_yaml
 from rtcontrol.control_law import ControlLaw
 from rtcontrol.devices import DeviceConfig
-from rtcontrol.errors import ConfigError, RtControlError
+from rtcontrol.errors import RtControlError
 from rtcontrol.experiment import Experiment
 from rtcontrol.impedance import stability_margin
 from rtcontrol.loop import ControlLoop, Devices
@@ -91,20 +91,32 @@ class Setup:
 
 
 def check_environment(exp: Experiment, law: ControlLaw) -> None:
-    """Eq 19 for a declared object: xi >= 0.5 (sqrt(1 + 2 K_e/K) - 1), else a config error."""
-    obj = exp.environment.get("object") if isinstance(exp.environment, dict) else None
-    objects = [obj] if isinstance(obj, dict) else []
-    objects += [o for o in exp.environment.get("objects", []) if isinstance(o, dict)]
+    """Eq 19 for each declared object: xi >= 0.5 (sqrt(1 + 2 K_e/K) - 1), else a config error.
+
+    The objects' numbers are validated here too (the simulator reads the rest of `environment`).
+    """
+    from rtcontrol.config import Section
+
+    env = Section(exp.environment, exp.file, "environment")
+    objects = []
+    if "object" in env:
+        objects.append(env.section("object"))
+    if "objects" in env:
+        raw = env.raw("objects")
+        if not isinstance(raw, list):
+            raise env.error("objects", "must be a list of mappings", raw)
+        for i, item in enumerate(raw):
+            if not isinstance(item, dict):
+                raise env.error(f"objects[{i}]", "must be a mapping", item)
+            objects.append(Section(item, exp.file, env.key(f"objects[{i}]")))
+    xi, k_filter = law.impedance.damping_ratio, law.impedance.stiffness
     for o in objects:
-        ke = o.get("stiffness_N_per_m")
-        if isinstance(ke, int | float) and ke > 0:
-            xi = law.impedance.damping_ratio
-            margin = stability_margin(xi, float(ke), law.impedance.stiffness)
-            if margin < 0:
-                need = xi - margin
-                raise ConfigError(exp.file, "environment.object.stiffness_N_per_m",
-                                  f"eq 19 stability needs xi >= {need:.3f} against the filter's K = "
-                                  f"{law.impedance.stiffness:g} N/m, the controller has xi = {xi:.3f}", ke)
+        o.number("z_mm")
+        ke = o.number("stiffness_N_per_m", gt=0)
+        margin = stability_margin(xi, ke, k_filter)
+        if margin < 0:
+            raise o.error("stiffness_N_per_m", f"eq 19 stability needs xi >= {xi - margin:.3f} against the "
+                          f"filter's K = {k_filter:g} N/m, the controller has xi = {xi:.3f}", ke)
 
 
 def _run_folder(out: Path, name: str) -> Path:
