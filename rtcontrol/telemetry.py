@@ -119,14 +119,13 @@ def drain_to_csv(
         if out.tell() == 0:
             out.write(",".join(FIELDS) + "\n")
         while True:
-            stop = ring.header()[3] == 1
+            # read the flags before the records: whatever was pushed before a stop or a death is drained
+            stop = ring.header()[3] == 1 or os.getppid() != parent  # a dead parent (SIGKILL) pushes nothing more
             rows, seen, _ = ring.read_since(seen)
             if rows:
                 out.write("\n".join(format_row(r) for r in rows) + "\n")
                 out.flush()
             if stop:
-                break
-            if os.getppid() != parent:  # the real-time process died (e.g. SIGKILL): keep what we have
                 break
             time.sleep(flush_s)
     ring.shm.close()
