@@ -48,6 +48,10 @@ _DRIVE_FAULTS = {
     DriveFault.TX_ERROR: FaultKind.CAN_TX_FAILED,
 }
 _I = INDEX
+# the record layout _record writes by offset (checked against telemetry.FIELDS at import)
+assert (_I["ref_x"], _I["cmd_z"], _I["meas_x"], _I["force_ref_N"], _I["force_integral_m"], _I["leg_ref_1"],
+        _I["leg_1"], _I["leg_rate_1"], _I["volt_1"], _I["fault"], _I["ft_age_periods"]) == (
+        8, 14, 15, 21, 26, 27, 33, 39, 45, 51, 53), "telemetry.FIELDS changed: update ControlLoop._record"
 _RELAY_OPEN = int(EStopReason.BOARD_RELAY_OPEN)
 _BUTTON = int(EStopReason.BUTTON)
 _ARMED = frozenset({State.ENABLING, State.HOLD, State.RUNNING, State.STOPPING})
@@ -311,40 +315,35 @@ class ControlLoop:
         return out
 
     def _record(self, fb, ft) -> None:  # noqa: ANN001
+        """Fill the ring's preallocated record (slice copies at fixed offsets: no lookups, no allocation)."""
         v = self.ring.values  # type: ignore[union-attr]
         law = self.law
         v[0] = self.cycle
         v[1] = self.cycle * law.dt
-        v[2] = int(self.sup.state)
-        v[3] = int(law.phase)
+        v[2] = self.sup.state
+        v[3] = law.phase
         v[4] = self.wakeup_latency_us
         v[5] = self.compute_us
         v[6] = 1.0 if self._missed_this_cycle else 0.0
         v[7] = self.missed_total
-        ref = self.reference
-        cmd = law.command_pose
-        mp = law.measured_pose
-        for i in range(6):
-            v[8 + i] = ref[i]
-            v[15 + i] = mp[i]
-        v[14] = cmd[2]
-        v[_I["force_ref_N"]] = self.force_ref
-        v[_I["force_N"]] = self.force
-        v[_I["force_rate_N_per_s"]] = law.force_rate
-        v[_I["z_out_m"]] = law.z_out
-        v[_I["u_fz"]] = law.u_fz
-        v[_I["force_integral_m"]] = law.force_law.k_int * law.force_law.integral
-        b = _I["leg_ref_1"]
-        lr, lm, lv, volts = law.leg_reference, fb.length_m, fb.velocity_m_per_s, self.volts
-        for i in range(6):
-            v[b + i] = lr[i]
-            v[b + 6 + i] = lm[i]
-            v[b + 12 + i] = lv[i]
-            v[b + 18 + i] = volts[i]
+        v[8:14] = self.reference
+        v[14] = law.command_pose[2]
+        v[15:21] = law.measured_pose
+        v[21] = self.force_ref
+        v[22] = self.force
+        v[23] = law.force_rate
+        v[24] = law.z_out
+        v[25] = law.u_fz
+        fl = law.force_law
+        v[26] = fl.k_int * fl.integral
+        v[27:33] = law.leg_reference
+        v[33:39] = fb.length_m
+        v[39:45] = fb.velocity_m_per_s
+        v[45:51] = self.volts
         active = self.sup.active
-        v[_I["fault"]] = int(active.kind) if active is not None else 0
-        v[_I["drive_missing"]] = sum(1 for f in fb.fresh if not f)
-        v[_I["ft_age_periods"]] = ft.age
+        v[51] = active.kind if active is not None else 0
+        v[52] = fb.fresh.count(False)
+        v[53] = ft.age
         self.ring.push()  # type: ignore[union-attr]
 
     _missed_this_cycle = False
