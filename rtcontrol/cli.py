@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import argparse
+import importlib
+import importlib.util
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -128,12 +130,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
     p.add_argument("experiment", nargs="*", help="experiment YAML files to check as well")
     p.set_defaults(func=_cmd_check_config)
-    try:  # the service's commands (daemon, status, arm, start, ...) live in their own module
-        from rtcontrol import cli_service
-    except ImportError:
-        cli_service = None  # type: ignore[assignment]
-    if cli_service is not None:
-        cli_service.add_subcommands(sub)
+    # Command families with their own modules: the service (daemon, status, arm, start, ...), gain
+    # tuning (tune, sweep) and the drills. Each registers its sub-commands.
+    for name in ("cli_service", "cli_tuning", "cli_drill"):
+        if importlib.util.find_spec(f"rtcontrol.{name}") is not None:
+            importlib.import_module(f"rtcontrol.{name}").add_subcommands(sub)
     return parser
 
 
