@@ -48,6 +48,20 @@ _STATES = tuple(decode_state(v) for v in range(128))  # sw & 0x7F -> state, with
 _CW = tuple(tuple(controlword_towards(t, s) for s in State402) for t in Target)
 _FAULTY = (State402.FAULT, State402.FAULT_REACTION_ACTIVE)
 
+# Hot-path names, bound once. The cycle touches these dozens of times; a module global is one dict
+# lookup, while State402.X / Target.X is a global plus an enum attribute lookup (~0.3 us each on 3.11)
+# and cc.X a global plus a module attribute lookup. With the inlining below this is a quarter of the
+# driver's own cycle cost (`can_cycle_driver_only_us` in drivers/canopen402/bench.py).
+_OPERATION_ENABLED = State402.OPERATION_ENABLED
+_FAULT = State402.FAULT
+_FAULT_REACTION_ACTIVE = State402.FAULT_REACTION_ACTIVE
+_ENABLED = Target.ENABLED
+_unpack_tpdo = cc.TPDO1.unpack_from
+_pack_rpdo = cc.RPDO1.pack_into
+_INT16_MAX, _INT16_MIN = cc.INT16_MAX, cc.INT16_MIN
+_TPDO_DLC, _HB_DLC, _EMCY_DLC = cc.TPDO1_DLC, cc.HEARTBEAT_DLC, cc.EMCY_DLC
+_BUS_ERRORS = (can.CanError, OSError)  # what a full transmit queue / ENOBUFS raises from bus.send
+
 
 class DriveStartError(DriverError):
     """Start-up (NMT/SDO configuration/enable) of a drive failed; names the leg, node and step."""
@@ -334,16 +348,25 @@ class LegDrives:
             fresh[i] = False
         self._pending = self.n
         self._wrote = False
-        for b in range(len(self.buses)):
-            self._send(b, self._sync_msgs[b])
+        # _send inlined here and in write (same code): saves a method call on each of the ~9 frames a
+        # cycle sends; only the rare error path goes through a call (_tx_failed).
+        buses, tx_fault = self.buses, self._tx_fault
+        for b, msg in enumerate(self._sync_msgs):
+            try:
+                buses[b].send(msg, 0.0)
+            except _BUS_ERRORS:
+                self._tx_failed(b)
+            else:
+                if tx_fault[b]:
+                    tx_fault[b] = False
         # Our heartbeat goes out with the SYNC when due. Timed by the clock, not by counting cycles,
         # so cycles the loop skips after a stall do not stretch it towards the drives' timeout.
         now = self.clock_ns()
         if self._hb_due or now - self._last_own_hb_ns >= self._hb_period_ns:
             self._hb_due = False
             self._last_own_hb_ns = now
-            for b in range(len(self.buses)):
-                self._send(b, self._hb_msgs[b])
+            for b in range(len(buses)):
+                self._send(b, self._hb_msgs[b])  # not every cycle: the plain method will do
 
     def collect(self, deadline_ns: int | None = None) -> LegFeedback:
         """Read frames until every drive's TPDO for this SYNC is in or `deadline_ns` passes.
@@ -357,26 +380,30 @@ class LegDrives:
                 self._drain(False)
         now = clock()
         fb = self.fb
-        fb.cycle = self.cycle
-        fresh, consec, lost, hb = fb.fresh, fb.consecutive_missing, fb.heartbeat_lost, self._hb_ns
+        cycle = fb.cycle = self.cycle
+        fresh, consec, lost, hb, state = fb.fresh, fb.consecutive_missing, fb.heartbeat_lost, self._hb_ns, fb.state
+        # Loop invariants as locals: each self.X in the six-leg loop is an attribute lookup per leg.
         limit = self.cfg.tpdo_missing_limit
+        hb_timeout = self._hb_timeout_ns
+        started = self.started
         enabled = True
         any_fault = False
         for i in range(self.n):
             if fresh[i]:
                 consec[i] = 0
-            elif self.started:
+            elif started:
                 self._missing[i] += 1
                 consec[i] += 1
                 if consec[i] == limit:
-                    self.events.append(DriveEvent(self.cycle, i, FaultKind.TPDO_MISSING, consec[i]))
-            if hb[i] and not lost[i] and now - hb[i] > self._hb_timeout_ns:
+                    self.events.append(DriveEvent(cycle, i, FaultKind.TPDO_MISSING, consec[i]))
+            if hb[i] and not lost[i] and now - hb[i] > hb_timeout:
                 lost[i] = True
-                self.events.append(DriveEvent(self.cycle, i, FaultKind.HEARTBEAT_LOST))
-            st = fb.state[i]
-            enabled = enabled and st is State402.OPERATION_ENABLED
-            fault = st is State402.FAULT or st is State402.FAULT_REACTION_ACTIVE
-            any_fault = any_fault or fault
+                self.events.append(DriveEvent(cycle, i, FaultKind.HEARTBEAT_LOST))
+            st = state[i]
+            if st is not _OPERATION_ENABLED:  # the usual case (all enabled) tests one identity only
+                enabled = False
+                if st is _FAULT or st is _FAULT_REACTION_ACTIVE:
+                    any_fault = True
         fb.all_fresh = self._pending == 0
         fb.all_enabled = enabled
         fb.any_fault = any_fault
@@ -386,6 +413,7 @@ class LegDrives:
         """Send every drive's RPDO: the controlword for its target and the armature voltage (V)."""
         states = self.fb.state
         target, reset, last = self._target, self._reset_pending, self._last_cw
+        msgs, bus_of, buses, tx_fault = self._rpdo_msgs, self._bus_of, self.buses, self._tx_fault
         for i in range(self.n):
             t = target[i]
             if reset[i]:
@@ -397,20 +425,27 @@ class LegDrives:
             else:
                 cw = _CW[t][states[i]]
             mv = 0
-            if t is Target.ENABLED:
+            if t is _ENABLED:
                 v = volts[i]
                 if v != v:  # NaN from upstream: never put it on the wire
                     self._nan += 1
                 else:
                     mv = round(v * 1000.0)
-                    if mv > cc.INT16_MAX:
-                        mv = cc.INT16_MAX
-                    elif mv < cc.INT16_MIN:
-                        mv = cc.INT16_MIN
-            msg = self._rpdo_msgs[i]
-            cc.RPDO1.pack_into(msg.data, 0, cw, mv)
+                    if mv > _INT16_MAX:
+                        mv = _INT16_MAX
+                    elif mv < _INT16_MIN:
+                        mv = _INT16_MIN
+            msg = msgs[i]
+            _pack_rpdo(msg.data, 0, cw, mv)
             last[i] = cw
-            self._send(self._bus_of[i], msg)
+            b = bus_of[i]
+            try:  # _send inlined, as in send_sync
+                buses[b].send(msg, 0.0)
+            except _BUS_ERRORS:
+                self._tx_failed(b)
+            else:
+                if tx_fault[b]:
+                    tx_fault[b] = False
         self._wrote = True
 
     def quick_stop(self, legs: Sequence[int] | None = None) -> None:
@@ -442,23 +477,31 @@ class LegDrives:
 
     # --- frames in/out --------------------------------------------------------------------------
     def _send(self, b: int, msg: can.Message) -> None:
+        """Send without raising; send_sync and write inline this same code for their per-cycle frames."""
         try:
             self.buses[b].send(msg, 0.0)
-        except (can.CanError, OSError):
-            self._tx_errors[b] += 1
-            self.fb.tx_errors += 1
-            if not self._tx_fault[b]:
-                self._tx_fault[b] = True
-                self.events.append(DriveEvent(self.cycle, -1, FaultKind.TX_ERROR, b))
+        except _BUS_ERRORS:
+            self._tx_failed(b)
         else:
             if self._tx_fault[b]:
-                self._tx_fault[b] = False
+                self._tx_fault[b] = False  # the next failure is a new onset
+
+    def _tx_failed(self, b: int) -> None:
+        """Count a failed send on bus b; one TX_ERROR event per onset (until a send succeeds)."""
+        self._tx_errors[b] += 1
+        self.fb.tx_errors += 1
+        if not self._tx_fault[b]:
+            self._tx_fault[b] = True
+            self.events.append(DriveEvent(self.cycle, -1, FaultKind.TX_ERROR, b))
 
     def _drain(self, late: bool) -> None:
+        """Dispatch every queued frame; late=True: TPDOs still queued belong to the previous SYNC."""
+        fb = self.fb
         for b, bus in enumerate(self.buses):
             table = self._tables[b]
+            recv = bus.recv  # bound once per bus, not per frame
             while True:
-                msg = bus.recv(0.0)
+                msg = recv(0.0)
                 if msg is None:
                     break
                 entry = table.get(msg.arbitration_id)
@@ -468,40 +511,38 @@ class LegDrives:
                 kind, leg = entry >> 3, entry & 7
                 data = msg.data
                 if kind == _TPDO:
-                    if len(data) != cc.TPDO1_DLC:
+                    # The TPDO handler, inlined: six per cycle, each a method call saved. Heartbeats
+                    # and EMCYs are rare and keep their methods.
+                    if len(data) != _TPDO_DLC:
                         self._malformed[leg] += 1
                         continue
-                    self._on_tpdo(leg, data, late)
+                    sw, counts, vel = _unpack_tpdo(data)
+                    fb.statusword[leg] = sw
+                    fb.counts[leg] = counts
+                    fb.length_m[leg] = self.length_min + counts * self.mpc
+                    fb.velocity_m_per_s[leg] = vel * self._vscale
+                    st = _STATES[sw & 0x7F]
+                    if st is not fb.state[leg]:
+                        self._on_state_change(leg, fb.state[leg], st, sw)
+                    self._received[leg] += 1
+                    if late:
+                        self._late[leg] += 1
+                    elif fb.fresh[leg]:
+                        self._dup[leg] += 1
+                    else:
+                        fb.fresh[leg] = True
+                        self._pending -= 1
                 elif kind == _HB:
-                    if len(data) != cc.HEARTBEAT_DLC:
+                    if len(data) != _HB_DLC:
                         self._malformed[leg] += 1
                         continue
                     self._on_heartbeat(leg, data[0] & 0x7F)
                 elif kind == _EMCY:
-                    if len(data) != cc.EMCY_DLC:
+                    if len(data) != _EMCY_DLC:
                         self._malformed[leg] += 1
                         continue
                     self._on_emcy(leg, data)
                 # _SDO: a late SDO response after start-up; nothing waits for it.
-
-    def _on_tpdo(self, leg: int, data: bytearray, late: bool) -> None:
-        fb = self.fb
-        sw, counts, vel = cc.TPDO1.unpack_from(data)
-        fb.statusword[leg] = sw
-        fb.counts[leg] = counts
-        fb.length_m[leg] = self.length_min + counts * self.mpc
-        fb.velocity_m_per_s[leg] = vel * self._vscale
-        st = _STATES[sw & 0x7F]
-        if st is not fb.state[leg]:
-            self._on_state_change(leg, fb.state[leg], st, sw)
-        self._received[leg] += 1
-        if late:
-            self._late[leg] += 1
-        elif fb.fresh[leg]:
-            self._dup[leg] += 1
-        else:
-            fb.fresh[leg] = True
-            self._pending -= 1
 
     def _on_state_change(self, leg: int, old: State402, new: State402, sw: int) -> None:
         self.fb.state[leg] = new
