@@ -590,7 +590,7 @@ class LockstepRig:
         from drivers.canopen402.bus import open_bus
         from drivers.canopen402.driver import LegDrives
 
-        self.cfg = cfg.with_interface("virtual", f"rig{next(_rig_ids)}-")
+        self.cfg = cfg.with_interface("inproc", f"rig{next(_rig_ids)}-")
         self.period_s = period_s
         self.clock = ManualClock()
         self.plant = FirstOrderLegs.from_platform(platform, lengths)

@@ -239,7 +239,7 @@ def test_stopped_drive_heartbeat_reports_nmt_state(rig):
 def test_malformed_frames_are_counted_and_ignored(rig):
     run(rig, 2)
     ch = rig.cfg.buses[0].channel
-    with can.Bus(interface="virtual", channel=ch) as rogue:
+    with can.Bus(interface=rig.cfg.buses[0].interface, channel=ch) as rogue:
         frames = [
             can.Message(arbitration_id=0x181, data=b"\x37\x02\0\0", is_extended_id=False),  # TPDO, wrong DLC
             can.Message(arbitration_id=0x081, data=b"\x10", is_extended_id=False),  # EMCY too short
@@ -307,7 +307,7 @@ def test_real_virtual_queue_full_is_handled(cfg, platform):
     rig = LockstepRig(cfg, platform)
     try:
         rig.bring_up()
-        with can.Bus(interface="virtual", channel=rig.cfg.buses[2].channel, rx_queue_size=2):
+        with can.Bus(interface=rig.cfg.buses[2].interface, channel=rig.cfg.buses[2].channel, rx_queue_size=2):
             fb = run(rig, 4)
         assert fb.tx_errors > 0 and fb.all_fresh  # SYNC still reached the drives
         assert rig.drives.drain_events()[0].kind is FaultKind.TX_ERROR
