@@ -246,7 +246,10 @@ class ControlLoop:
             if entered:
                 drives.quick_stop()  # type: ignore[attr-defined]  # in this cycle's RPDO
                 self._stop_cycle = k
-                self._notify(f"{state.name}: {sup.active.describe() if sup.active else ''}")
+                if k <= 2 and sup.active is not None and sup.active.kind is FaultKind.ESTOP_LINK:
+                    self._notify("ESTOP latched at start-up (fail-safe: no e-stop board heartbeat yet); reset to clear")
+                else:
+                    self._notify(f"{state.name}: {sup.active.describe() if sup.active else ''}")
             elif not any(s_enabled(s) for s in fb.state):
                 drives.disable()  # type: ignore[attr-defined]
         elif state is State.DISABLED:
