@@ -22,6 +22,16 @@ def plot_run(cols: dict[str, np.ndarray], out: Path, title: str, home_z: float, 
 
     t = cols["t_s"]
     fig, (ax_f, ax_z) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    # the paper's three tasks, from the record's phase column: free space (white), contact/impedance
+    # (orange), force control (green)
+    phase = cols.get("phase")
+    if phase is not None and t.size:
+        for value, color in ((1, "tab:orange"), (2, "tab:green")):
+            on = np.concatenate([[False], phase == value, [False]])
+            edges = np.flatnonzero(np.diff(on.astype(int)))
+            for a, b in zip(edges[::2], edges[1::2], strict=True):
+                for ax in (ax_f, ax_z):
+                    ax.axvspan(t[a], t[b - 1], color=color, alpha=0.08, linewidth=0)
     ax_f.plot(t, cols["force_N"], label="measured force", color="tab:blue")
     ax_f.plot(t, cols["force_ref_N"], "--", label="reference force", color="k", linewidth=1)
     ax_f.set(ylabel="force (N)", title=title)
