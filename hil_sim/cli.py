@@ -38,6 +38,16 @@ def _add_netft(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(run=_run_netft)
 
 
+def _add_serve(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("serve", help="the whole simulator as a process: plant, CAN drives, Net F/T, e-stop, haptic")
+    p.add_argument("--config", default="config", help="config folder (platform, controller, devices)")
+    p.add_argument("--experiment", help="experiment YAML whose environment (objects, stylus) to simulate")
+    p.add_argument("--lockstep", action="store_true", help="advance one control period per SYNC (default: wall clock)")
+    p.add_argument("--info", help="write the addresses (F/T port, pty paths, CAN channels) as JSON here")
+    p.add_argument("--max-seconds", type=float, default=None, help="stop after this much wall time")
+    p.set_defaults(run=lambda a: __import__("hil_sim.serve", fromlist=["main"]).main(a))
+
+
 def _wait_for_signal() -> None:
     stop = threading.Event()
 
@@ -83,6 +93,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="hil-sim", description="Hardware-in-the-loop simulator for rtcontrol")
     sub = parser.add_subparsers(dest="command", required=True)
     _add_netft(sub)
+    _add_serve(sub)
     return parser
 
 

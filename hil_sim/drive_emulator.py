@@ -416,6 +416,7 @@ class DriveEmulator:
         self.by_leg = {d.leg: d for d in self.drives}
         self._sync_counts = [0] * len(self.buses)
         self.steps = 0
+        self.on_step: Callable[[], None] | None = None  # called after each plant step, before the TPDOs
         self.unknown_frames = 0
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -517,6 +518,8 @@ class DriveEmulator:
             self.plant.advance(self.period_s)
             self.steps += 1
             self._sample()
+            if self.on_step is not None:  # e.g. the simulator process publishes this step's F/T sample
+                self.on_step()
         velocities = self.plant.leg_velocities()
         for d in self._by_bus[b]:
             d.on_sync(velocities[d.leg])

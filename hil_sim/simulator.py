@@ -144,6 +144,36 @@ class Simulator:
         haptic = dataclasses.replace(base.haptic, port=self.haptic.path) if base.haptic is not None else None
         return dataclasses.replace(base, can=self.can_config, ft=ft, estop=estop, haptic=haptic)
 
+    def addresses(self) -> dict:
+        """Where the controller's drivers find this simulator (JSON-able; see rtcontrol.devices)."""
+        host, port = self.ft.address
+        http = self.ft.http_address
+        return {
+            "can": [{"name": b.name, "interface": b.interface, "channel": b.channel} for b in self.can_config.buses],
+            "ft_sensor": {"host": host, "port": port,
+                          "url": f"http://{http[0]}:{http[1]}/netftapi2.xml" if http else None},
+            "estop": self.estop.path,
+            "haptic": self.haptic.path,
+        }
+
+    # --- as a separate process (hil_sim.serve) -------------------------------------------------
+    def service(self) -> None:
+        """Handle whatever arrived; a SYNC steps the plant, publishes its F/T sample, then the drives answer."""
+        before = self.drives.steps
+        now = self.clock.ns()
+        self._run_events()
+        self.estop.step(now)
+        self._sync_power()
+        if self.haptic_active:
+            self.haptic.step(now)
+        self.drives.poll()
+        if self.drives.steps != before:
+            self.steps += 1
+
+    def publish_step(self) -> None:
+        """Called by the drive emulator's SYNC hook between the plant step and the TPDOs."""
+        self.ft.publish()
+
     # --- lockstep -------------------------------------------------------------------------------
     def after_sync(self) -> None:
         """The controller has sent SYNC: boards step, drives advance the plant and answer, F/T publishes."""

@@ -30,18 +30,19 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 
 def _cmd_run(args: argparse.Namespace) -> int:
-    if not args.sim:
+    if not args.sim and not args.sim_info:
         print("rtcontrol run: without --sim the experiment goes to the daemon (`rtcontrol start`)", file=sys.stderr)
         return 2
-    return _run(Path(args.experiment), args.out, Path(args.config), args.json)
+    return _run(Path(args.experiment), args.out, Path(args.config), args.json, args.sim_info)
 
 
-def _run(experiment: Path, out: str, config: Path, as_json: bool) -> int:
+def _run(experiment: Path, out: str, config: Path, as_json: bool, sim_info: str | None = None) -> int:
     import json
 
     from rtcontrol.run import run_experiment
 
-    result = run_experiment(experiment, out, config_dir=config,
+    info = json.loads(Path(sim_info).read_text()) if sim_info else None
+    result = run_experiment(experiment, out, config_dir=config, sim_info=info,
                             progress=None if as_json else lambda m: print(f"  {m}", file=sys.stderr))
     s = result.summary
     if as_json:
@@ -113,6 +114,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="runs", help="runs folder (default runs/)")
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
+    p.add_argument("--sim-info", help="run against a simulator process: the JSON `hil-sim serve --info` wrote")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("qualify", help="cyclictest beside the real loop in wall-clock mode: is this host fit?")

@@ -7,6 +7,7 @@ same drivers talk to the emulators on the same wire protocols.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -36,3 +37,20 @@ class DeviceConfig:
             haptic=HapticConfig.from_section(s.section("haptic")) if "haptic" in s else None,
             file=s.file,
         )
+
+    def with_addresses(self, info: dict) -> DeviceConfig:
+        """The same devices at a simulator process's addresses (`hil-sim serve --info FILE`)."""
+        can = self.can
+        if info.get("can"):
+            by_name = {b["name"]: b for b in info["can"]}
+            can = dataclasses.replace(can, buses=tuple(
+                dataclasses.replace(b, interface=by_name[b.name]["interface"], channel=by_name[b.name]["channel"])
+                if b.name in by_name else b for b in can.buses))
+        ft = self.ft
+        if info.get("ft_sensor"):
+            f = info["ft_sensor"]
+            ft = dataclasses.replace(ft, host=f["host"], port=int(f["port"]), url=f.get("url") or ft.url)
+        estop = dataclasses.replace(self.estop, port=info["estop"]) if self.estop and info.get("estop") else self.estop
+        haptic = (dataclasses.replace(self.haptic, port=info["haptic"]) if self.haptic and info.get("haptic")
+                  else self.haptic)
+        return dataclasses.replace(self, can=can, ft=ft, estop=estop, haptic=haptic)

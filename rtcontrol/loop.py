@@ -121,6 +121,7 @@ class ControlLoop:
         self.deadline_ns = 0
         self.finished_runs = 0
         self.on_event: Callable[[str], None] | None = None  # non-RT observers (daemon), may be None
+        self.remote_wait_s = 0.0  # > 0: lockstep with a simulator in another process (wait for its answer)
 
     # --- operator commands (called from the same thread, between cycles) -------------------------
     def command(self, name: str, arg: object = None) -> None:
@@ -192,6 +193,9 @@ class ControlLoop:
             t0 = time.perf_counter_ns()
             dev.sim.after_sync()  # type: ignore[attr-defined]
             sim_ns += time.perf_counter_ns() - t0
+        if self.remote_wait_s:  # lockstep against a simulator process: its answer takes real time
+            drives.wait_for_feedback(self.remote_wait_s)  # type: ignore[attr-defined]
+            dev.ft.wait(self.remote_wait_s)  # type: ignore[attr-defined]  # sent before the TPDOs
         fb = drives.collect(None if self.lockstep else now + drives._deadline_ns)  # type: ignore[attr-defined]
         mp = law.measured_pose
         ft = dev.ft.read((mp[3], mp[4], mp[5]))  # type: ignore[attr-defined]

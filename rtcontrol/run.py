@@ -154,7 +154,8 @@ class SimSession:
     """
 
     def __init__(self, s: Setup, folder: Path | None = None, *, lockstep: bool = True,
-                 telemetry: bool = True, progress=None) -> None:  # noqa: ANN001
+                 telemetry: bool = True, progress=None, remote_info: dict | None = None) -> None:  # noqa: ANN001
+        """`remote_info`: addresses of a simulator in another process (`hil-sim serve --info`); else embedded."""
         from drivers.canopen402.driver import LegDrives
         from drivers.estop import EStopBoard
         from drivers.haptic import HapticBridge
@@ -173,23 +174,31 @@ class SimSession:
             self.drainer.start()
         self.clock = SimClock() if lockstep else WallClock()
         clock_ns = self.clock.ns
-        self.simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=self.clock,
-                                   environment_file=s.experiment.file, haptic=s.experiment.source == "haptic")
+        self.simulator = None
+        if remote_info is None:
+            self.simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=self.clock,
+                                       environment_file=s.experiment.file, haptic=s.experiment.source == "haptic")
         self.loop: ControlLoop | None = None
         try:
-            self.devices = self.simulator.device_config(s.devices)
+            if self.simulator is not None:
+                self.devices = self.simulator.device_config(s.devices)
+            else:
+                self.devices = s.devices.with_addresses(remote_info)  # type: ignore[arg-type]
             if folder is not None:
                 _write_resolved_config(folder, s, self.devices)
-                self.simulator.start_can_log(folder / "can.log")
+                if self.simulator is not None:
+                    self.simulator.start_can_log(folder / "can.log")
             drives = LegDrives.from_config(self.devices.can, s.platform, dt, clock_ns=clock_ns)
-            self.simulator.start_service_threads()
+            if self.simulator is not None:
+                self.simulator.start_service_threads()
             try:
                 drives.start(enable=False)
                 ft = NetFTSensor(self.devices.ft, s.platform.ft_sensor, rate_hz=1.0 / dt,
                                  gravity=s.platform.moving_mass.gravity)
                 ft.start(orientation=tuple(s.platform.home[3:]))
             finally:
-                self.simulator.stop_service_threads()
+                if self.simulator is not None:
+                    self.simulator.stop_service_threads()
             estop = EStopBoard(self.devices.estop) if self.devices.estop is not None else None
             haptic = None
             if s.experiment.source == "haptic" and self.devices.haptic is not None:
@@ -199,6 +208,8 @@ class SimSession:
             self.loop = ControlLoop(s.law, sup, Devices(drives, ft, estop, haptic, self.simulator), s.shaper,
                                     self.ring, lockstep=lockstep, clock_ns=clock_ns,
                                     advance_clock=self.clock.advance if lockstep else None)
+            if remote_info is not None and lockstep:
+                self.loop.remote_wait_s = 1.0
             if progress:
                 self.loop.on_event = progress
         except BaseException:
@@ -206,15 +217,27 @@ class SimSession:
             raise
 
     def prepare(self) -> bool:
-        """F/T bias at rest, e-stop reset, arm: True once the loop holds the measured pose."""
+        """F/T bias at rest, e-stop reset, arm: True once the loop holds the measured pose.
+
+        In lockstep every step takes a fixed number of cycles (not "until" a device answers), so a
+        run against a simulator in another process repeats the in-process run cycle for cycle.
+        """
         loop, s = self.loop, self.setup
         assert loop is not None
         sup, rate, ft, estop = loop.sup, 1.0 / s.law.dt, loop.dev.ft, loop.dev.estop
-        run = loop.run_lockstep if loop.lockstep else loop.run_wallclock
-        run(int(rate * 0.5), until=lambda: not ft.biasing and loop.cycle > 20)  # type: ignore[attr-defined]
-        loop.command("reset")
-        run(int(rate * 0.5), until=lambda: sup.state is State.DISABLED and not (estop and estop.pressed))
+        if loop.lockstep:
+            loop.run_lockstep(ft.config.software_bias_samples + 50)  # type: ignore[attr-defined]
+            loop.command("reset")
+            loop.run_lockstep(100)
+        else:
+            loop.run_wallclock(int(rate * 0.5), until=lambda: not ft.biasing and loop.cycle > 20)  # type: ignore[attr-defined]
+            loop.command("reset")
+            loop.run_wallclock(int(rate * 0.5),
+                               until=lambda: sup.state is State.DISABLED and not (estop and estop.pressed))
+        if ft.biasing or sup.state is not State.DISABLED or (estop is not None and estop.pressed):  # type: ignore[attr-defined]
+            return False
         loop.command("arm")
+        run = loop.run_lockstep if loop.lockstep else loop.run_wallclock
         run(int(rate * (s.limits.enable_timeout_s + 0.5)), until=lambda: sup.state is not State.ENABLING)
         return sup.state is State.HOLD
 
@@ -223,7 +246,8 @@ class SimSession:
             self.ring.request_stop()
         if self.drainer is not None:
             self.drainer.join(timeout=10)
-        self.simulator.close()
+        if self.simulator is not None:
+            self.simulator.close()
         if self.loop is not None:
             for part in (self.loop.dev.drives, self.loop.dev.ft, self.loop.dev.estop, self.loop.dev.haptic):
                 if part is not None:
@@ -242,15 +266,17 @@ def run_experiment(
     config_dir: Path = CONFIG_DIR,
     plot: bool = True,
     progress=None,  # noqa: ANN001 - callable(str) or None
+    sim_info: dict | None = None,
 ) -> RunResult:
+    """One experiment against the embedded simulator, or (sim_info) against `hil-sim serve`."""
     s = Setup.load(experiment_file, config_dir)
-    if not sim:
+    if not sim and sim_info is None:
         raise RtControlError("runs on the real platform go through `rtcontrol daemon`; use --sim here")
     if lockstep is False:
         raise RtControlError("wall-clock runs against the embedded simulator: use `rtcontrol qualify`")
     folder = _run_folder(Path(out), s.experiment.name)
     cycles = int(round(s.experiment.duration_s / s.law.dt))
-    session = SimSession(s, folder, progress=progress)
+    session = SimSession(s, folder, progress=progress, remote_info=sim_info)
     try:
         if session.prepare():
             script(session.loop, s, cycles)  # type: ignore[arg-type]

@@ -368,6 +368,28 @@ class LegDrives:
             for b in range(len(buses)):
                 self._send(b, self._hb_msgs[b])  # not every cycle: the plain method will do
 
+    def wait_for_feedback(self, timeout_s: float) -> bool:
+        """Block (wall clock) until every drive's TPDO for this SYNC is in; True if they all came.
+
+        For lockstep against a simulator in another process, where the answer takes real time but
+        the cycle's own clock is simulated. Not for the real-time cycle (collect's deadline is).
+        """
+        import select
+
+        end = time.monotonic() + timeout_s
+        fds = [b.fileno() for b in self.buses if hasattr(b, "fileno")]
+        self._drain(False)
+        while self._pending:
+            left = end - time.monotonic()
+            if left <= 0:
+                return False
+            if fds:
+                select.select(fds, [], [], min(left, 0.005))
+            else:
+                time.sleep(0.0002)
+            self._drain(False)
+        return True
+
     def collect(self, deadline_ns: int | None = None) -> LegFeedback:
         """Read frames until every drive's TPDO for this SYNC is in or `deadline_ns` passes.
 
