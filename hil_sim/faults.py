@@ -1,0 +1,365 @@
+"""Fault injection into the HIL simulator: a schedule parsed from YAML, applied through `Simulator.at`.
+
+An experiment (or a drill) lists its faults; times count from when the schedule is applied
+(`FaultInjector.schedule(faults, t0_s)`, t0 defaults to the plant's current time)::
+
+    faults:
+      - {t_s: 0.5, kind: can_drop, leg: 3, frames: 100}        # leg 3's TPDOs lost (paper numbering 1..6)
+      - {t_s: 0.8, kind: can_delay, leg: 2, delay_ms: 5, frames: 20, what: all}
+      - {t_s: 1.0, kind: drive_fault, leg: 5, code: 0x2310}     # Fault state + EMCY
+      - {t_s: 1.0, kind: drive_emcy, leg: 1, code: 0x4310}      # an EMCY frame only
+      - {t_s: 1.2, kind: ft_stall, duration_s: 0.1}
+      - {t_s: 1.4, kind: ft_status, status: 0x00010000}
+      - {t_s: 1.5, kind: ft_corrupt, packet: garbage, count: 3}
+      - {t_s: 2.0, kind: estop_press}
+      - {t_s: 2.0, kind: estop_heartbeat_loss, duration_s: 0.2}
+      - {t_s: 2.1, kind: haptic_garbage, bytes: 64}
+      - {t_s: 2.5, kind: object_appears, z_mm: 3.0, stiffness_N_per_m: 4700}
+      - {t_s: 3.0, kind: force_spike, fz_N: -20.0, duration_s: 0.05}
+
+Kinds and their keys are in KINDS. Leg numbers are the paper's 1..6 (devices.yaml); internally
+0..5. Forces are base frame at the tool point, +z up (an object pressing down on the tool is a
+negative fz). Times are simulated plant time, so schedules are deterministic in lockstep.
+
+CAN loss/delay for one drive is a `DriveFrameGate` put in place of that emulated drive's bus
+object (EmulatedDrive.bus, which only its own cyclic/heartbeat/EMCY frames go through; SDO
+answers use the network and are never touched). Delay resolution: a held frame goes out with
+the drive's next frame after its release time (every SYNC), so in lockstep a delay is at least
+one period.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import can
+
+from drivers.canopen402 import codecs as cc
+from hil_sim.contact import ContactObject, ContactSet
+from hil_sim.netft_emulator import INJECT_KINDS
+from rtcontrol.config import Section, load_yaml
+
+FRAME_CLASSES = ("tpdo", "heartbeat", "emcy", "all")
+
+# kind -> keys it accepts besides t_s and kind (validation is in _parse_params)
+KINDS: dict[str, frozenset[str]] = {
+    "can_drop": frozenset({"leg", "frames", "what"}),
+    "can_delay": frozenset({"leg", "delay_ms", "frames", "what"}),
+    "drive_fault": frozenset({"leg", "code"}),
+    "drive_emcy": frozenset({"leg", "code"}),
+    "drive_heartbeat_loss": frozenset({"leg", "duration_s"}),
+    "ft_stall": frozenset({"duration_s"}),
+    "ft_stop": frozenset(),
+    "ft_status": frozenset({"status", "duration_s"}),
+    "ft_corrupt": frozenset({"packet", "count"}),
+    "ft_drop": frozenset({"records"}),
+    "estop_press": frozenset(),
+    "estop_release": frozenset(),
+    "estop_heartbeat_loss": frozenset({"duration_s"}),
+    "estop_garbage": frozenset({"bytes"}),
+    "estop_corrupt": frozenset({"frames", "forged_flags"}),
+    "estop_unplug": frozenset(),
+    "haptic_garbage": frozenset({"bytes"}),
+    "haptic_corrupt": frozenset({"frames"}),
+    "haptic_stop": frozenset({"duration_s"}),
+    "object_appears": frozenset({"z_mm", "stiffness_N_per_m", "damping_N_s_per_m", "x_mm", "y_mm"}),
+    "force_spike": frozenset({"fx_N", "fy_N", "fz_N", "duration_s"}),
+}
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One scheduled fault: when (s from the schedule's start), what, validated parameters (SI, legs 0..5)."""
+
+    t_s: float
+    kind: str
+    params: dict[str, Any] = field(default_factory=dict)
+    where: str = "<code>"  # file: key, for messages
+
+    @property
+    def name(self) -> str:
+        extra = " ".join(f"{k}={v}" for k, v in sorted(self.params.items()))
+        return f"{self.kind}({extra})" if extra else self.kind
+
+
+def parse_faults(raw: object, file: str = "<faults>", key: str = "faults") -> list[Fault]:
+    """Validate a `faults:` list; every error names the file, the key (faults[i].leg) and the value."""
+    if raw is None:
+        return []
+    if not isinstance(raw, list):
+        raise Section({key: raw}, file, "").error(key, "must be a list of {t_s, kind, ...} mappings", raw)
+    out = []
+    for i, item in enumerate(raw):
+        parent = Section({f"{key}[{i}]": item}, file, "")
+        if not isinstance(item, dict):
+            raise parent.error(f"{key}[{i}]", "must be a mapping", item)
+        s = parent.section(f"{key}[{i}]")
+        kind = s.string("kind", choices=tuple(KINDS))
+        s.reject_unknown({"t_s", "kind"} | KINDS[kind])
+        out.append(Fault(s.number("t_s", ge=0), kind, _parse_params(kind, s), f"{file}: {s.prefix}"))
+    return sorted(out, key=lambda f: f.t_s)
+
+
+def load_faults(experiment_file: str | Path) -> list[Fault]:
+    """The `faults:` list of an experiment file (empty when it has none)."""
+    s = load_yaml(experiment_file)
+    return parse_faults(s.raw("faults", None), s.file)
+
+
+def _leg(s: Section) -> int:
+    return s.integer("leg", ge=1, le=6) - 1
+
+
+def _duration(s: Section, p: dict[str, Any]) -> None:
+    if "duration_s" in s:
+        p["duration_s"] = s.number("duration_s", gt=0)
+
+
+def _parse_params(kind: str, s: Section) -> dict[str, Any]:
+    p: dict[str, Any] = {}
+    if kind in ("can_drop", "can_delay"):
+        p["leg"] = _leg(s)
+        p["what"] = s.string("what", "tpdo", choices=FRAME_CLASSES)
+        if "frames" in s:
+            p["frames"] = s.integer("frames", ge=1)
+        if kind == "can_delay":
+            p["delay_s"] = s.number("delay_ms", gt=0) / 1000.0
+    elif kind in ("drive_fault", "drive_emcy"):
+        p["leg"] = _leg(s)
+        default = cc.EMCY_OVERCURRENT if kind == "drive_fault" else cc.EMCY_OVERTEMPERATURE
+        p["code"] = s.integer("code", default, ge=1, le=0xFFFF)
+    elif kind == "drive_heartbeat_loss":
+        p["leg"] = _leg(s)
+        _duration(s, p)
+    elif kind in ("ft_stall", "haptic_stop", "estop_heartbeat_loss"):
+        _duration(s, p)
+    elif kind == "ft_status":
+        p["status"] = s.integer("status", 0x80000000, ge=1, le=0xFFFFFFFF)
+        _duration(s, p)
+    elif kind == "ft_corrupt":
+        p["packet"] = s.string("packet", "garbage", choices=INJECT_KINDS)
+        p["count"] = s.integer("count", 1, ge=1, le=10_000)
+    elif kind == "ft_drop":
+        p["records"] = s.integer("records", ge=1)
+    elif kind in ("estop_garbage", "haptic_garbage"):
+        p["bytes"] = s.integer("bytes", 64, ge=1, le=65_536)
+    elif kind == "estop_corrupt":
+        p["frames"] = s.integer("frames", 1, ge=1)
+        if "forged_flags" in s:
+            p["forged_flags"] = s.integer("forged_flags", ge=0, le=0xFF)
+    elif kind == "haptic_corrupt":
+        p["frames"] = s.integer("frames", 1, ge=1)
+    elif kind == "object_appears":
+        keys = KINDS[kind]
+        p["object"] = ContactObject.from_section(Section({k: v for k, v in s.data.items() if k in keys}, s.file,
+                                                         s.prefix))
+    elif kind == "force_spike":
+        p["wrench"] = (s.number("fx_N", 0.0), s.number("fy_N", 0.0), s.number("fz_N", 0.0), 0.0, 0.0, 0.0)
+        p["duration_s"] = s.number("duration_s", gt=0)
+    return p
+
+
+# --- the CAN hook -------------------------------------------------------------------------------
+@dataclass
+class _Rule:
+    cobs: frozenset[int]
+    delay_s: float  # 0: drop
+    remaining: int | None  # frames still to affect; None: until cleared
+
+
+class DriveFrameGate:
+    """Stands in for one emulated drive's bus: drops or delays the frames it sends with chosen COB-IDs.
+
+    Everything else (recv, shutdown, ...) is the wrapped bus's. Held frames are copies (the drive
+    re-packs its TPDO message in place) and leave in order once their release time has passed.
+    """
+
+    def __init__(self, bus: can.BusABC, clock_s: Callable[[], float]) -> None:
+        self.bus = bus
+        self.clock_s = clock_s
+        self.rules: list[_Rule] = []
+        self.held: list[tuple[float, can.Message]] = []
+        self.dropped = 0
+        self.delayed = 0
+
+    def add(self, cobs: frozenset[int], *, delay_s: float = 0.0, frames: int | None = None) -> None:
+        self.rules.append(_Rule(cobs, delay_s, frames))
+
+    def clear(self) -> None:
+        """No more loss or delay; frames already held still go out at their time."""
+        self.rules.clear()
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.release()
+        cid = msg.arbitration_id
+        for rule in self.rules:
+            if cid in rule.cobs and (rule.remaining is None or rule.remaining > 0):
+                if rule.remaining is not None:
+                    rule.remaining -= 1
+                if rule.delay_s > 0:
+                    copy = can.Message(arbitration_id=cid, data=bytes(msg.data), is_extended_id=msg.is_extended_id)
+                    self.held.append((self.clock_s() + rule.delay_s, copy))
+                    self.delayed += 1
+                else:
+                    self.dropped += 1
+                self.rules = [r for r in self.rules if r.remaining is None or r.remaining > 0]
+                return
+        self.bus.send(msg, timeout)
+
+    def release(self) -> None:
+        if not self.held:
+            return
+        now = self.clock_s()
+        while self.held and self.held[0][0] <= now:
+            _, msg = self.held.pop(0)
+            self.bus.send(msg, 0.0)
+
+    def __getattr__(self, name: str) -> Any:  # noqa: ANN401 - everything else is the real bus's
+        return getattr(self.bus, name)
+
+
+def drive_cobs(node_id: int, what: str) -> frozenset[int]:
+    """COB-IDs of one drive's outgoing frame class (the driver maps TPDO1 at 0x180 + node)."""
+    table = {
+        "tpdo": {cc.COB_TPDO1 + node_id},
+        "heartbeat": {cc.COB_HEARTBEAT + node_id},
+        "emcy": {cc.COB_EMCY + node_id},
+    }
+    if what == "all":
+        return frozenset(set().union(*table.values()))
+    return frozenset(table[what])
+
+
+# --- applying faults to a Simulator ------------------------------------------------------------
+@dataclass(frozen=True)
+class Fired:
+    """A fault that took effect: simulator clock (ns), monotonic ns and the simulator's step count then."""
+
+    fault: Fault
+    clock_ns: int
+    monotonic_ns: int
+    step: int
+
+
+class FaultInjector:
+    """Applies Faults to one hil_sim.simulator.Simulator, now or on its plant clock; can undo them."""
+
+    def __init__(self, sim: Any) -> None:  # noqa: ANN401 - hil_sim.simulator.Simulator
+        self.sim = sim
+        self.fired: list[Fired] = []
+        self.gates: dict[int, DriveFrameGate] = {}
+        self.on_fire: Callable[[Fired], None] | None = None
+
+    def schedule(self, faults: list[Fault], t0_s: float | None = None) -> None:
+        """Each fault at plant time t0 + t_s (t0: the plant's time now)."""
+        t0 = self.sim.plant.time if t0_s is None else t0_s
+        for f in faults:
+            self.sim.at(t0 + f.t_s, lambda f=f: self.apply(f), f.name)
+
+    def apply(self, f: Fault) -> None:
+        """Inject one fault now (from a Simulator.at action, i.e. right after a SYNC in lockstep)."""
+        sim, p = self.sim, f.params
+        k = f.kind
+        if k in ("can_drop", "can_delay"):
+            drive = sim.drives.by_leg[p["leg"]]
+            self.gate(p["leg"]).add(drive_cobs(drive.node_id, p["what"]), delay_s=p.get("delay_s", 0.0),
+                                    frames=p.get("frames"))
+        elif k == "drive_fault":
+            sim.drives.inject_fault(p["leg"], p["code"])
+        elif k == "drive_emcy":
+            drive = sim.drives.by_leg[p["leg"]]
+            data = cc.encode_emcy(p["code"], cc.error_register_for(p["code"]))
+            drive.bus.send(can.Message(arbitration_id=cc.COB_EMCY + drive.node_id, data=data, is_extended_id=False),
+                           0.0)
+        elif k == "drive_heartbeat_loss":
+            drive = sim.drives.by_leg[p["leg"]]
+            drive.heartbeat_silenced = True
+            self._later(p, lambda: setattr(drive, "heartbeat_silenced", False), f)
+        elif k == "ft_stall":
+            sim.ft.stall(True)
+            self._later(p, lambda: sim.ft.stall(False), f)
+        elif k == "ft_stop":
+            sim.ft.stop_streaming()
+        elif k == "ft_status":
+            sim.ft.set_status(p["status"])
+            self._later(p, lambda: sim.ft.set_status(0), f)
+        elif k == "ft_corrupt":
+            for _ in range(p["count"]):
+                sim.ft.inject(p["packet"])
+        elif k == "ft_drop":
+            sim.ft.drop_records(p["records"])
+        elif k == "estop_press":
+            sim.estop.press()
+        elif k == "estop_release":
+            sim.estop.release()
+        elif k == "estop_heartbeat_loss":
+            sim.estop.stop_heartbeat()
+            self._later(p, sim.estop.resume_heartbeat, f)
+        elif k == "estop_garbage":
+            sim.estop.inject_garbage(p["bytes"])
+        elif k == "estop_corrupt":
+            sim.estop.corrupt_next(p["frames"], p.get("forged_flags"))
+        elif k == "estop_unplug":
+            sim.estop.unplug()
+        elif k == "haptic_garbage":
+            sim.haptic.inject_garbage(p["bytes"])
+        elif k == "haptic_corrupt":
+            sim.haptic.corrupt_next(p["frames"])
+        elif k == "haptic_stop":
+            sim.haptic.stop_stream()
+            self._later(p, sim.haptic.resume_stream, f)
+        elif k == "object_appears":
+            add_object(sim.plant, p["object"])
+        elif k == "force_spike":
+            sim.plant.set_external_wrench(p["wrench"])
+            self._later(p, lambda: sim.plant.set_external_wrench((0.0,) * 6), f)
+        else:  # parse_faults only builds known kinds
+            raise ValueError(f"unknown fault kind {k!r}")
+        fired = Fired(f, sim.clock.ns(), time.monotonic_ns(), sim.steps)
+        self.fired.append(fired)
+        if self.on_fire is not None:
+            self.on_fire(fired)
+
+    def _later(self, p: dict[str, Any], undo: Callable[[], None], f: Fault) -> None:
+        if "duration_s" in p:
+            self.sim.at(self.sim.plant.time + p["duration_s"], undo, f"end of {f.name}")
+
+    def gate(self, leg: int) -> DriveFrameGate:
+        """The frame gate of leg `leg` (0..5), installed in place of its drive's bus on first use."""
+        gate = self.gates.get(leg)
+        if gate is None:
+            drive = self.sim.drives.by_leg[leg]
+            gate = DriveFrameGate(drive.bus, self.sim.clock.seconds)
+            drive.bus = gate
+            self.gates[leg] = gate
+        return gate
+
+    def clear(self) -> None:
+        """Undo what can be undone: CAN gates open, streams resume, no external wrench (objects stay)."""
+        sim = self.sim
+        for gate in self.gates.values():
+            gate.clear()
+        for d in sim.drives.drives:
+            d.heartbeat_silenced = False
+        sim.ft.stall(False)
+        sim.ft.set_status(0)
+        sim.estop.resume_heartbeat()
+        sim.haptic.resume_stream()
+        sim.plant.set_external_wrench((0.0,) * 6)
+
+    def restore(self) -> None:
+        """Take the gates out again (each drive gets its own bus back)."""
+        for leg, gate in self.gates.items():
+            self.sim.drives.by_leg[leg].bus = gate.bus
+        self.gates.clear()
+
+
+def add_object(plant: Any, obj: ContactObject) -> None:  # noqa: ANN401 - hil_sim.plant.StewartPlant
+    """An object appears above the tool: the plant's contact set is rebuilt with it (read every block)."""
+    old = plant.contacts
+    home_z = float(plant.platform.home[2]) + plant.tool[2]
+    plant.contacts = ContactSet((*old.objects, obj), plant.tool, home_z)
