@@ -28,6 +28,7 @@ class Notifier:
         self.failures = 0
         if self.address is not None:
             self.sock = socket.socket(socket.AF_UNIX, socket.SOCK_DGRAM | socket.SOCK_CLOEXEC)
+            self.sock.setblocking(False)  # a full receiver queue drops a message, never stalls the service
 
     @property
     def enabled(self) -> bool:
@@ -70,3 +71,23 @@ def watchdog_usec(environ: dict[str, str] | None = None) -> int:
     except ValueError:
         return 0
     return value if value > 0 else 0
+
+
+class WatchdogGate:
+    """Decides when to send WATCHDOG=1: every `interval_s`, and only if the loop's heartbeat moved since
+    the last ping and the loop is healthy. A stalled or crashed loop therefore stops the pings, and
+    systemd (WatchdogSec) kills and restarts the service."""
+
+    def __init__(self, interval_s: float) -> None:
+        self.interval_s = interval_s
+        self.last_ping = -1e18
+        self.last_heartbeat: int | None = None
+
+    def due(self, now_s: float, heartbeat: int, healthy: bool) -> bool:
+        if self.interval_s <= 0 or now_s - self.last_ping < self.interval_s:
+            return False
+        if not healthy or heartbeat == self.last_heartbeat:
+            return False
+        self.last_ping = now_s
+        self.last_heartbeat = heartbeat
+        return True

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import faulthandler
 import grp
 import json
 import logging
@@ -40,7 +41,7 @@ from typing import Any
 from rtcontrol import ipc, logs
 from rtcontrol.config import load_yaml
 from rtcontrol.errors import ConfigError, RtControlError
-from rtcontrol.sdnotify import Notifier, watchdog_usec
+from rtcontrol.sdnotify import Notifier, WatchdogGate, watchdog_usec
 from rtcontrol.supervisor import FaultKind, State
 from rtcontrol.telemetry import FIELDS, TelemetryRing, format_row
 
@@ -324,8 +325,7 @@ class Service:
         self.log = logs.setup("rtcontrol.service")
         self.motion_gid = self.cfg.gid("motion_group")
         self.notifier = Notifier()
-        wd = watchdog_usec()
-        self.watchdog_s = wd / 2e6 if wd else 0.0
+        self.watchdog = WatchdogGate(watchdog_usec() / 2e6)  # ping at half the WatchdogSec
         self.sel = selectors.DefaultSelector()
         self.server: socket.socket | None = None
         self.clients: dict[int, Client] = {}
@@ -339,8 +339,6 @@ class Service:
         self.last_run: Path | None = None
         self.finishers: list[threading.Thread] = []
         self.ready_sent = False
-        self.last_ping = 0.0
-        self.last_hb = -1
         self.last_status_line = ""
         self.terminating = False
         self.rt_died = False
@@ -546,12 +544,12 @@ class Service:
         from rtcontrol.experiment import Experiment
         from rtcontrol.run import _write_resolved_config, check_environment
 
-        self._need("start", (State.HOLD,), "arm first" if self._state() is State.DISABLED else "")
-        if int(self.snap["exiting"]):
-            raise RequestError("refused", "start: the daemon is shutting down")
         path = Path(req["experiment"])
         if not path.is_absolute():
             raise RequestError("invalid", "start: the experiment path must be absolute (the CLI resolves it)")
+        self._need("start", (State.HOLD,), "arm first" if self._state() is State.DISABLED else "")
+        if int(self.snap["exiting"]):
+            raise RequestError("refused", "start: the daemon is shutting down")
         setup = self.ctx.setup
         exp = Experiment.from_yaml(path)
         for named, used, what in ((exp.platform_file, setup.platform_file, "platform"),
@@ -704,12 +702,9 @@ class Service:
         elif line != self.last_status_line:
             self.last_status_line = line
             n.status(line)
-        if self.watchdog_s and now - self.last_ping >= self.watchdog_s:
-            hb = int(s["heartbeat"])
-            if hb != self.last_hb and not self.rt_died and int(s["exiting"]) < 2:
-                n.watchdog()
-                self.last_ping = now
-                self.last_hb = hb
+        healthy = not self.rt_died and int(s["exiting"]) < 2
+        if self.watchdog.due(now, int(s["heartbeat"]), healthy):
+            n.watchdog()
 
     # --- main loop ------------------------------------------------------------------------------
     def run(self) -> int:
@@ -770,8 +765,22 @@ def _fail(s: ipc.Snapshot, message: str, code: str = "failed") -> dict:
     return reply
 
 
+def _leave_the_loop_alone(rt_cpu: int | None) -> None:
+    """The service process runs SCHED_OTHER and off the loop's CPU (best effort; unit files may pin both)."""
+    with contextlib.suppress(OSError, AttributeError):
+        if os.sched_getscheduler(0) != os.SCHED_OTHER:
+            os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    if rt_cpu is not None:
+        others = set(range(os.cpu_count() or 1)) - {rt_cpu}
+        with contextlib.suppress(OSError):
+            if others:
+                os.sched_setaffinity(0, others)
+
+
 def serve(ctx: ServiceContext) -> int:
     """The service process body (after the fork)."""
+    _leave_the_loop_alone(ctx.setup.timing.cpu)
+    faulthandler.register(signal.SIGUSR1)  # `kill -USR1` dumps the service's stacks to the journal
     svc = Service(ctx)
 
     def on_term(signum: int, frame: object) -> None:
