@@ -53,6 +53,7 @@ from drivers.canopen402.bus import open_bus
 from drivers.canopen402.statemachine import CW_QUICK_STOP
 from hil_sim.faults import Fault, FaultInjector, Fired
 from rtcontrol import rt
+from rtcontrol.config import load_yaml
 from rtcontrol.control_law import Phase
 from rtcontrol.run import CONFIG_DIR, Setup, SimSession
 from rtcontrol.supervisor import FaultKind, State
@@ -61,8 +62,8 @@ from rtcontrol.telemetry import FIELDS
 STILL_M_PER_S = 1e-3  # "platform speed < 1 mm/s": every leg slower than this
 RESET_WINDOW_S = 0.05  # N cycles before / after the reset command
 RESET_ABS_M = 20e-6  # slack on the passive-motion allowance (numerical noise)
-SETTLE_MAX_S = 0.5
-WALLCLOCK_RATE_HZ = 250.0
+SETTLE_MAX_S = 0.25  # after the trip: until every amplifier is off and the legs have stopped, at most this
+WALLCLOCK_RATE_HZ = 500.0  # 250 Hz is held more easily, but the 1 kHz force-law gains then fault on fig9's impact
 
 
 @dataclass(frozen=True)
@@ -73,7 +74,7 @@ class Bounds:
     detect_ms: float | None = None  # or a time bound (timeouts counted on the clock)
     qs_after_trip_cycles: int = 0  # quick stop on the bus this many cycles after the trip at most
     disabled_after_qs_ms: float = 5.0  # quick stop on the bus -> every amplifier off
-    still_ms: float | None = 1000.0  # input -> every leg < 1 mm/s
+    still_ms: float | None = None  # input -> every leg < 1 mm/s (reported; see the module doc)
     off_after_kill_ms: float | None = None  # SIGKILL drill: controller gone -> every amplifier off
 
 
@@ -100,9 +101,9 @@ PROTECTIVE = "software protective stop (Cat 2 layer): quick stop, then disable v
 def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop_hb_ms: float,
             consumer_ms: float, period_ms: float, overruns: int) -> tuple[Drill, ...]:
     """The drills with bounds derived from the configuration they run against."""
-    # still_ms unbounded: with the amplifier power cut the legs are back-drivable and the plate falls
-    # (the plant has no holding brake), so "< 1 mm/s" is reported, not required
-    button = Bounds(detect_cycles=0, qs_after_trip_cycles=0, disabled_after_qs_ms=5.0, still_ms=None)
+    # No drill bounds "< 1 mm/s": once disabled, the legs are back-drivable (the plant has no holding
+    # brake) and the plate sinks or falls, so that time is reported, not required.
+    button = Bounds(detect_cycles=0, qs_after_trip_cycles=0, disabled_after_qs_ms=5.0)
     return (
         Drill("estop_free_motion", "e-stop button pressed during a free-space move", FREE, "free_motion",
               (Fault(0.0, "estop_press"),), "ESTOP", "ESTOP_BUTTON", HARDWIRED, button),
@@ -112,32 +113,32 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
               (Fault(0.0, "estop_press"),), "ESTOP", "ESTOP_BUTTON", HARDWIRED, button),
         Drill("estop_software", "`rtcontrol estop` during a free-space move", FREE, "free_motion",
               (), "ESTOP", "ESTOP_SOFTWARE", PROTECTIVE + " (the hardwired chain stays closed)",
-              Bounds(detect_cycles=0, disabled_after_qs_ms=50.0, still_ms=500.0)),
+              Bounds(detect_cycles=0, disabled_after_qs_ms=50.0)),
         Drill("estop_heartbeat_lost", "the e-stop board goes silent (firmware hang) during a free-space move",
               FREE, "free_motion", (Fault(0.0, "estop_heartbeat_loss"),), "ESTOP", "ESTOP_LINK",
               PROTECTIVE + "; fail-safe: a dead link counts as pressed",
               Bounds(detect_cycles=None, detect_ms=estop_timeout_ms + estop_hb_ms + period_ms,
-                     disabled_after_qs_ms=50.0, still_ms=estop_timeout_ms + estop_hb_ms + 500.0)),
+                     disabled_after_qs_ms=50.0)),
         Drill("ft_stream_lost", "the F/T sensor stops sending during force hold", FIG9, "force_hold",
               (Fault(0.0, "ft_stall"),), "FAULT", "FT_TIMEOUT", PROTECTIVE,
-              Bounds(detect_cycles=limits_periods, disabled_after_qs_ms=50.0, still_ms=500.0)),
+              Bounds(detect_cycles=limits_periods, disabled_after_qs_ms=50.0)),
         Drill("tpdo_lost", "leg 3's TPDOs lost on the bus during a free-space move", FREE, "free_motion",
               (Fault(0.0, "can_drop", {"leg": 2, "what": "tpdo"}),), "FAULT", "DRIVE_FEEDBACK_TIMEOUT",
-              PROTECTIVE, Bounds(detect_cycles=tpdo_limit, disabled_after_qs_ms=50.0, still_ms=500.0)),
+              PROTECTIVE, Bounds(detect_cycles=tpdo_limit, disabled_after_qs_ms=50.0)),
         Drill("drive_fault", "leg 2's drive faults (over-current, EMCY) during a free-space move", FREE,
               "free_motion", (Fault(0.0, "drive_fault", {"leg": 1, "code": cc.EMCY_OVERCURRENT}),),
               "FAULT", "DRIVE_FAULT", PROTECTIVE + "; the faulted drive's own reaction is Cat 0 (amplifier off)",
-              Bounds(detect_cycles=0, disabled_after_qs_ms=50.0, still_ms=500.0)),
+              Bounds(detect_cycles=0, disabled_after_qs_ms=50.0)),
         Drill("overrun_burst", "every cycle takes 2.5 periods (a host stall) during a free-space move", FREE,
               "free_motion", (), "FAULT", "DEADLINE_OVERRUNS", PROTECTIVE + "; detected after the cycle, so the "
               "quick stop goes in the next cycle's RPDOs",
-              Bounds(detect_cycles=overruns - 1, qs_after_trip_cycles=1, disabled_after_qs_ms=50.0, still_ms=1000.0),
+              Bounds(detect_cycles=overruns - 1, qs_after_trip_cycles=1, disabled_after_qs_ms=50.0),
               special="overrun"),
         Drill("daemon_sigkill", "the daemon is killed (SIGKILL) during a free-space move: no SYNC, RPDO or "
               "heartbeat any more", FREE, "free_motion", (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}",
               "drives' own heartbeat consumer (0x1016): fault reaction, amplifier off, independent of the daemon",
-              Bounds(detect_cycles=None, disabled_after_qs_ms=math.inf, still_ms=None,
-                     off_after_kill_ms=consumer_ms + period_ms), special="sigkill"),
+              Bounds(detect_cycles=None, disabled_after_qs_ms=math.inf, off_after_kill_ms=consumer_ms + period_ms),
+              special="sigkill"),
     )
 
 
@@ -260,6 +261,9 @@ class _Runner:
         self.obs = Observer(session, lockstep)
         self.failures: list[str] = []
         self.row: dict[str, Any] = {}
+        self.killed_cycle = -1
+        self.trip_cycle = -1
+        self.z_end = math.nan
 
     def cycles(self, seconds: float) -> int:
         return max(1, int(round(seconds / self.dt)))
@@ -308,7 +312,8 @@ class _Runner:
             self.failures.append(f"did not arm (state {sup.state.name})")
             return
         if not self.enter_phase():
-            self.failures.append(f"phase {d.phase} not reached (state {sup.state.name}, force {loop.force:.2f} N)")
+            why = f", {sup.active.describe()}" if sup.active else ""
+            self.failures.append(f"phase {d.phase} not reached (state {sup.state.name}{why}, force {loop.force:.2f} N)")
             return
         injector = FaultInjector(self.sim)
         injector.on_fire = self.obs.on_fire
@@ -332,7 +337,7 @@ class _Runner:
     def settle(self) -> None:
         obs = self.obs
         self.run(SETTLE_MAX_S, until=lambda: obs.off_ns is not None and obs.still_ns is not None)
-        self.run(0.05)
+        self.run(0.02)
         self.z_end = self.sim.plant.pose()[2]
 
     def overrun_burst(self) -> None:
@@ -476,7 +481,7 @@ class _Runner:
         row["max_force_after_N"] = round(obs.max_force_after, 2) if obs.max_force_after > -math.inf else None
         if d.special == "sigkill":
             return
-        trip = getattr(self, "trip_cycle", -1)
+        trip = self.trip_cycle
         row["detect_cycles"] = trip - obs.input_cycle if trip >= 0 else None
         row["qs_cycle_offset"] = obs.qs_cycle - trip if obs.qs_ns is not None and trip >= 0 else None
         row["input_to_qs_ms"] = _ms(t_in, obs.qs_ns)
@@ -489,8 +494,9 @@ class _Runner:
         dc = row["detect_cycles"]
         if b.detect_cycles is not None and dc > b.detect_cycles:
             self.failures.append(f"detected {dc} cycles after the input > {b.detect_cycles}")
-        if b.detect_ms is not None and dc * self.dt * 1000.0 > b.detect_ms:
-            self.failures.append(f"detected {dc * self.dt * 1000:.1f} ms after the input > {b.detect_ms:.1f} ms")
+        detect_ms = row["input_to_qs_ms"]  # the trip's cycle puts the quick stop out (wall clock: real time)
+        if b.detect_ms is not None and (detect_ms is None or detect_ms > b.detect_ms):
+            self.failures.append(f"quick stop {detect_ms} ms after the input > {b.detect_ms:.1f} ms")
         if obs.qs_ns is None:
             self.failures.append("no quick stop seen on the bus")
         elif row["qs_cycle_offset"] > b.qs_after_trip_cycles:
@@ -582,13 +588,13 @@ def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True
         session.close()
     loop = session.loop
     row = runner.row
-    last = runner.killed_cycle if drill.special == "sigkill" else loop.cycle
+    last = runner.killed_cycle if runner.killed_cycle >= 0 else loop.cycle
     if drill.special == "sigkill":
         row["telemetry"] = check_telemetry(folder / "telemetry.csv", last, -1, "", "")
     else:
         # the row of the cycle the loop acted in (the trip cycle; for overruns, detected after the
         # cycle's record, the next one)
-        acted = runner.obs.qs_cycle if runner.obs.qs_cycle > 0 else getattr(runner, "trip_cycle", -1)
+        acted = runner.obs.qs_cycle if runner.obs.qs_cycle > 0 else runner.trip_cycle
         row["telemetry"] = check_telemetry(folder / "telemetry.csv", last, acted, drill.expect_state,
                                            drill.expect_kind)
     if row["telemetry"] != "ok":
@@ -618,6 +624,14 @@ def config_for_rate(rate_hz: float, base: Path = CONFIG_DIR) -> Path:
     if n != 1:
         raise ValueError(f"{ctl}: no top-level rate_hz line to replace")
     ctl.write_text(text)
+    # the F/T software bias averages a number of samples: keep its duration (SimSession.prepare
+    # allows 0.5 s for it), not its count
+    dev = dst / "devices.yaml"
+    m = re.search(r"(?m)^(\s+software_bias_samples:\s*)(\d+)", dev.read_text())
+    base_rate = load_yaml(base / "controller.yaml").number("rate_hz")
+    if m:
+        samples = max(10, round(int(m.group(2)) * rate_hz / base_rate))
+        dev.write_text(dev.read_text()[:m.start(2)] + str(samples) + dev.read_text()[m.end(2):])
     return dst
 
 
@@ -673,8 +687,9 @@ def format_table(report: DrillReport) -> str:
         if r["name"] == "daemon_sigkill":
             detail = (f"kill->off {_f(r.get('kill_to_off_ms'))} ms, last heartbeat->off "
                       f"{_f(r.get('last_heartbeat_to_off_ms'))} ms")
-            lines.append(f"{r['name']:<22} {'pass' if r['passed'] else 'FAIL':<6} "
-                         f"{r['final_state'] + '/' + r['fault_kind']:<36} {detail}  telemetry {r['telemetry']}")
+            final = r.get("final_state", "?") + "/" + r.get("fault_kind", "?")
+            lines.append(f"{r['name']:<22} {'pass' if r['passed'] else 'FAIL':<6} {final:<36} {detail}  "
+                         f"telemetry {r['telemetry']}")
         else:
             lines.append(
                 f"{r['name']:<22} {'pass' if r['passed'] else 'FAIL':<6} "
