@@ -611,7 +611,13 @@ def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True
         failures=runner.failures,
         passed=not runner.failures,
     )
-    return {k: (round(v, 3) if isinstance(v, float) else v) for k, v in row.items()}
+    return {k: _json_value(v) for k, v in row.items()}
+
+
+def _json_value(v: object) -> object:
+    if isinstance(v, float):
+        return round(v, 3) if math.isfinite(v) else None  # JSON has no NaN
+    return v
 
 
 def config_for_rate(rate_hz: float, base: Path = CONFIG_DIR) -> Path:
