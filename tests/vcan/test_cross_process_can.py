@@ -207,8 +207,10 @@ def ctl(sim, cfg, platform):
 
 def test_500_lockstep_cycles_across_processes_without_a_missing_frame(ctl, platform):
     mpc = platform.actuator.metres_per_count
-    for _ in range(300):  # come to rest after whatever ran before
+    for k in range(300):  # at rest (after whatever ran before), with zeros written the last 2 cycles
         fb = ctl.step()
+        if k >= 2 and fb.all_fresh and not any(fb.velocity_m_per_s):
+            break
     assert fb.all_fresh and fb.all_enabled
     assert max(abs(v) for v in fb.velocity_m_per_s) == 0.0
     ctl.drives.drain_events()
@@ -273,8 +275,10 @@ def test_candump_records_the_exchange_at_the_expected_ids_and_python_can_reads_i
         for m in frames:
             writer.on_message_received(m)
     again = list(can.LogReader(str(copy)))
-    key = [(m.arbitration_id, bytes(m.data), m.timestamp, m.channel) for m in frames]
-    assert [(m.arbitration_id, bytes(m.data), m.timestamp, m.channel) for m in again] == pytest.approx(key)
+    assert [(m.arbitration_id, bytes(m.data), m.channel) for m in again] == [
+        (m.arbitration_id, bytes(m.data), m.channel) for m in frames
+    ]
+    assert [m.timestamp for m in again] == pytest.approx([m.timestamp for m in frames], abs=1e-6)
 
 
 def test_nmt_stop_and_start_sent_by_cansend_are_honoured(ctl):

@@ -38,7 +38,7 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[2]
 VENV = REPO / ".venv"
 CHANNELS = ("vcan0", "vcan1", "vcan2")
-DEFAULT_CMD = [".venv/bin/python", "-m", "pytest", "-q", "tests/vcan"]
+DEFAULT_CMD = [".venv/bin/python", "-m", "pytest", "-q", "--durations=0", "tests/vcan"]
 CACHE = Path(os.environ.get("RTCONTROL_VCAN_CACHE", "/var/cache/rtcontrol-vcan"))
 APT = {  # tool -> Debian package providing it
     "qemu-system-x86_64": "qemu-system-x86",
