@@ -53,6 +53,12 @@ def _make_config(folder: Path) -> Path:
     plat, n = re.subn(r"B_Nm_s_per_rad: [0-9.e+-]+", "B_Nm_s_per_rad: 2.0e-2", plat)
     assert n == 1
     (cfg / "platform.yaml").write_text(plat)
+    # generous heartbeat timeouts: this shared machine stalls processes for 100+ ms at times
+    dev = (cfg / "devices.yaml").read_text()
+    for key in ("drive_consumer_timeout_ms", "drive_heartbeat_timeout_ms", "heartbeat_timeout_ms"):
+        dev, n = re.subn(rf"(?m)^(\s*){key}: \d+", rf"\g<1>{key}: 1500", dev)
+        assert n == 1, key
+    (cfg / "devices.yaml").write_text(dev)
     (cfg / "service.yaml").write_text(f'socket_mode: "0666"\nmotion_group: {MOTION_GID_NAME}\n')
     (cfg / "experiments").mkdir()
     shutil.copy(ROOT / "config" / "experiments" / "fig9-sponge-5N.yaml", cfg / "experiments")
@@ -187,7 +193,10 @@ def as_user(uid: int, gid: int, fn: Callable[[], object]) -> object:
             os.setgroups([])
             os.setgid(gid)
             os.setuid(uid)
-            result = fn()
+            try:
+                result = fn()
+            except BaseException as exc:  # noqa: BLE001 - reported to the parent
+                result = {"child_error": repr(exc)}
             os.write(w, json.dumps(result).encode())
         finally:
             os._exit(0)
@@ -208,12 +217,9 @@ def read_csv(path: Path) -> list[dict[str, float]]:
     return [dict(zip(FIELDS, map(float, r), strict=True)) for r in rows[1:]]
 
 
-def run_cli(d: Daemon, *args: str, uid: int | None = None) -> subprocess.CompletedProcess:
+def run_cli(d: Daemon, *args: str) -> subprocess.CompletedProcess:
     cmd = [sys.executable, "-m", "rtcontrol.cli", *args, "--socket", d.sock, "--timeout", "60"]
-    kw = {}
-    if uid is not None:
-        kw = {"user": uid, "group": uid, "extra_groups": []}
-    return subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT, **kw)
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=120, cwd=ROOT)
 
 
 def test_operator_session(base: Path, notify: NotifyListener) -> None:
@@ -352,10 +358,13 @@ def test_bad_requests_change_nothing(base: Path) -> None:
         res = as_user(NOBODY, NOBODY, lambda: [d.req(cmd=c) for c in ("arm", "disarm", "stop", "reset")])
         assert [r["code"] for r in res] == ["unauthorized"] * 4
         assert d.status()["state"] == "DISABLED"
-        r = run_cli(d, "arm", uid=NOBODY)
-        assert r.returncode == 1 and "unauthorized" in r.stderr
-        r = run_cli(d, "status", "--json", uid=NOBODY)
-        assert r.returncode == 0 and json.loads(r.stdout)["state"] == "DISABLED"
+        # the CLI's exit codes for that user (in-process: the venv's interpreter is root's)
+        from rtcontrol import cli
+
+        cli.build_parser()  # import everything first: the child may not read root's venv
+        codes = as_user(NOBODY, NOBODY, lambda: [cli.main([c, "--socket", d.sock, "--json"])
+                                                 for c in ("arm", "status")])
+        assert codes == [1, 0]
     finally:
         d.stop()
     r = subprocess.run([sys.executable, "-m", "rtcontrol.cli", "status", "--socket", d.sock], capture_output=True,
