@@ -23,9 +23,10 @@ negative fz). Times are simulated plant time, so schedules are deterministic in 
 
 CAN loss/delay for one drive is a `DriveFrameGate` put in place of that emulated drive's bus
 object (EmulatedDrive.bus, which only its own cyclic/heartbeat/EMCY frames go through; SDO
-answers use the network and are never touched). Delay resolution: a held frame goes out with
-the drive's next frame after its release time (every SYNC), so in lockstep a delay is at least
-one period.
+answers use the network and are never touched). Delays are quantised to the control period: a
+held frame reaches the bus at the end of the last cycle before its due time (the injector hooks
+the simulator's after-RPDO step), so the controller drains it as late at the next SYNC, as it
+would a frame delayed on the wire past its collect deadline.
 """
 
 from __future__ import annotations
@@ -210,10 +211,11 @@ class DriveFrameGate:
                 return
         self.bus.send(msg, timeout)
 
-    def release(self) -> None:
+    def release(self, until_s: float | None = None) -> None:
+        """Send the held frames due by `until_s` (default: now)."""
         if not self.held:
             return
-        now = self.clock_s()
+        now = self.clock_s() if until_s is None else until_s
         while self.held and self.held[0][0] <= now:
             _, msg = self.held.pop(0)
             self.bus.send(msg, 0.0)
@@ -332,11 +334,27 @@ class FaultInjector:
         """The frame gate of leg `leg` (0..5), installed in place of its drive's bus on first use."""
         gate = self.gates.get(leg)
         if gate is None:
+            if not self.gates:
+                self._hook_release()
             drive = self.sim.drives.by_leg[leg]
             gate = DriveFrameGate(drive.bus, self.sim.clock.seconds)
             drive.bus = gate
             self.gates[leg] = gate
         return gate
+
+    def _hook_release(self) -> None:
+        """Held frames due before the next SYNC go out at the end of this cycle (after the RPDOs):
+        the controller then drains them as late at that SYNC, as it would a frame delayed on the wire."""
+        sim = self.sim
+        real = sim.after_write
+
+        def after_write() -> None:
+            real()
+            horizon = sim.clock.seconds() + sim.period_s
+            for g in self.gates.values():
+                g.release(horizon)
+
+        sim.after_write = after_write
 
     def clear(self) -> None:
         """Undo what can be undone: CAN gates open, streams resume, no external wrench (objects stay)."""
@@ -355,6 +373,8 @@ class FaultInjector:
         """Take the gates out again (each drive gets its own bus back)."""
         for leg, gate in self.gates.items():
             self.sim.drives.by_leg[leg].bus = gate.bus
+        if self.gates:
+            del self.sim.after_write  # the instance's hook; the class method again
         self.gates.clear()
 
 
