@@ -76,6 +76,7 @@ class Scenario:
     source: str = "<tuning>"  # where it came from, for error messages
     shaping: dict[str, Any] | None = None  # replaces controller.yaml `shaping` (a step: no rate limit)
     bounds: Bounds = field(default_factory=Bounds)
+    approach_s: float = 0.0  # > 0: first move to home and come to rest (servo scenarios start from home)
 
 
 @dataclass(frozen=True)
@@ -182,13 +183,14 @@ def _servo_scenarios(s: Section) -> list[Scenario]:
         if not isinstance(item, dict):
             raise s.error(f"scenarios[{i}]", "must be a mapping", item)
         sc = Section(item, s.file, s.key(f"scenarios[{i}]"))
-        sc.reject_unknown({"name", "experiment", "shaping"})
+        sc.reject_unknown({"name", "experiment", "shaping", "approach_s"})
         name = sc.string("name")
         exp = dict(sc.section("experiment").data)
         exp.setdefault("name", name)
         Experiment.from_section(Section(exp, s.file, sc.key("experiment")))  # validate now, not in a worker
         shaping = dict(sc.section("shaping").data) if "shaping" in sc else None
-        out.append(Scenario(name, "servo", exp, f"{s.file}: {sc.key('experiment')}", shaping))
+        out.append(Scenario(name, "servo", exp, f"{s.file}: {sc.key('experiment')}", shaping, Bounds(),
+                            sc.number("approach_s", 0.5, ge=0)))
     return out
 
 
@@ -249,30 +251,40 @@ _COLUMNS = ("t_s", "force_N", "force_ref_N", "ref_x", "ref_y", "ref_z", "ref_rol
 def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths) -> dict[str, Any]:
     """Run one scenario in lockstep: the leg RMS error and the run summary's force metrics.
 
-    Returns {"leg_rms_um", "completed", "fraction_run", "final_state", "force": {...},
-    "contact": {...}, "position": {...}, "orientation": {...}} (metrics as in summary.json).
+    With `scenario.approach_s` > 0 the platform first moves to home at the controller's own rate
+    limits and comes to rest (a disabled platform sags under its weight before it is armed), and
+    the scored experiment starts from there with the scenario's shaping; else it starts from the
+    held pose, as `rtcontrol run` does. Returns {"leg_rms_um", "completed", "fraction_run",
+    "final_state", "fault", "force": {...}, "contact": {...}, "position": {...}, "orientation": {...}}
+    (metrics as in summary.json, over the scored experiment's RUNNING cycles).
     """
-    from rtcontrol.run import SimSession
-
     s = build_setup(scenario, controller, paths)
     dt = s.law.dt
     cycles = int(round(s.experiment.duration_s / dt))
     cols: dict[str, list[float]] = {k: [] for k in _COLUMNS}
     sq, n_legs, ran = 0.0, 0, 0
-    session = SimSession(s, None, telemetry=False)
+    session = _open_session(s)
     try:
         loop = session.loop
         assert loop is not None
         sup, law, fb = loop.sup, loop.law, loop.dev.drives.fb  # type: ignore[attr-defined]
         armed = session.prepare()
+        if armed and scenario.approach_s > 0:
+            own = RateLimiter.from_section(Section(controller["shaping"], paths.controller, "shaping"), dt)
+            scored = loop.shaper
+            loop.shaper = own
+            approach = Experiment.from_section(Section({"name": "approach", "duration_s": scenario.approach_s,
+                                                        "reference": {}}, scenario.source, "approach"))
+            armed = _run_to_hold(loop, approach, dt)
+            loop.shaper = scored
         if armed:
             loop.run_lockstep(int(0.05 / dt))
             loop.command("start", s.experiment)
             for _ in range(cycles + 1):
                 loop.step()
-                if sup.state is not State.RUNNING and ran > 0:
-                    break
                 if sup.state is not State.RUNNING:
+                    if ran > 0 or sup.state in (State.FAULT, State.ESTOP):
+                        break
                     continue
                 ran += 1
                 ref, lengths = law.leg_reference, fb.length_m
@@ -301,6 +313,34 @@ def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths) -> di
     out["final_state"] = final.name
     out["fault"] = fault
     return out
+
+
+def _open_session(s, attempts: int = 3):  # noqa: ANN001, ANN202 - run.Setup -> run.SimSession
+    """SimSession, retried when bringing the devices up times out (an SDO answer late on a loaded host).
+
+    Start-up is not part of the score: lockstep begins once the session exists.
+    """
+    from rtcontrol.run import SimSession
+
+    for attempt in range(attempts):
+        try:
+            return SimSession(s, None, telemetry=False)
+        except ConfigError:
+            raise
+        except RtControlError:
+            if attempt == attempts - 1:
+                raise
+    raise AssertionError("unreachable")
+
+
+def _run_to_hold(loop, experiment: Experiment, dt: float) -> bool:  # noqa: ANN001 - loop.ControlLoop
+    """Run an experiment as `rtcontrol run` does, to HOLD again; False on a fault."""
+    sup = loop.sup
+    loop.run_lockstep(int(0.05 / dt))
+    loop.command("start", experiment)
+    loop.run_lockstep(int(round(experiment.duration_s / dt)) + 2, until=lambda: sup.state is not State.RUNNING)
+    loop.run_lockstep(int(1.0 / dt), until=lambda: sup.state is not State.STOPPING)
+    return sup.state is State.HOLD
 
 
 def evaluate(gains: dict[str, float], scenario: Scenario, paths: Paths) -> dict[str, Any]:
@@ -347,7 +387,12 @@ def total_cost(results: Sequence[dict[str, Any]], scenarios: Sequence[Scenario],
 
 # --- executors -----------------------------------------------------------------------------------
 class Executor:
-    """submit(fn, *args) -> concurrent.futures.Future; `inline` runs in this process (workers=1)."""
+    """submit(fn, *args) -> a future with .result(); workers=1 with "process" runs inline in this process.
+
+    "process": concurrent.futures.ProcessPoolExecutor (spawned workers); "dask": a dask.distributed
+    Client (at `address`, else a local cluster of `workers` processes); "ray": ray.remote tasks
+    (ray.init(address) or a local Ray with `workers` CPUs). Ray and Dask are imported only here.
+    """
 
     def __init__(self, kind: str = "process", workers: int = 1, address: str | None = None) -> None:
         self.kind = kind
@@ -367,8 +412,8 @@ class Executor:
             except ImportError as exc:
                 raise TuningError("--executor dask needs dask[distributed]: pip install 'dask[distributed]'") from exc
             client = Client(address) if address else Client(n_workers=workers, threads_per_worker=1)
-            ex = client.get_executor(pure=False)
-            self.submit = ex.submit  # type: ignore[assignment]
+            # distributed.Future has .result(); pure=False: never merged with an identical earlier task
+            self.submit = lambda fn, *a: client.submit(fn, *a, pure=False)  # type: ignore[assignment]
             self._close = client.close
         elif kind == "ray":
             try:
@@ -377,9 +422,14 @@ class Executor:
                 raise TuningError("--executor ray needs ray: pip install 'ray[default]'") from exc
             if not ray.is_initialized():
                 ray.init(address=address) if address else ray.init(num_cpus=workers)
-            remote = ray.remote(num_cpus=1)(evaluate)
-            self.submit = lambda fn, *a: remote.remote(*a).future()  # type: ignore[assignment]
-            self._close = lambda: None
+            remotes: dict[Callable[..., Any], Any] = {}
+
+            def submit(fn: Callable[..., Any], *a: Any) -> _RayResult:
+                if fn not in remotes:
+                    remotes[fn] = ray.remote(num_cpus=1)(fn)
+                return _RayResult(ray, remotes[fn].remote(*a))
+
+            self.submit = submit  # type: ignore[assignment]
         else:
             raise TuningError(f"unknown executor {kind!r} (process, ray or dask)")
 
@@ -401,6 +451,16 @@ class Executor:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+class _RayResult:
+    """An ObjectRef behind the .result() of a future."""
+
+    def __init__(self, ray: Any, ref: Any) -> None:
+        self._ray, self._ref = ray, ref
+
+    def result(self) -> Any:
+        return self._ray.get(self._ref)
 
 
 def _inline_submit(fn: Callable[..., Any], *args: Any) -> Future:
