@@ -154,3 +154,20 @@ def test_tune_improves_a_bad_start_and_repeats_with_the_seed(tmp_path):
     assert a.cost < a.start_cost
     assert (a.gains, a.cost, a.history) == (b.gains, b.cost, b.history)
     assert all(cfg.servo_params[i].lo <= v <= cfg.servo_params[i].hi for i, v in enumerate(a.gains.values()))
+
+
+def test_total_cost_adds_weighted_force_terms_and_penalties():
+    cfg = tune.TuningConfig.from_yaml(CONFIG / "tuning.yaml")
+    servo = tune.Scenario("s", "servo", {})
+    force = tune.Scenario("f", "force", {}, bounds=cfg.bounds)
+    ok = {"leg_rms_um": 100.0, "completed": True, "fraction_run": 1.0}
+    b = cfg.bounds
+    at_bounds = {"completed": True, "force": {"overshoot_N": b.overshoot_N, "settling_time_s": b.settling_time_s,
+                                             "steady_state_error_N": b.steady_state_error_N}}
+    assert tune.total_cost([ok], [servo], cfg) == 100.0
+    assert tune.total_cost([ok, at_bounds], [servo, force], cfg) == pytest.approx(100.0 + 3 * cfg.force_weight_um)
+    half = dict(ok, completed=False, fraction_run=0.5)
+    assert tune.total_cost([half], [servo], cfg) == pytest.approx(100.0 + 1.5 * cfg.penalty_um)
+    unsettled = {"completed": True, "force": dict(at_bounds["force"], settling_time_s=None)}
+    assert tune.total_cost([ok, unsettled], [servo, force], cfg) == pytest.approx(100.0 + 2 * cfg.force_weight_um
+                                                                                  + cfg.penalty_um)
