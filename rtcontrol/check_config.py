@@ -35,7 +35,10 @@ def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
         loads = load_can_config(config_dir / "devices.yaml").check_bus_load(rate)
         return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads)
 
-    return [("platform.yaml", platform), ("controller.yaml", controller), ("devices.yaml can", can)]
+    from rtcontrol.service_checks import extra_checks  # the daemon's devices and service.yaml
+
+    return [("platform.yaml", platform), ("controller.yaml", controller), ("devices.yaml can", can),
+            *extra_checks(config_dir)]
 
 
 def main(config_dir: Path, experiments: Sequence[str] = ()) -> int:
