@@ -91,6 +91,10 @@ class Drill:
     bounds: Bounds
     special: str = ""  # "" | "overrun" | "sigkill"
 
+    @property
+    def expected_text(self) -> str:
+        return f"{self.expect_state}/{self.expect_kind}"
+
 
 FREE = "free-space-precision.yaml"
 FIG9 = "fig9-sponge-5N.yaml"
@@ -487,8 +491,7 @@ class _Runner:
         row["input_to_qs_ms"] = _ms(t_in, obs.qs_ns)
         row["qs_to_off_ms"] = _ms(obs.qs_ns, obs.off_ns)
         if row.get("final_state") != d.expect_state or row.get("fault_kind") != d.expect_kind:
-            self.failures.append(f"ended {row.get('final_state')}/{row.get('fault_kind')}, "
-                                 f"expected {d.expect_state}/{d.expect_kind}")
+            self.failures.append(f"ended {row.get('final_state')}/{row.get('fault_kind')}, expected {d.expected_text}")
         if trip < 0:
             return
         dc = row["detect_cycles"]
@@ -603,7 +606,7 @@ def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True
         name=drill.name,
         what=drill.what,
         category=drill.category,
-        expected=f"{drill.expect_state}/{drill.expect_kind}",
+        expected=drill.expected_text,
         bounds={k: v for k, v in dataclasses.asdict(drill.bounds).items() if v is not None and v != math.inf},
         cycles=last,
         missed_deadlines=loop.missed_total,

@@ -1,0 +1,139 @@
+"""The safety drills: every drill in lockstep, two in wall clock at 250 Hz, the checker, the CLI."""
+
+import dataclasses
+import json
+from pathlib import Path
+
+import pytest
+
+from rtcontrol import cli
+from rtcontrol import drill as drill_module
+from rtcontrol.config import load_yaml
+from rtcontrol.drill import (
+    FREE,
+    DrillReport,
+    check_telemetry,
+    config_for_rate,
+    drills_for,
+    run_drill,
+)
+from rtcontrol.run import CONFIG_DIR, Setup
+from rtcontrol.telemetry import FIELDS
+
+EXPERIMENTS = CONFIG_DIR / "experiments"
+DRILLS = {d.name: d for d in drills_for(Setup.load(EXPERIMENTS / FREE, CONFIG_DIR))}
+BUTTON = ("estop_free_motion", "estop_in_contact", "estop_force_hold")
+
+
+def run(name: str, tmp_path: Path, config_dir: Path = CONFIG_DIR, lockstep: bool = True, **bounds: float) -> dict:
+    d = DRILLS[name]
+    if bounds:
+        d = dataclasses.replace(d, bounds=dataclasses.replace(d.bounds, **bounds))
+    setup = Setup.load(config_dir / "experiments" / d.experiment, config_dir)
+    return run_drill(d, setup, tmp_path / name, lockstep=lockstep)
+
+
+@pytest.mark.parametrize("name", list(DRILLS))
+def test_drill_passes_in_lockstep(name: str, tmp_path: Path) -> None:
+    row = run(name, tmp_path)
+    assert row["passed"], row["failures"]
+    assert row["telemetry"] == "ok"
+    if name == "daemon_sigkill":
+        consumer_ms = Setup.load(EXPERIMENTS / FREE).devices.can.drive_consumer_timeout_s * 1000
+        assert row["final_state"] == "DRIVES_FAULT" and row["fault_kind"] == "EMCY_8130"
+        assert consumer_ms - 20 <= row["last_heartbeat_to_off_ms"] <= consumer_ms + 1  # the consumer, not luck
+        assert row["kill_to_off_ms"] <= consumer_ms + 1
+        return
+    assert row["reset"] == "ok"
+    assert f"{row['final_state']}/{row['fault_kind']}" == DRILLS[name].expected_text
+    if name in BUTTON:
+        # the cycle that reads the press puts the quick stop on the bus; the relay has cut power already
+        assert row["detect_cycles"] == 0 and row["qs_cycle_offset"] == 0 and row["input_to_qs_ms"] == 0.0
+        assert row["input_to_off_ms"] == 0.0
+    elif name == "overrun_burst":
+        assert row["detect_cycles"] == 19 and row["qs_cycle_offset"] == 1
+    else:
+        assert row["qs_cycle_offset"] == 0 and row["qs_to_off_ms"] <= 20.0
+
+
+def test_a_wrong_expectation_fails_the_drill(tmp_path: Path) -> None:
+    """The checker can fail: the button drill judged against a fault it does not cause."""
+    d = dataclasses.replace(DRILLS["estop_force_hold"], expect_state="FAULT", expect_kind="FT_TIMEOUT",
+                            experiment=FREE, phase="hold")
+    row = run_drill(d, Setup.load(EXPERIMENTS / FREE), tmp_path / "wrong")
+    assert not row["passed"]
+    assert any("ended ESTOP/ESTOP_BUTTON, expected FAULT/FT_TIMEOUT" in f for f in row["failures"])
+
+
+@pytest.fixture(scope="module")
+def config_250(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    cfg = config_for_rate(250.0)
+    yield cfg
+    import shutil
+
+    shutil.rmtree(cfg.parent, ignore_errors=True)
+
+
+def test_config_for_rate_keeps_the_bias_duration(config_250: Path) -> None:
+    assert load_yaml(config_250 / "controller.yaml").number("rate_hz") == 250.0
+    base = load_yaml(CONFIG_DIR / "devices.yaml").section("ft_sensor").integer("software_bias_samples")
+    assert load_yaml(config_250 / "devices.yaml").section("ft_sensor").integer("software_bias_samples") == base // 4
+    assert (config_250 / "devices.yaml").read_text().count("drive_consumer_timeout_ms: 100") == 1
+
+
+def test_estop_in_free_motion_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
+    row = run("estop_free_motion", tmp_path, config_250, lockstep=False)
+    assert row["passed"], row["failures"]
+    assert row["detect_cycles"] == 0 and row["qs_cycle_offset"] == 0  # same cycle, however late the cycle ran
+
+
+def test_daemon_kill_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
+    # generous: a loaded host wakes the simulator's ticks late; the drives' consumer itself is 100 ms
+    row = run("daemon_sigkill", tmp_path, config_250, lockstep=False, off_after_kill_ms=250.0)
+    assert row["passed"], row["failures"]
+    assert 80.0 <= row["last_heartbeat_to_off_ms"] <= 250.0
+
+
+def test_telemetry_check_finds_gaps_and_wrong_rows(tmp_path: Path) -> None:
+    path = tmp_path / "telemetry.csv"
+    ci, si, fi = FIELDS.index("cycle"), FIELDS.index("state"), FIELDS.index("fault")
+
+    def write(cycles: list[int], state: int = 6, fault: int = 1) -> None:
+        rows = []
+        for c in cycles:
+            r = ["0"] * len(FIELDS)
+            r[ci], r[si], r[fi] = str(c), str(state), str(fault)
+            rows.append(",".join(r))
+        path.write_text(",".join(FIELDS) + "\n" + "\n".join(rows) + "\n")
+
+    write([1, 2, 3])
+    assert check_telemetry(path, 3, 2, "ESTOP", "ESTOP_BUTTON") == "ok"
+    assert check_telemetry(path, 4, 2, "ESTOP", "ESTOP_BUTTON") == "3 rows for 4 cycles"
+    assert check_telemetry(path, 3, 2, "FAULT", "ESTOP_BUTTON").startswith("trip cycle records ESTOP")
+    write([1, 3])
+    assert check_telemetry(path, 2, -1, "", "") == "gap: row for cycle 3, expected 2"
+
+
+def test_cli_needs_sim_and_known_names(capsys: pytest.CaptureFixture[str]) -> None:
+    assert cli.main(["drill", "estop"]) == 2
+    assert cli.main(["drill", "estop", "--sim", "--only", "no_such_drill"]) == 2
+    assert "no_such_drill" in capsys.readouterr().err
+
+
+def test_cli_json_and_exit_code(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture[str]) -> None:
+    rows = [{"name": "estop_free_motion", "passed": True, "failures": [], "telemetry": "ok"},
+            {"name": "tpdo_lost", "passed": False, "failures": ["no quick stop seen on the bus"], "telemetry": "ok"}]
+    seen = {}
+
+    def fake(**kwargs: object) -> DrillReport:
+        seen.update(kwargs)
+        return DrillReport("wallclock", 250.0, [dict(r) for r in rows])
+
+    monkeypatch.setattr(drill_module, "run_drills", fake)
+    assert cli.main(["drill", "estop", "--sim", "--json", "--wallclock", "--rate-hz", "250"]) == 1
+    out = json.loads(capsys.readouterr().out)
+    assert out["passed"] is False and [r["name"] for r in out["drills"]] == ["estop_free_motion", "tpdo_lost"]
+    assert seen["lockstep"] is False and seen["rate_hz"] == 250.0
+    rows.pop()
+    assert cli.main(["drill", "estop", "--sim"]) == 0
+    assert "1/1 passed" in capsys.readouterr().out
