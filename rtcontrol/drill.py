@@ -19,8 +19,9 @@ contact, force hold), injects its fault through hil_sim.faults, and measures:
 * reset: with the cause cleared, `reset` must reach DISABLED, the loop must command 0 V, no
   amplifier may come on, and the plate's displacement over the N = RESET_WINDOW_S cycles from the
   reset command must not exceed its displacement over the N cycles before it plus what the speed
-  it gained in that window would add again (d_after <= d_before + max(0, v1 - v0) T + RESET_ABS_M):
-  passive sinking only, nothing driven.
+  it gained in that window would add again, with a little slack (d_after <= d_before (1 + RESET_REL)
+  + max(0, v1 - v0) T + RESET_ABS_M; v0, v1 the plate's speed at the before-window's ends, T the
+  window): passive sinking or falling only, nothing driven.
 * telemetry: telemetry.csv holds one row per cycle, cycles 1..last without a gap, and the
   detection cycle's row records the expected state and fault.
 
@@ -61,7 +62,8 @@ from rtcontrol.telemetry import FIELDS
 
 STILL_M_PER_S = 1e-3  # "platform speed < 1 mm/s": every leg slower than this
 RESET_WINDOW_S = 0.05  # N cycles before / after the reset command
-RESET_ABS_M = 20e-6  # slack on the passive-motion allowance (numerical noise)
+RESET_REL = 0.1  # slack on the passive-motion allowance: the fall's acceleration still changes a little
+RESET_ABS_M = 20e-6  # and absolute (numerical noise, encoder quantisation)
 SETTLE_MAX_S = 0.25  # after the trip: until every amplifier is off and the legs have stopped, at most this
 WALLCLOCK_RATE_HZ = 500.0  # 250 Hz is held more easily, but the 1 kHz force-law gains then fault on fig9's impact
 
@@ -439,7 +441,7 @@ class _Runner:
         p1, v1 = sim.plant.pose(), math.hypot(*sim.plant.twist()[:3])
         before = math.dist(p0[:3], p1[:3])
         # passive motion extrapolated: the speed gained in the window before may be gained again
-        allowed = before + max(0.0, v1 - v0) * window + RESET_ABS_M
+        allowed = before * (1.0 + RESET_REL) + max(0.0, v1 - v0) * window + RESET_ABS_M
         loop.command("reset")
         volts = 0.0
         amps_on = False
