@@ -28,7 +28,7 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     try:
         report = run_drills(lockstep=not args.wallclock, rate_hz=rate, only=args.only or None,
                             out=Path(args.out) if args.out else None, config_dir=Path(args.config),
-                            progress=progress)
+                            progress=progress, realtime=args.realtime)
     except ValueError as exc:
         print(f"rtcontrol drill estop: {exc}", file=sys.stderr)
         return 2
@@ -54,6 +54,8 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
                    help="real time on absolute deadlines instead of lockstep (default rate: see --rate-hz)")
     e.add_argument("--rate-hz", type=float, default=None,
                    help="control rate for the drills (a temporary copy of the config; wall clock default 500)")
+    e.add_argument("--realtime", action="store_true",
+                   help="wall clock: apply controller.yaml's timing section (SCHED_FIFO, CPU pin, mlockall, ...)")
     e.add_argument("--only", action="append", metavar="NAME", help="run only this drill (repeatable)")
     e.add_argument("--out", default=None, help="keep each drill's run folder here (default: a temporary folder)")
     e.add_argument("--config", default=str(CONFIG_DIR), help="config folder")

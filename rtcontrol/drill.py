@@ -392,12 +392,14 @@ class _Runner:
         obs.mark_input(kill_ns, loop.cycle)
         period = self.period_ns
         deadline = rt.now_ns()
+        late_ns = 0  # wall clock: how late the simulator's own ticks ran (a loaded host delays the emulated drives)
         for _ in range(self.cycles(0.5)):
             if self.lockstep:
                 sim.clock.advance(period)
             else:
                 deadline += period
                 rt.sleep_until(deadline)
+                late_ns = max(late_ns, rt.now_ns() - deadline)
             sim.after_sync()  # events, boards, drives' poll (heartbeat consumer), F/T
             sim.plant.advance(self.dt)  # no SYNC reaches the drives: the plant moves on what they apply
             obs._check_speed(sim.clock.ns(), obs.off_ns is not None)  # noqa: SLF001
@@ -414,14 +416,16 @@ class _Runner:
             kill_to_off_ms=_ms(kill_ns, obs.off_ns),
             last_heartbeat_to_off_ms=_ms(obs.last_ctrl_hb_ns, obs.off_ns),
             kill_to_still_ms=_ms(kill_ns, obs.still_ns),
+            sim_tick_late_ms=late_ns / 1e6,
             reset="n/a (a restarted daemon comes up DISABLED; service tests)",
         )
         b = self.d.bounds
         off = self.row["kill_to_off_ms"]
         if off is None:
             self.failures.append("amplifiers still on 0.5 s after the kill")
-        elif b.off_after_kill_ms is not None and off > b.off_after_kill_ms:
-            self.failures.append(f"kill -> amplifiers off {off:.1f} ms > {b.off_after_kill_ms:.1f} ms")
+        elif b.off_after_kill_ms is not None and off > b.off_after_kill_ms + late_ns / 1e6:
+            self.failures.append(f"kill -> amplifiers off {off:.1f} ms > {b.off_after_kill_ms:.1f} ms "
+                                 f"+ {late_ns / 1e6:.1f} ms the simulator's ticks ran late")
 
     def final_state(self) -> None:
         sup = self.loop.sup
@@ -567,26 +571,41 @@ class DrillReport:
     mode: str
     rate_hz: float
     rows: list[dict[str, Any]] = field(default_factory=list)
+    realtime: dict[str, list[str]] | None = None  # what RtHost applied / refused (wall clock with realtime)
 
     @property
     def passed(self) -> bool:
         return bool(self.rows) and all(r["passed"] for r in self.rows)
 
     def as_dict(self) -> dict[str, Any]:
-        return {"mode": self.mode, "rate_hz": self.rate_hz, "passed": self.passed, "drills": self.rows}
+        out: dict[str, Any] = {"mode": self.mode, "rate_hz": self.rate_hz, "passed": self.passed, "drills": self.rows}
+        if self.realtime is not None:
+            out["realtime"] = self.realtime
+        return out
 
 
-def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True) -> dict[str, Any]:
-    """One drill in a fresh session; returns its report row (passed, failures, measurements)."""
+def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True,
+              realtime: bool = False) -> dict[str, Any]:
+    """One drill in a fresh session; returns its report row (passed, failures, measurements).
+
+    `realtime`: controller.yaml's timing applied for the drill (after the session forked its
+    telemetry drainer, which must not inherit SCHED_FIFO or the pinned CPU), released after.
+    """
     (folder / "config").mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     session = SimSession(setup, folder, lockstep=lockstep)
     runner = None
     try:
         runner = _Runner(drill, session, lockstep)
+        host = rt.RtHost(setup.timing) if realtime else None
         try:
+            if host is not None:
+                r = host.apply()
+                runner.row["realtime"] = {"applied": r.applied, "warnings": r.warnings}
             runner.execute()
         finally:
+            if host is not None:
+                host.release()
             runner.obs.close()
         runner.measure()
     finally:
@@ -654,8 +673,13 @@ def run_drills(
     out: Path | None = None,
     config_dir: Path = CONFIG_DIR,
     progress: Callable[[str], None] | None = None,
+    realtime: bool = False,
 ) -> DrillReport:
-    """Every drill (or those named in `only`), each in its own session; wall clock at `rate_hz`."""
+    """Every drill (or those named in `only`), each in its own session; wall clock at `rate_hz`.
+
+    `realtime`: apply controller.yaml's timing section (SCHED_FIFO, affinity, mlockall, gc freeze,
+    cpu_dma_latency) for the wall-clock drills, as the daemon does; what was refused is reported.
+    """
     if not lockstep and rate_hz is None:
         rate_hz = WALLCLOCK_RATE_HZ
     cfg = config_for_rate(rate_hz, config_dir) if rate_hz is not None else config_dir
@@ -668,20 +692,27 @@ def run_drills(
             if n not in names:
                 raise ValueError(f"no drill named {n!r} (drills: {', '.join(names)})")
         report = DrillReport("lockstep" if lockstep else "wallclock", 1.0 / probe.law.dt)
-        for d in drills:
-            if only and d.name not in only:
-                continue
-            setup = Setup.load(cfg / "experiments" / d.experiment, cfg)
-            row = run_drill(d, setup, base / f"{d.name}-{report.mode}", lockstep=lockstep)
-            report.rows.append(row)
-            if progress:
-                progress(f"{d.name}: {'pass' if row['passed'] else 'FAIL'}")
+        _run_all(report, drills, only, cfg, base, lockstep, progress, realtime and not lockstep)
         return report
     finally:
         if rate_hz is not None:
             shutil.rmtree(cfg.parent, ignore_errors=True)
         if out is None:
             shutil.rmtree(base, ignore_errors=True)
+
+
+def _run_all(report: DrillReport, drills: tuple[Drill, ...], only: list[str] | None, cfg: Path, base: Path,
+             lockstep: bool, progress: Callable[[str], None] | None, realtime: bool) -> None:
+    for d in drills:
+        if only and d.name not in only:
+            continue
+        setup = Setup.load(cfg / "experiments" / d.experiment, cfg)
+        row = run_drill(d, setup, base / f"{d.name}-{report.mode}", lockstep=lockstep, realtime=realtime)
+        if realtime:
+            report.realtime = row.pop("realtime")
+        report.rows.append(row)
+        if progress:
+            progress(f"{d.name}: {'pass' if row['passed'] else 'FAIL'}")
 
 
 def _f(v: object, spec: str = ".1f") -> str:
@@ -694,10 +725,13 @@ def format_table(report: DrillReport) -> str:
     lines = [f"drills ({report.mode}, {report.rate_hz:g} Hz): "
              f"{sum(r['passed'] for r in report.rows)}/{len(report.rows)} passed; times in ms, detect in cycles",
              head, "-" * len(head)]
+    if report.realtime is not None:
+        lines[1:1] = [f"real-time: applied {', '.join(report.realtime['applied']) or 'nothing'}"] + [
+            f"  warning: {w}" for w in report.realtime["warnings"]]
     for r in report.rows:
         if r["name"] == "daemon_sigkill":
             detail = (f"kill->off {_f(r.get('kill_to_off_ms'))} ms, last heartbeat->off "
-                      f"{_f(r.get('last_heartbeat_to_off_ms'))} ms")
+                      f"{_f(r.get('last_heartbeat_to_off_ms'))} ms (sim ticks late <= {_f(r.get('sim_tick_late_ms'))})")
             final = r.get("final_state", "?") + "/" + r.get("fault_kind", "?")
             lines.append(f"{r['name']:<22} {'pass' if r['passed'] else 'FAIL':<6} {final:<36} {detail}  "
                          f"telemetry {r['telemetry']}")
