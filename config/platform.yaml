@@ -61,6 +61,11 @@ simulation:
   end_stop_stiffness_N_per_m: 1.0e+7  # leg end stops: one-sided spring-damper on leg length
   end_stop_damping_N_s_per_m: 4.0e+4  # ~0.45 critical damping against the 188 kg reflected leg mass
   friction_smoothing_rad_per_s: 2.0   # motor speed over which the screw's Coulomb loss builds up
+  # Spring-applied holding brakes (e.g. Maxon AB 28 on the RE 40): a disabled amplifier engages the
+  # leg's brake where the leg is, so a disarmed platform does not back-drive onto its end stops.
+  # Modelled as a stiff spring-damper at the engage point (6 N of load deflects it by 60 nm).
+  brake_stiffness_N_per_m: 1.0e+8
+  brake_damping_N_s_per_m: 1.4e+5
   ft_sensor:                     # the simulated sensor's own imperfections (hil_sim.sensors.FtSampler)
     rate_hz: 7000                # Net F/T internal sample rate
     noise_std_N: 0.02            # Gamma SI-130-10 resolution is 1/40 N

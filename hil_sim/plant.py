@@ -107,7 +107,7 @@ def _generate_block() -> Callable:
     lnames = [f"m{i}{j}" for i in legs for j in range(i)]
     add("    (" + ", ".join(lnames) + "), (" + ", ".join(f"u{i}" for i in legs) + ") = pl._ldl")
     for name, attr in (("l", "_lengths"), ("d", "_ldot"), ("i", "_i"), ("e", "_enabled"), ("g", "_direct"),
-                       ("w", "_wconst")):  # fmt: skip
+                       ("w", "_wconst"), ("bl", "_brake_at")):  # fmt: skip
         add("    " + ", ".join(f"{name}{k}" for k in legs) + f" = pl.{attr}")
     add("    ra = pl.R_a")
     add("    " + ", ".join(f"vr{k}" for k in legs) + " = [v / ra for v in pl._volts]")
@@ -115,6 +115,7 @@ def _generate_block() -> Callable:
     add("    px, py, pz = pl._p")
     add("    kf, kr, bd, ilim = pl.force_per_amp, pl.emf_per_speed / ra, pl.leg_damping, pl.i_limit")
     add("    loss, gws = pl.friction_loss, pl.gear / pl.sim.friction_smoothing")
+    add("    kb, cb = pl.sim.brake_stiffness, pl.sim.brake_damping")
     add("    lmin, lmax, ks, cs = pl.length_min, pl.length_max, pl.sim.end_stop_stiffness, pl.sim.end_stop_damping")
     add("    gdec = 1.0 - decay")
     add("    contacts = pl.contacts if len(pl.contacts) else None")
@@ -138,7 +139,7 @@ def _generate_block() -> Callable:
         add("                fm -= loss * (fm if fm > 0.0 else -fm) * x")
         add(f"            f{k} = fm - bd * d{k} + g{k}")
         add("        else:")
-        add(f"            f{k} = g{k} - bd * d{k}")
+        add(f"            f{k} = g{k} - bd * d{k} - kb * (l{k} - bl{k}) - cb * d{k}")
         add(f"        if l{k} < lmin:")
         add(f"            stop = ks * (lmin - l{k}) - cs * d{k}")
         add("            if stop > 0.0:")
@@ -202,12 +203,15 @@ class SimulationParams:
     end_stop_stiffness: float = 1.0e7  # N/m
     end_stop_damping: float = 4.0e4  # N s/m
     friction_smoothing: float = 2.0  # rad/s of motor speed over which the screw friction builds up
+    brake_stiffness: float = 0.0  # N/m: a disabled amplifier engages the leg's holding brake (0: no brake)
+    brake_damping: float = 0.0  # N s/m
 
     @classmethod
     def from_section(cls, s: Section) -> SimulationParams:
         s.reject_unknown({
             "physics_rate_hz", "mass_matrix_refresh_hz", "end_stop_stiffness_N_per_m",
             "end_stop_damping_N_s_per_m", "friction_smoothing_rad_per_s", "ft_sensor",
+            "brake_stiffness_N_per_m", "brake_damping_N_s_per_m",
         })  # fmt: skip
         rate = s.number("physics_rate_hz", 5000.0, ge=1000.0)
         return cls(
@@ -216,6 +220,8 @@ class SimulationParams:
             end_stop_stiffness=s.number("end_stop_stiffness_N_per_m", 1.0e7, gt=0),
             end_stop_damping=s.number("end_stop_damping_N_s_per_m", 4.0e4, ge=0),
             friction_smoothing=s.number("friction_smoothing_rad_per_s", 2.0, gt=0),
+            brake_stiffness=s.number("brake_stiffness_N_per_m", 0.0, ge=0),
+            brake_damping=s.number("brake_damping_N_s_per_m", 0.0, ge=0),
         )
 
 
@@ -278,6 +284,7 @@ class StewartPlant:
         self._i = [0.0] * 6
         self._volts = [0.0] * 6
         self._enabled = [False] * 6
+        self._brake_at = [0.0] * 6  # leg length where each brake engaged (amplifier disabled)
         self._direct = [0.0] * 6
         self._ext = (0.0,) * 6  # wrench at the tool point, base frame
         self._forces = [0.0] * 6  # last applied leg forces (N)
@@ -286,6 +293,7 @@ class StewartPlant:
         self._refreshes = 0
         self._step_cache: dict[float, tuple[float, float, int, int]] = {}
         self._refresh()
+        self._engage_brakes()
 
     @classmethod
     def from_yaml(cls, path: str | Path, objects: Sequence[ContactObject] = ()) -> StewartPlant:
@@ -300,7 +308,15 @@ class StewartPlant:
             x = float(volts[k])
             v[k] = s if x > s else (-s if x < -s else x)
 
+    def _engage_brakes(self) -> None:
+        """Disabled legs hold where they are now (start-up, set_state)."""
+        for k in range(6):
+            if not self._enabled[k]:
+                self._brake_at[k] = self._lengths[k]
+
     def set_amplifier_enabled(self, leg: int, enabled: bool) -> None:
+        if self._enabled[leg] and not enabled:
+            self._brake_at[leg] = self._lengths[leg]  # the brake bites where the leg is now
         self._enabled[leg] = bool(enabled)
         if not enabled:
             self._i[leg] = 0.0
@@ -347,6 +363,7 @@ class StewartPlant:
         if currents is not None:
             self._i = [float(c) for c in currents]
         self._refresh()
+        self._engage_brakes()
 
     # --- outputs ------------------------------------------------------------------------------
     def leg_lengths(self) -> list[float]:
@@ -581,6 +598,7 @@ class StewartPlant:
         wc = self._wconst
         bd, kf, ke, ra = self.leg_damping, self.force_per_amp, self.emf_per_speed, self.R_a
         gear, ilim, loss, ws = self.gear, self.i_limit, self.friction_loss, self.sim.friction_smoothing
+        kb, cb, brake_at = self.sim.brake_stiffness, self.sim.brake_damping, self._brake_at
         lmin, lmax, ks, cs = self.length_min, self.length_max, self.sim.end_stop_stiffness, self.sim.end_stop_damping
         contacts = self.contacts
         has_contacts = len(contacts) > 0
@@ -608,8 +626,8 @@ class StewartPlant:
                         x = 1.0 if x > 1.0 else (-1.0 if x < -1.0 else x)
                         fm -= loss * (fm if fm > 0.0 else -fm) * x
                     f = fm - bd * ld + direct[k]
-                else:
-                    f = direct[k] - bd * ld
+                else:  # amplifier off: only the holding brake (a stiff spring-damper at the engage point)
+                    f = direct[k] - bd * ld - kb * (lengths[k] - brake_at[k]) - cb * ld
                 length = lengths[k]
                 if length < lmin:
                     stop = ks * (lmin - length) - cs * ld

@@ -20,8 +20,9 @@ PERIOD = 0.001
 
 @pytest.fixture(scope="module")
 def loaded() -> tuple[Platform, SimulationParams]:
+    """The shipped platform with its holding brakes released: these tests are about the free mechanics."""
     platform, sim, _ = load_simulation(CONFIG)
-    return platform, sim
+    return platform, dataclasses.replace(sim, brake_stiffness=0.0, brake_damping=0.0)
 
 
 def lossless(platform: Platform) -> Platform:
@@ -316,3 +317,24 @@ def test_generated_block_matches_the_reference_sub_steps(loaded):
     np.testing.assert_allclose(a.currents(), b.currents(), rtol=1e-12, atol=1e-15)
     np.testing.assert_allclose(a.leg_forces(), b.leg_forces(), rtol=1e-12, atol=1e-12)
     assert np.abs(np.array(a.pose()) - platform.home).max() > 1e-4  # they did move
+
+
+def test_holding_brakes_keep_a_disarmed_platform_where_it_was() -> None:
+    """With the shipped brakes a disabled leg holds: 10 s unpowered, the plate moves < 1 um."""
+    platform, sim, _ = load_simulation(CONFIG)
+    assert sim.brake_stiffness > 0
+    plant = StewartPlant(platform, sim)
+    start = plant.pose()
+    for _ in range(10000):
+        plant.advance(PERIOD)
+    assert max(abs(a - b) for a, b in zip(plant.pose()[:3], start[:3], strict=True)) < 1e-6
+    # a leg enabled and driven, then disabled, is held where it was let go
+    plant.set_all_enabled(True)
+    plant.set_voltages([3.0] * 6)
+    for _ in range(50):
+        plant.advance(PERIOD)
+    plant.set_all_enabled(False)
+    held = plant.leg_lengths()
+    for _ in range(2000):
+        plant.advance(PERIOD)
+    assert max(abs(a - b) for a, b in zip(plant.leg_lengths(), held, strict=True)) < 2e-5

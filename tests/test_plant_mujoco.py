@@ -12,6 +12,7 @@ is applied to the plate as an external force at T_i. The leg forces drive the sl
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -94,6 +95,7 @@ def leg_forces(hold: list[float], t: float) -> list[float]:
 
 def test_plant_matches_mujoco_over_half_a_second():
     platform, sim, _ = load_simulation(CONFIG)
+    sim = dataclasses.replace(sim, brake_stiffness=0.0, brake_damping=0.0)  # brakes released: free legs
     plant = StewartPlant(platform, sim)  # amplifiers disabled: leg forces are the only input
     plant.set_state(platform.home)
     hold = plant.static_leg_forces(plant._gravity_wrench())
