@@ -65,6 +65,7 @@ RESET_WINDOW_S = 0.05  # N cycles before / after the reset command
 RESET_REL = 0.1  # slack on the passive-motion allowance: the fall's acceleration still changes a little
 RESET_ABS_M = 20e-6  # and absolute (numerical noise, encoder quantisation)
 SETTLE_MAX_S = 0.25  # after the trip: until every amplifier is off and the legs have stopped, at most this
+PROTECTIVE_OFF_MS = 100.0  # protective stops: quick stop on the bus -> every amplifier off (the drives brake first)
 WALLCLOCK_RATE_HZ = 500.0  # 250 Hz is held more easily, but the 1 kHz force-law gains then fault on fig9's impact
 
 
@@ -119,26 +120,26 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
               (Fault(0.0, "estop_press"),), "ESTOP", "ESTOP_BUTTON", HARDWIRED, button),
         Drill("estop_software", "`rtcontrol estop` during a free-space move", FREE, "free_motion",
               (), "ESTOP", "ESTOP_SOFTWARE", PROTECTIVE + " (the hardwired chain stays closed)",
-              Bounds(detect_cycles=0, disabled_after_qs_ms=50.0)),
+              Bounds(detect_cycles=0, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
         Drill("estop_heartbeat_lost", "the e-stop board goes silent (firmware hang) during a free-space move",
               FREE, "free_motion", (Fault(0.0, "estop_heartbeat_loss"),), "ESTOP", "ESTOP_LINK",
               PROTECTIVE + "; fail-safe: a dead link counts as pressed",
               Bounds(detect_cycles=None, detect_ms=estop_timeout_ms + estop_hb_ms + period_ms,
-                     disabled_after_qs_ms=50.0)),
+                     disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
         Drill("ft_stream_lost", "the F/T sensor stops sending during force hold", FIG9, "force_hold",
               (Fault(0.0, "ft_stall"),), "FAULT", "FT_TIMEOUT", PROTECTIVE,
-              Bounds(detect_cycles=limits_periods, disabled_after_qs_ms=50.0)),
+              Bounds(detect_cycles=limits_periods, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
         Drill("tpdo_lost", "leg 3's TPDOs lost on the bus during a free-space move", FREE, "free_motion",
               (Fault(0.0, "can_drop", {"leg": 2, "what": "tpdo"}),), "FAULT", "DRIVE_FEEDBACK_TIMEOUT",
-              PROTECTIVE, Bounds(detect_cycles=tpdo_limit, disabled_after_qs_ms=50.0)),
+              PROTECTIVE, Bounds(detect_cycles=tpdo_limit, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
         Drill("drive_fault", "leg 2's drive faults (over-current, EMCY) during a free-space move", FREE,
               "free_motion", (Fault(0.0, "drive_fault", {"leg": 1, "code": cc.EMCY_OVERCURRENT}),),
               "FAULT", "DRIVE_FAULT", PROTECTIVE + "; the faulted drive's own reaction is Cat 0 (amplifier off)",
-              Bounds(detect_cycles=0, disabled_after_qs_ms=50.0)),
+              Bounds(detect_cycles=0, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
         Drill("overrun_burst", "every cycle takes 2.5 periods (a host stall) during a free-space move", FREE,
               "free_motion", (), "FAULT", "DEADLINE_OVERRUNS", PROTECTIVE + "; detected after the cycle, so the "
               "quick stop goes in the next cycle's RPDOs",
-              Bounds(detect_cycles=overruns - 1, qs_after_trip_cycles=1, disabled_after_qs_ms=50.0),
+              Bounds(detect_cycles=overruns - 1, qs_after_trip_cycles=1, disabled_after_qs_ms=PROTECTIVE_OFF_MS),
               special="overrun"),
         Drill("daemon_sigkill", "the daemon is killed (SIGKILL) during a free-space move: no SYNC, RPDO or "
               "heartbeat any more", FREE, "free_motion", (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}",
@@ -269,6 +270,7 @@ class _Runner:
         self.row: dict[str, Any] = {}
         self.killed_cycle = -1
         self.trip_cycle = -1
+        self.setup_failed = False  # the fault was never injected: arming or the phase failed
         self.z_end = math.nan
 
     def cycles(self, seconds: float) -> int:
@@ -316,10 +318,12 @@ class _Runner:
         d, loop, sup = self.d, self.loop, self.loop.sup
         if not self.s.prepare():
             self.failures.append(f"did not arm (state {sup.state.name})")
+            self.setup_failed = True
             return
         if not self.enter_phase():
             why = f", {sup.active.describe()}" if sup.active else ""
             self.failures.append(f"phase {d.phase} not reached (state {sup.state.name}{why}, force {loop.force:.2f} N)")
+            self.setup_failed = True
             return
         injector = FaultInjector(self.sim)
         injector.on_fire = self.obs.on_fire
@@ -633,6 +637,7 @@ def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True
         missed_deadlines=loop.missed_total,
         wall_s=round(time.monotonic() - t0, 2),
         failures=runner.failures,
+        setup_failed=runner.setup_failed,
         passed=not runner.failures,
     )
     return {k: _json_value(v) for k, v in row.items()}
@@ -707,7 +712,14 @@ def _run_all(report: DrillReport, drills: tuple[Drill, ...], only: list[str] | N
         if only and d.name not in only:
             continue
         setup = Setup.load(cfg / "experiments" / d.experiment, cfg)
-        row = run_drill(d, setup, base / f"{d.name}-{report.mode}", lockstep=lockstep, realtime=realtime)
+        folder = base / f"{d.name}-{report.mode}"
+        row = run_drill(d, setup, folder, lockstep=lockstep, realtime=realtime)
+        if row["setup_failed"] and not lockstep:
+            # the host stalled before the fault was injected (e.g. > drive_consumer_timeout without a
+            # cycle): once more, and the report says so
+            first = row["failures"]
+            row = run_drill(d, setup, folder.with_name(folder.name + "-2"), lockstep=lockstep, realtime=realtime)
+            row["first_attempt_failures"] = first
         if realtime:
             report.realtime = row.pop("realtime")
         report.rows.append(row)

@@ -30,7 +30,10 @@ def run(name: str, tmp_path: Path, config_dir: Path = CONFIG_DIR, lockstep: bool
     if bounds:
         d = dataclasses.replace(d, bounds=dataclasses.replace(d.bounds, **bounds))
     setup = Setup.load(config_dir / "experiments" / d.experiment, config_dir)
-    return run_drill(d, setup, tmp_path / name, lockstep=lockstep)
+    row = run_drill(d, setup, tmp_path / name, lockstep=lockstep)
+    if row["setup_failed"] and not lockstep:  # the host stalled before the fault (run_drills retries too)
+        row = run_drill(d, setup, tmp_path / f"{name}-2", lockstep=lockstep)
+    return row
 
 
 @pytest.mark.parametrize("name", list(DRILLS))
