@@ -284,7 +284,8 @@ def test_candump_records_the_exchange_at_the_expected_ids_and_python_can_reads_i
 def test_nmt_stop_and_start_sent_by_cansend_are_honoured(ctl):
     assert ctl.step().all_fresh
     ctl.drives.drain_events()
-    subprocess.run(["cansend", "vcan0", "000#8001"], check=True, timeout=STARTUP_S)  # NMT stop node 1
+    # NMT command 0x02 = stop (0x80 would be enter pre-operational), node 1
+    subprocess.run(["cansend", "vcan0", "000#0201"], check=True, timeout=STARTUP_S)
     for _ in range(40):  # its heartbeat (every 10 cycles) reports Stopped
         fb = ctl.step(wait_s=0.3)
         if ctl.drives.health().nmt_state[0] == cc.NMT_STATE_STOPPED:
