@@ -378,6 +378,13 @@ class FaultInjector:
         self.gates.clear()
 
 
+def schedule_experiment_faults(sim: Any, experiment_file: str | Path) -> FaultInjector:  # noqa: ANN401
+    """The experiment's `faults:` on `sim` (a Simulator), times from now; the injector records what fired."""
+    injector = FaultInjector(sim)
+    injector.schedule(load_faults(experiment_file))
+    return injector
+
+
 def add_object(plant: Any, obj: ContactObject) -> None:  # noqa: ANN401 - hil_sim.plant.StewartPlant
     """An object appears above the tool: the plant's contact set is rebuilt with it (read every block)."""
     old = plant.contacts

@@ -11,7 +11,16 @@ from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import FaultKind
 from hil_sim.contact import ContactObject
 from hil_sim.drive_emulator import LockstepRig, ManualClock
-from hil_sim.faults import KINDS, DriveFrameGate, Fault, FaultInjector, add_object, load_faults, parse_faults
+from hil_sim.faults import (
+    KINDS,
+    DriveFrameGate,
+    Fault,
+    FaultInjector,
+    add_object,
+    load_faults,
+    parse_faults,
+    schedule_experiment_faults,
+)
 from hil_sim.plant import StewartPlant
 from rtcontrol.errors import ConfigError
 from rtcontrol.experiment import Experiment
@@ -70,6 +79,12 @@ def test_experiment_files_carry_their_faults(tmp_path: Path) -> None:
     Experiment.from_yaml(exp)  # the experiment schema accepts the key
     assert [(f.t_s, f.kind) for f in load_faults(exp)] == [(0.1, "ft_drop"), (0.2, "estop_press")]
     assert load_faults(CONFIG / "experiments" / "fig9-sponge-5N.yaml") == []
+    sim = _FakeSim()
+    sim.plant.time = 2.0
+    inj = schedule_experiment_faults(sim, exp)
+    assert [(t, name) for t, _, name in sim.events] == [(2.1, "ft_drop(records=4)"), (2.2, "estop_press")]
+    sim.run_due(2.2)
+    assert [f.fault.kind for f in inj.fired] == ["ft_drop", "estop_press"] and ("drop_records", 4) in sim.ft.calls
 
 
 def test_gate_drops_and_delays_only_the_chosen_frames() -> None:
