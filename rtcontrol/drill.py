@@ -438,7 +438,7 @@ class _Runner:
         self.trip_cycle = sup.active.cycle if sup.active else -1
 
     def reset_check(self) -> None:
-        loop, sim, sup, obs = self.loop, self.sim, self.loop.sup, self.obs
+        loop, sim, sup = self.loop, self.sim, self.loop.sup
         self.injector.clear()
         if sim.estop.button_pressed:
             sim.estop.release()
@@ -478,7 +478,6 @@ class _Runner:
                                        "allowed": round(allowed * 1e6, 2)}
         if problems:
             self.failures.append("reset: " + "; ".join(problems))
-        del obs
 
     # --- verdict ---------------------------------------------------------------------------------
     def measure(self) -> None:
