@@ -494,7 +494,8 @@ class Progress:
         if self._bar is not None:
             self._bar.update(1)
         else:
-            print(f"\r{self.label}: {self.n}/{self.total}  best {self.best:.4g}", end="", file=sys.stderr, flush=True)
+            best = f"{self.best:.4g}" if math.isfinite(self.best) else "-"
+            print(f"\r{self.label}: {self.n}/{self.total}  best {best}  ", end="", file=sys.stderr, flush=True)
 
     def set_best(self, best: float) -> None:
         self.best = best
