@@ -266,8 +266,7 @@ def run(opts: DaemonOptions) -> int:
         if opts.sim:
             from rtcontrol.run import SimSession
 
-            session = SimSession(setup, None, lockstep=False, telemetry=False)
-            session.loop.lockstep = True  # see _inline_simulator
+            session = SimSession(setup, None, lockstep=False, telemetry=False)  # simulator steps inline
         else:
             session = HardwareSession(setup)
         loop = session.loop
@@ -318,16 +317,6 @@ def run(opts: DaemonOptions) -> int:
         ring.close()
         status.close()
     return code
-
-
-def _inline_simulator() -> None:
-    """Why the daemon sets `loop.lockstep = True` on a wall-clock SimSession.
-
-    ControlLoop.step() runs the embedded simulator's hooks (after_sync/after_write) only when
-    `lockstep` is true, and a wall-clock SimSession leaves the simulator unstepped. With the wall
-    clock and no `advance_clock`, `lockstep = True` only means "step the simulator inline and
-    collect without waiting"; `run_wallclock` still sleeps to absolute deadlines.
-    """
 
 
 def _wait_child(pid: int, timeout_s: float) -> None:
