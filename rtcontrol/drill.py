@@ -12,10 +12,11 @@ contact, force hold), injects its fault through hil_sim.faults, and measures:
 * all drives disabled: the instant the last emulated amplifier turns off (the plant's amplifier
   input; hardwired relay and drive state machine alike), relative to the quick stop and the input.
 * stopped: from the quick stop on, each leg's first cycle below 1 mm/s; the platform counts as
-  stopped once every leg has been below it (the last leg's braking done). Disabled legs are
-  back-drivable (the plant has no holding brake), so the plate then sinks or falls: that passive
-  motion is reported apart (peak leg speed after the stop, z drop to the end of the settle window,
-  peak measured force), not bounded.
+  stopped once every leg has been below it (the last leg's braking done); bounded from the quick
+  stop. What the plate does afterwards is reported apart (peak leg speed after the stop, z drop to
+  the end of the settle window, peak measured force): with the holding brakes engaged nothing; on
+  a platform without brakes (platform.yaml brake_stiffness 0) the disabled legs are back-drivable
+  and the plate falls.
 * reset: with the cause cleared, `reset` must reach DISABLED, the loop must command 0 V, no
   amplifier may come on, and the plate's displacement over the N = RESET_WINDOW_S cycles from the
   reset command must not exceed its displacement over the N cycles before it plus what the speed
@@ -77,7 +78,7 @@ class Bounds:
     detect_ms: float | None = None  # or a time bound (timeouts counted on the clock)
     qs_after_trip_cycles: int = 0  # quick stop on the bus this many cycles after the trip at most
     disabled_after_qs_ms: float = 5.0  # quick stop on the bus -> every amplifier off
-    still_ms: float | None = None  # input -> every leg < 1 mm/s (reported; see the module doc)
+    still_after_qs_ms: float | None = 50.0  # quick stop on the bus -> every leg has been < 1 mm/s
     off_after_kill_ms: float | None = None  # SIGKILL drill: controller gone -> every amplifier off
 
 
@@ -108,8 +109,8 @@ PROTECTIVE = "software protective stop (Cat 2 layer): quick stop, then disable v
 def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop_hb_ms: float,
             consumer_ms: float, period_ms: float, overruns: int) -> tuple[Drill, ...]:
     """The drills with bounds derived from the configuration they run against."""
-    # No drill bounds "< 1 mm/s": once disabled, the legs are back-drivable (the plant has no holding
-    # brake) and the plate sinks or falls, so that time is reported, not required.
+    # "Stopped" (every leg below 1 mm/s) within 50 ms of the quick stop: the drives brake, and a disabled
+    # amplifier engages the leg's holding brake (platform.yaml brake_*; a platform without brakes fails this).
     button = Bounds(detect_cycles=0, qs_after_trip_cycles=0, disabled_after_qs_ms=5.0)
     return (
         Drill("estop_free_motion", "e-stop button pressed during a free-space move", FREE, "free_motion",
@@ -144,7 +145,8 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
         Drill("daemon_sigkill", "the daemon is killed (SIGKILL) during a free-space move: no SYNC, RPDO or "
               "heartbeat any more", FREE, "free_motion", (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}",
               "drives' own heartbeat consumer (0x1016): fault reaction, amplifier off, independent of the daemon",
-              Bounds(detect_cycles=None, disabled_after_qs_ms=math.inf, off_after_kill_ms=consumer_ms + period_ms),
+              Bounds(detect_cycles=None, disabled_after_qs_ms=math.inf, still_after_qs_ms=None,
+                     off_after_kill_ms=consumer_ms + period_ms),
               special="sigkill"),
     )
 
@@ -519,10 +521,11 @@ class _Runner:
         elif obs.qs_ns is not None and row["qs_to_off_ms"] > b.disabled_after_qs_ms:
             self.failures.append(f"all drives disabled {row['qs_to_off_ms']:.1f} ms after the quick stop "
                                  f"> {b.disabled_after_qs_ms:g} ms")
-        if b.still_ms is not None:
-            still = row["input_to_still_ms"]
-            if still is None or still > b.still_ms:
-                self.failures.append(f"not below 1 mm/s within {b.still_ms:g} ms (got {still})")
+        if b.still_after_qs_ms is not None and obs.qs_ns is not None:
+            still = _ms(obs.qs_ns, obs.still_ns)
+            if still is None or still > b.still_after_qs_ms:
+                self.failures.append(f"legs not all below 1 mm/s within {b.still_after_qs_ms:g} ms of the quick stop "
+                                     f"(got {still})")
 
 
 class _SimRt:
