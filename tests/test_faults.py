@@ -212,3 +212,35 @@ def test_injector_applies_on_the_plant_clock_and_undoes_timed_faults() -> None:
 def test_fault_names_are_readable() -> None:
     assert Fault(0.0, "can_drop", {"leg": 2, "frames": 3}).name == "can_drop(frames=3 leg=2)"
     assert Fault(0.0, "estop_press").name == "estop_press"
+
+
+def test_schedule_in_a_session_delays_tpdos_and_spikes_the_force(tmp_path: Path) -> None:
+    """Against the real loop: delayed TPDOs arrive late without a fault; a force spike reaches the F/T reading."""
+    from rtcontrol.run import Setup, SimSession
+    from rtcontrol.supervisor import State
+
+    setup = Setup.load(CONFIG / "experiments" / "free-space-precision.yaml", CONFIG)
+    (tmp_path / "config").mkdir()
+    session = SimSession(setup, tmp_path, telemetry=False)
+    try:
+        assert session.prepare()
+        loop, sim = session.loop, session.simulator
+        inj = FaultInjector(sim)
+        dt = setup.law.dt
+        inj.schedule(parse_faults([
+            {"t_s": 0.0, "kind": "can_delay", "leg": 2, "delay_ms": 1.5 * dt * 1000, "frames": 2},
+            {"t_s": 0.05, "kind": "force_spike", "fz_N": -20.0, "duration_s": 0.02},
+        ], "x.yaml"))
+        late0 = loop.dev.drives.health().tpdo_late[1]
+        forces = []
+        for _ in range(round(0.1 / dt)):
+            loop.step()
+            forces.append(loop.force)
+        assert loop.dev.drives.health().tpdo_late[1] - late0 == 2
+        assert loop.sup.state is State.HOLD  # two late frames < tpdo_missing_limit: no fault
+        assert max(forces) > 15.0 and abs(forces[-1]) < 2.0  # the spike was felt, and it ended
+        gate = inj.gates[1]
+        inj.restore()
+        assert "after_write" not in vars(sim) and sim.drives.by_leg[1].bus is gate.bus  # hooks taken out
+    finally:
+        session.close()
