@@ -254,7 +254,7 @@ class ControlLoop:
                     self._notify("ESTOP latched at start-up (fail-safe: no e-stop board heartbeat yet); reset to clear")
                 else:
                     self._notify(f"{state.name}: {sup.active.describe() if sup.active else ''}")
-            elif not any(s_enabled(s) for s in fb.state):
+            elif self._stop_done(state, fb, k):
                 drives.disable()  # type: ignore[attr-defined]
         elif state is State.DISABLED:
             if entered:
@@ -354,6 +354,22 @@ class ControlLoop:
         self.ring.push()  # type: ignore[union-attr]
 
     _missed_this_cycle = False
+    QUICK_STOP_TIMEOUT_S = 0.3  # a protective stop disables the drives after this even if one never reports
+
+    def _stop_done(self, state: State, fb, k: int) -> bool:  # noqa: ANN001
+        """When to disable after the quick stop.
+
+        E-stop: as soon as no drive is in Operation enabled any more (the quick stop was taken; the
+        holding brakes stop the legs: stop category 0 for the drives once the command is out, within
+        a few ms). Protective FAULT: a controlled stop — wait until every drive has finished its
+        quick-stop ramp (none enabled or quick-stopping), or QUICK_STOP_TIMEOUT_S, e.g. when a
+        drive's feedback is lost and its state is stale.
+        """
+        if (k - self._stop_cycle) * self.law.dt >= self.QUICK_STOP_TIMEOUT_S:
+            return True
+        if state is State.ESTOP:
+            return not any(s_enabled(s) for s in fb.state)
+        return not any(s.name in _BRAKING for s in fb.state)
 
     def _notify(self, text: str) -> None:
         if self.on_event is not None:
@@ -401,3 +417,6 @@ class ControlLoop:
 
 def s_enabled(state) -> bool:  # noqa: ANN001 - drivers.canopen402.statemachine.State402
     return state.name == "OPERATION_ENABLED"
+
+
+_BRAKING = frozenset({"OPERATION_ENABLED", "QUICK_STOP_ACTIVE"})

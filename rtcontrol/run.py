@@ -87,6 +87,9 @@ class Setup:
             dma_latency=t.boolean("dma_latency", True),
         )
         check_environment(exp, law)
+        from hil_sim.faults import load_faults  # validated at load like everything else (simulator-side schema)
+
+        load_faults(exp.file)
         return cls(exp, Path(pf), Path(cf), df, platform, law, limits, shaper, DeviceConfig.from_yaml(df), timing)
 
 
@@ -279,6 +282,11 @@ def run_experiment(
     session = SimSession(s, folder, progress=progress, remote_info=sim_info)
     try:
         if session.prepare():
+            if session.simulator is not None:
+                from hil_sim.faults import schedule_experiment_faults
+
+                # the experiment's `faults:` (fault injection), times counted from the start of the run
+                schedule_experiment_faults(session.simulator, s.experiment.file)
             script(session.loop, s, cycles)  # type: ignore[arg-type]
     finally:
         session.close()
