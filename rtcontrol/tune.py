@@ -614,7 +614,12 @@ def tune(
         cands = [gains_of(row) for row in x]
         todo = [c for c in dict.fromkeys(tuple(c.values()) for c in cands) if c not in seen]
         args = [(dict(zip([p.key for p in params], c, strict=True)), sc, paths) for c in todo for sc in scenarios]
-        results = ex.map(evaluate, args, bar.update)
+        # longest runs first, so the swarm's last tasks do not leave a worker idle at the barrier
+        order = sorted(range(len(args)), key=lambda i: -float(args[i][1].experiment.get("duration_s", 0.0)))
+        done = ex.map(evaluate, [args[i] for i in order], bar.update)
+        results: list[Any] = [None] * len(args)
+        for i, r in zip(order, done, strict=True):
+            results[i] = r
         for i, c in enumerate(todo):
             rs = results[i * len(scenarios):(i + 1) * len(scenarios)]
             seen[c] = (total_cost(rs, scenarios, cfg), rs)
