@@ -35,10 +35,19 @@ def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
         loads = load_can_config(config_dir / "devices.yaml").check_bus_load(rate)
         return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads)
 
+    def tuning() -> str:
+        from rtcontrol.tune import TuningConfig
+
+        t = TuningConfig.from_yaml(config_dir / "tuning.yaml")
+        return f"{len(t.servo_params)} servo + {len(t.force_params)} force gains, {len(t.scenarios)} scenarios"
+
     from rtcontrol.service_checks import extra_checks  # the daemon's devices and service.yaml
 
-    return [("platform.yaml", platform), ("controller.yaml", controller), ("devices.yaml can", can),
-            *extra_checks(config_dir)]
+    checks = [("platform.yaml", platform), ("controller.yaml", controller), ("devices.yaml can", can),
+              *extra_checks(config_dir)]
+    if (config_dir / "tuning.yaml").exists():
+        checks.append(("tuning.yaml", tuning))
+    return checks
 
 
 def main(config_dir: Path, experiments: Sequence[str] = ()) -> int:
