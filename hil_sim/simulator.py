@@ -128,6 +128,7 @@ class Simulator:
         # Streaming into a pty nobody reads costs ms per write once its buffer is full: only when used.
         self.haptic_active = haptic
         self._power = None
+        self.ft_sent = False  # whether the last after_sync() put an F/T record on the wire
         self._can_log: Any = None
         self._log_buses: list[Any] = []
         self.steps = 0
@@ -184,7 +185,7 @@ class Simulator:
         if self.haptic_active:
             self.haptic.step(now)
         self.drives.poll()
-        self.ft.publish()
+        self.ft_sent = self.ft.publish()
         self.steps += 1
 
     def after_write(self) -> None:

@@ -192,6 +192,9 @@ class ControlLoop:
         if dev.sim is not None:  # the embedded simulator runs inline, after SYNC and after the RPDOs
             t0 = time.perf_counter_ns()
             dev.sim.after_sync()  # type: ignore[attr-defined]
+            if self.lockstep and dev.sim.ft_sent:  # type: ignore[attr-defined]
+                # loopback UDP may still be in the kernel's backlog: lockstep must read this step's sample
+                dev.ft.wait(0.5)  # type: ignore[attr-defined]
             sim_ns += time.perf_counter_ns() - t0
         if self.remote_wait_s:  # lockstep against a simulator process: its answer takes real time
             drives.wait_for_feedback(self.remote_wait_s)  # type: ignore[attr-defined]
