@@ -188,51 +188,56 @@ class Platform:
         return np.array(self.forward_list(lengths, guess))
 
     def forward_list(self, lengths: PoseLike, guess: PoseLike | None = None) -> list[float]:
-        """forward() returning a plain list.
-
-        Newton-Raphson with Jacobian reuse: the Jacobian is LU-factored at the first iterate and
-        reused while each step shrinks the residual at least tenfold (near the root a chord step
-        is almost as good as a full one and costs one IK instead of a new factorisation); otherwise it
-        is re-evaluated at the current iterate. Convergence is always judged on the true residual.
-        """
+        """forward() returning a plain list (see newton for the iteration)."""
         target = [float(v) for v in lengths]
         pose = list(self._home_t if guess is None else (float(v) for v in guess))
+        pose, _, self.last_iterations = self.newton(target, pose, None, 0.1)
+        return pose
+
+    def newton(
+        self, target: list[float], pose: list[float], lu: object, refresh_ratio: float
+    ) -> tuple[list[float], object, int]:
+        """Newton-Raphson on eq 7 from `pose` (modified in place) to leg lengths `target`.
+
+        The Jacobian is LU-factored when needed and reused while each step shrinks the residual by
+        at least 1/refresh_ratio (near the root a chord step is almost as good as a full one and
+        costs one IK instead of a new factorisation); otherwise it is re-evaluated at the current
+        iterate. `lu` may carry a factorisation from an earlier call. Convergence is judged on the
+        true residual. Returns (pose, the factorisation to reuse, steps taken).
+        """
         tol = self.fk_tolerance
-        current, rows = self._rows_rpy(pose)
+        current = self.inverse_list(pose)
         res = [c - t for c, t in zip(current, target, strict=True)]
         residual = max(abs(v) for v in res)
-        lu = None
-        evaluations = 0
+        steps = 0
         while residual > tol:
-            if evaluations >= self.fk_max_iterations:
-                self.last_iterations = evaluations
+            if steps >= self.fk_max_iterations:
+                self.last_iterations = steps
                 raise KinematicsError(
                     f"forward kinematics did not converge in {self.fk_max_iterations} iterations "
                     f"(residual {residual:.3e} m > {tol:.1e} m)",
-                    evaluations,
+                    steps,
                     residual,
                 )
             if lu is None:
+                _, rows = self._rows_rpy(pose)
                 try:
                     lu = lu_factor6(rows)
                 except ZeroDivisionError:
-                    raise KinematicsError("forward kinematics: singular Jacobian", evaluations, residual) from None
+                    raise KinematicsError("forward kinematics: singular Jacobian", steps, residual) from None
             step = lu_solve6(lu, res)
             for k in range(6):
                 pose[k] -= step[k]
-            evaluations += 1
+            steps += 1
             if not all(math.isfinite(v) for v in pose) or abs(pose[4]) >= math.pi / 2:
-                raise KinematicsError("forward kinematics diverged", evaluations, residual)
+                raise KinematicsError("forward kinematics diverged", steps, residual)
             previous = residual
             current = self.inverse_list(pose)
             res = [c - t for c, t in zip(current, target, strict=True)]
             residual = max(abs(v) for v in res)
-            if residual > 0.1 * previous:
-                # slow contraction: the reused Jacobian is too far off, take a full Newton step next
-                current, rows = self._rows_rpy(pose)
-                lu = None
-        self.last_iterations = evaluations
-        return pose
+            if residual > refresh_ratio * previous:
+                lu = None  # slow contraction: the reused Jacobian is too far off here
+        return pose, lu, steps
 
     def tool_point(self, pose: PoseLike) -> np.ndarray:
         """The contact point (geometry.tool_point_m, top-plate frame) in the base frame."""
@@ -268,51 +273,18 @@ class ForwardTracker:
         self._previous: list[float] | None = None
         self._lu = None
         self.iterations = 0
-        self.refreshes = 0
 
     def update(self, lengths: PoseLike) -> list[float]:
-        p = self.platform
         target = [float(v) for v in lengths]
         if target == self._lengths:
             self.iterations = 0
             return self.pose
-        tol = p.fk_tolerance
         last, prev = self.pose, self._previous
         # predictor: constant velocity from the last two solutions (a smooth trajectory's next pose
         # is then off by its acceleration only); convergence is judged on the true residual anyway
         pose = [2.0 * a - b for a, b in zip(last, prev, strict=True)] if prev is not None else list(last)
-        current = p.inverse_list(pose)
-        res = [c - t for c, t in zip(current, target, strict=True)]
-        residual = max(abs(v) for v in res)
-        lu = self._lu
-        steps = 0
-        while residual > tol:
-            if steps >= p.fk_max_iterations:
-                raise KinematicsError(
-                    f"forward kinematics did not converge in {steps} iterations (residual {residual:.3e} m)",
-                    steps, residual)
-            if lu is None:
-                _, rows = p._rows_rpy(pose)
-                try:
-                    lu = lu_factor6(rows)
-                except ZeroDivisionError:
-                    raise KinematicsError("forward kinematics: singular Jacobian", steps, residual) from None
-                self.refreshes += 1
-            step = lu_solve6(lu, res)
-            for k in range(6):
-                pose[k] -= step[k]
-            steps += 1
-            if not all(math.isfinite(v) for v in pose) or abs(pose[4]) >= math.pi / 2:
-                raise KinematicsError("forward kinematics diverged", steps, residual)
-            previous = residual
-            current = p.inverse_list(pose)
-            res = [c - t for c, t in zip(current, target, strict=True)]
-            residual = max(abs(v) for v in res)
-            if residual > 1e-3 * previous:
-                lu = None  # the stored Jacobian has drifted: a fresh one converges in one or two steps
-        self._lu = lu
+        pose, self._lu, self.iterations = self.platform.newton(target, pose, self._lu, 1e-3)
         self._previous = self.pose
         self.pose = pose
         self._lengths = target
-        self.iterations = steps
         return pose
