@@ -122,7 +122,8 @@ def check_environment(exp: Experiment, law: ControlLaw) -> None:
                           f"filter's K = {k_filter:g} N/m, the controller has xi = {xi:.3f}", ke)
 
 
-def _run_folder(out: Path, name: str) -> Path:
+def run_folder(out: Path, name: str) -> Path:
+    """A new `<name>-<time>[-n]/` folder with its config/ subfolder (never reuses one)."""
     stamp = time.strftime("%Y%m%d-%H%M%S")
     folder = out / f"{name}-{stamp}"
     n = 1
@@ -277,7 +278,7 @@ def run_experiment(
         raise RtControlError("runs on the real platform go through `rtcontrol daemon`; use --sim here")
     if lockstep is False:
         raise RtControlError("wall-clock runs against the embedded simulator: use `rtcontrol qualify`")
-    folder = _run_folder(Path(out), s.experiment.name)
+    folder = run_folder(Path(out), s.experiment.name)
     cycles = int(round(s.experiment.duration_s / s.law.dt))
     session = SimSession(s, folder, progress=progress, remote_info=sim_info)
     try:

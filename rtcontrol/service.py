@@ -41,6 +41,7 @@ from typing import Any
 from rtcontrol import ipc, logs
 from rtcontrol.config import load_yaml
 from rtcontrol.errors import ConfigError, RtControlError
+from rtcontrol.run import run_folder
 from rtcontrol.sdnotify import Notifier, WatchdogGate, watchdog_usec
 from rtcontrol.supervisor import FaultKind, State
 from rtcontrol.telemetry import FIELDS, TelemetryRing, format_row
@@ -263,17 +264,6 @@ class RunRecorder:
             self.csv.flush()
             os.fsync(self.csv.fileno())
             self.csv.close()
-
-
-def run_folder(runs_dir: Path, name: str) -> Path:
-    stamp = time.strftime("%Y%m%d-%H%M%S")
-    folder = runs_dir / f"{name}-{stamp}"
-    n = 1
-    while folder.exists():
-        n += 1
-        folder = runs_dir / f"{name}-{stamp}-{n}"
-    (folder / "config").mkdir(parents=True)
-    return folder
 
 
 def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: bool, plot: bool = True) -> dict:
