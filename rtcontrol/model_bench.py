@@ -42,11 +42,13 @@ def bench(calls: int = 2000, config_dir: Path = CONFIG) -> dict[str, float]:
     poses = trajectory(platform, calls + 1)
     lengths = [platform.inverse_list(p) for p in poses]
     ik_us = median_us(lambda i: platform.inverse_list(poses[i]), calls)
-    fk_warm_us = median_us(lambda i: platform.forward_list(lengths[i + 1], poses[i]), calls)
+    # FK as the cycle runs it: warm from the previous cycle's pose and Jacobian (ForwardTracker)
     from rtcontrol.platform import ForwardTracker
 
     tracker = ForwardTracker(platform, poses[0])
-    fk_track_us = median_us(lambda i: tracker.update(lengths[i + 1]), calls)
+    fk_warm_us = median_us(lambda i: tracker.update(lengths[i + 1]), calls)
+    # the stateless Platform.forward, warm-started from the previous pose only
+    fk_warm_stateless_us = median_us(lambda i: platform.forward_list(lengths[i + 1], poses[i]), calls)
 
     law = ControlLaw.from_yaml(platform, config_dir / "controller.yaml")
     law.reset(poses[0])
@@ -58,4 +60,5 @@ def bench(calls: int = 2000, config_dir: Path = CONFIG) -> dict[str, float]:
         law.step(poses[i], 5.0, lengths[i], rates, force)
 
     control_law_us = median_us(cycle, calls)
-    return {"ik_us": ik_us, "fk_warm_us": fk_warm_us, "fk_track_us": fk_track_us, "control_law_us": control_law_us}
+    return {"ik_us": ik_us, "fk_warm_us": fk_warm_us, "fk_warm_stateless_us": fk_warm_stateless_us,
+            "control_law_us": control_law_us}

@@ -206,7 +206,11 @@ class Platform:
         true residual. Returns (pose, the factorisation to reuse, steps taken).
         """
         tol = self.fk_tolerance
-        current = self.inverse_list(pose)
+        rows = None
+        if lu is None:  # lengths and Jacobian rows in one pass: the first step needs both
+            current, rows = self._rows_rpy(pose)
+        else:
+            current = self.inverse_list(pose)
         res = [c - t for c, t in zip(current, target, strict=True)]
         residual = max(abs(v) for v in res)
         steps = 0
@@ -220,7 +224,8 @@ class Platform:
                     residual,
                 )
             if lu is None:
-                _, rows = self._rows_rpy(pose)
+                if rows is None:
+                    _, rows = self._rows_rpy(pose)
                 try:
                     lu = lu_factor6(rows)
                 except ZeroDivisionError:
@@ -235,6 +240,7 @@ class Platform:
             current = self.inverse_list(pose)
             res = [c - t for c, t in zip(current, target, strict=True)]
             residual = max(abs(v) for v in res)
+            rows = None
             if residual > refresh_ratio * previous:
                 lu = None  # slow contraction: the reused Jacobian is too far off here
         return pose, lu, steps
