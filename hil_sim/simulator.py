@@ -150,7 +150,8 @@ class Simulator:
         host, port = self.ft.address
         http = self.ft.http_address
         return {
-            "can": [{"name": b.name, "interface": b.interface, "channel": b.channel} for b in self.can_config.buses],
+            "can": [{"name": b.name, "interface": b.interface, "channel": b.channel, "options": dict(b.options)}
+                    for b in self.can_config.buses],
             "ft_sensor": {"host": host, "port": port,
                           "url": f"http://{http[0]}:{http[1]}/netftapi2.xml" if http else None},
             "estop": self.estop.path,

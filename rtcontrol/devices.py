@@ -44,7 +44,8 @@ class DeviceConfig:
         if info.get("can"):
             by_name = {b["name"]: b for b in info["can"]}
             can = dataclasses.replace(can, buses=tuple(
-                dataclasses.replace(b, interface=by_name[b.name]["interface"], channel=by_name[b.name]["channel"])
+                dataclasses.replace(b, interface=by_name[b.name]["interface"], channel=by_name[b.name]["channel"],
+                                    options=dict(by_name[b.name].get("options", b.options)))
                 if b.name in by_name else b for b in can.buses))
         ft = self.ft
         if info.get("ft_sensor"):
