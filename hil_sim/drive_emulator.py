@@ -417,6 +417,9 @@ class DriveEmulator:
         self._sync_counts = [0] * len(self.buses)
         self.steps = 0
         self.on_step: Callable[[], None] | None = None  # called after each plant step, before the TPDOs
+        # Sees every frame on the buses in bus order (the controller's and, with receive_own_messages
+        # on the buses, the drives' own echoed back): the simulator's CAN log, with no extra receiver.
+        self.tap: Callable[[int, can.Message], None] | None = None
         self.unknown_frames = 0
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
@@ -464,6 +467,10 @@ class DriveEmulator:
                     msg = bus.recv(0.0)
                     if msg is None:
                         break
+                    if self.tap is not None:
+                        self.tap(b, msg)
+                        if not msg.is_rx:  # our own frame, echoed for the tap
+                            continue
                     handled += 1
                     self._dispatch(b, msg)
             now = self.clock()

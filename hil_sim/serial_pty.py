@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import select
 import tty
 
 
@@ -25,6 +26,9 @@ class PtyPort:
         self.path = os.ttyname(slave)
         self.bytes_out = 0
         self.bytes_dropped = 0  # the driver was not reading and the pty buffer was full
+        self._poller = select.poll()
+        self._poller.register(slave, select.POLLIN)
+        self._unsettled = False
 
     @property
     def plugged(self) -> bool:
@@ -42,7 +46,20 @@ class PtyPort:
             n = 0
         self.bytes_out += n
         self.bytes_dropped += len(data) - n
+        self._unsettled = self._unsettled or n > 0
         return n
+
+    def settle(self) -> None:
+        """Return once what was written is readable at the driver's end.
+
+        The tty layer hands bytes from the master to the slave's line discipline in a kernel
+        worker; a read or poll on the slave waits for that worker. Polling the emulator's own
+        slave fd takes that wait on the simulator's side (lockstep: it is part of the simulated
+        hardware's step, not of the controller's cycle, which reads the bytes right after).
+        """
+        if self._unsettled and self._master is not None:
+            self._unsettled = False
+            self._poller.poll(0)
 
     def read(self, limit: int = 4096) -> bytes:
         """Bytes the driver wrote, or b'' if none are waiting."""

@@ -168,6 +168,9 @@ class Simulator:
         self._sync_power()
         if self.haptic_active:
             self.haptic.step(now)
+        self.estop.port.settle()
+        if self.haptic_active:
+            self.haptic.port.settle()
         self.drives.poll()
         if self.drives.steps != before:
             self.steps += 1
@@ -187,25 +190,46 @@ class Simulator:
             self.haptic.step(now)
         self.drives.poll()
         self.ft_sent = self.ft.publish()
+        self.estop.port.settle()  # the boards' frames of this step are readable when the controller reads
+        if self.haptic_active:
+            self.haptic.port.settle()
         self.steps += 1
 
     def after_write(self) -> None:
         """The controller's RPDOs are on the bus: the drives latch them for the next SYNC."""
         self.drives.poll()
         self.estop.step(self.clock.ns())
-        if self._can_log is not None:
+        if self._log_buses:
             self._drain_can_log()
 
     # --- CAN traffic record (the simulator side sees every frame; nothing in the controller's cycle) --
     def start_can_log(self, path: str | Path) -> None:
-        """Record every frame on the simulator's buses to `path` (python-can Logger: .log = candump -L)."""
+        """Record every frame on the simulator's buses to `path` (python-can Logger: .log = candump -L).
+
+        In-process, the drive emulator's own buses echo its frames back (receive_own_messages) and
+        its tap logs everything it reads: the controller's sends then feed one receiver, not two.
+        Other interfaces get a listening bus per channel.
+        """
         import can
 
+        from drivers.canbus_inproc import InprocBus
         from drivers.canopen402.bus import open_bus
 
-        self._log_buses = [open_bus(b) for b in self.can_config.buses]
         self._log_t0 = self.clock.seconds()
         self._can_log = can.Logger(str(path))
+        buses = self.drives.buses
+        if all(isinstance(b, InprocBus) for b in buses):
+            for b in buses:
+                b.receive_own_messages = True
+            self.drives.tap = self._log_frame
+        else:
+            self._log_buses = [open_bus(b) for b in self.can_config.buses]
+
+    def _log_frame(self, b: int, msg: Any) -> None:  # noqa: ANN401 - can.Message
+        # the frame is this receiver's own copy (inproc): stamp it with simulated time, as the drain does
+        msg.timestamp = self.clock.seconds()
+        msg.channel = self.can_config.buses[b].name
+        self._can_log.on_message_received(msg)
 
     def _drain_can_log(self) -> None:
         t = self.clock.seconds()
@@ -217,7 +241,11 @@ class Simulator:
 
     def stop_can_log(self) -> None:
         if self._can_log is not None:
-            self._drain_can_log()
+            if self.drives.tap is not None:
+                self.drives.poll()  # what the controller sent since the last step
+                self.drives.tap = None
+            if self._log_buses:
+                self._drain_can_log()
             self._can_log.stop()
             self._can_log = None
         for bus in self._log_buses:

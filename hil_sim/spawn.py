@@ -1,0 +1,122 @@
+"""Start `hil-sim serve` as a child process and hand back the addresses it serves.
+
+    with SimulatorChild(config_dir, experiment, lockstep=True) as sim:
+        run_experiment(experiment, out, config_dir=config_dir, sim_info=sim.info)
+
+For two-process runs and the tests and drills that need them: the simulator writes its addresses
+(CAN channels with their options, F/T UDP/HTTP, pty paths) to an info file once everything is
+listening; the context waits for that file (or the child's death, with its stderr in the error).
+`udp_config()` makes a copy of a config folder whose CAN buses are python-can `udp_multicast`
+channels: two processes on a host without SocketCAN (no AF_CAN) still talk CAN frames.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+from rtcontrol.errors import RtControlError
+
+
+class SimulatorChild:
+    """`hil-sim serve` in a child process (lockstep or wall clock)."""
+
+    def __init__(self, config_dir: Path, experiment: Path | None = None, *, lockstep: bool = True,
+                 start_timeout_s: float = 300.0, settle_s: float = 0.3) -> None:
+        self.config_dir = Path(config_dir)
+        self.experiment = experiment
+        self.lockstep = lockstep
+        self.start_timeout_s = start_timeout_s
+        self.settle_s = settle_s
+        self.proc: subprocess.Popen | None = None
+        self.info: dict = {}
+        self._dir = tempfile.TemporaryDirectory(prefix="hil-sim-")
+
+    def start(self) -> dict:
+        info = Path(self._dir.name) / "sim.json"
+        err = open(Path(self._dir.name) / "stderr.txt", "w+")  # noqa: SIM115 - read back on failure
+        args = [sys.executable, "-m", "hil_sim.cli", "serve", "--config", str(self.config_dir), "--info", str(info)]
+        if self.lockstep:
+            args.append("--lockstep")
+        if self.experiment is not None:
+            args += ["--experiment", str(self.experiment)]
+        self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+        self._err = err
+        deadline = time.monotonic() + self.start_timeout_s
+        while not info.exists():
+            if self.proc.poll() is not None:
+                err.seek(0)
+                raise RtControlError(f"hil-sim serve exited with {self.proc.returncode}: {err.read()[-2000:]}")
+            if time.monotonic() > deadline:
+                self.stop()
+                raise RtControlError(f"hil-sim serve did not start within {self.start_timeout_s:g} s")
+            time.sleep(0.05)
+        while True:  # written in one go, but read it whole
+            try:
+                self.info = json.loads(info.read_text())
+                break
+            except json.JSONDecodeError:
+                time.sleep(0.05)
+        time.sleep(self.settle_s)  # the serving loop is entered right after the file is written
+        return self.info
+
+    def stop(self, timeout_s: float = 30.0) -> int | None:
+        proc, self.proc = self.proc, None
+        if proc is None:
+            return None
+        if proc.poll() is None:
+            proc.send_signal(signal.SIGTERM)
+            try:
+                proc.wait(timeout_s)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        self._err.close()
+        self._dir.cleanup()
+        return proc.returncode
+
+    def __enter__(self) -> SimulatorChild:
+        self.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.stop()
+
+
+def udp_config(base: Path, folder: Path, group_base: int | None = None) -> Path:
+    """Copy config folder `base` into `folder` with every CAN bus on its own udp_multicast group/port.
+
+    `group_base` picks the port range (default: from the pid, so concurrent runs do not share
+    channels); returns the new config folder.
+    """
+    out = Path(folder)
+    if out.exists():
+        shutil.rmtree(out)
+    shutil.copytree(base, out)
+    devices = out / "devices.yaml"
+    text = devices.read_text()
+    port0 = group_base if group_base is not None else 20000 + (os.getpid() * 7) % 30000
+    n = 0
+
+    def repl(m: re.Match) -> str:
+        nonlocal n
+        name = m.group(1)
+        port = port0 + n
+        line = (f"{name}: {{interface: udp_multicast, channel: 239.74.{(port >> 8) & 0xFF}.{port & 0xFF}, "
+                f"options: {{port: {port}}}}}")
+        n += 1
+        return line
+
+    text = re.sub(r"(can\d+): \{interface: socketcan, channel: vcan\d+\}", repl, text)
+    if n == 0:
+        raise RtControlError(f"{devices}: no `canN: {{interface: socketcan, channel: vcanN}}` bus to move to udp")
+    devices.write_text(text)
+    return out

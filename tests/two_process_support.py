@@ -1,0 +1,45 @@
+"""Shared by tests/test_two_processes.py (udp_multicast) and tests/vcan (SocketCAN): one experiment
+in-process and across processes (`hil-sim serve` + `rtcontrol run --sim-info`), compared."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+from hil_sim.spawn import SimulatorChild
+from rtcontrol.run import run_experiment
+
+# Real time differs between the runs; everything else in a record must be equal.
+TIMING_COLUMNS = {"wakeup_latency_us", "compute_us"}
+
+
+def short_fig9(config: Path, folder: Path, duration_s: float) -> Path:
+    text = (config / "experiments" / "fig9-sponge-5N.yaml").read_text()
+    assert "duration_s: 1.5" in text
+    path = folder / "fig9-short.yaml"
+    path.write_text(text.replace("duration_s: 1.5", f"duration_s: {duration_s}")
+                    + f"\nplatform: {config / 'platform.yaml'}\ncontroller: {config / 'controller.yaml'}\n")
+    return path
+
+
+def telemetry(folder: Path) -> list[dict[str, str]]:
+    with open(folder / "telemetry.csv", newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def first_difference(a: list[dict[str, str]], b: list[dict[str, str]]) -> str | None:
+    if len(a) != len(b):
+        return f"{len(a)} rows in-process, {len(b)} across processes"
+    for ra, rb in zip(a, b, strict=True):
+        diff = {k: (ra[k], rb[k]) for k in ra if k not in TIMING_COLUMNS and ra[k] != rb[k]}
+        if diff:
+            return f"cycle {ra['cycle']}: {dict(list(diff.items())[:6])}"
+    return None
+
+
+def compare_runs(config: Path, tmp: Path, duration_s: float) -> tuple[dict, dict, str | None]:
+    exp = short_fig9(config, tmp, duration_s)
+    local = run_experiment(exp, tmp / "local", plot=False, config_dir=config)
+    with SimulatorChild(config, exp, lockstep=True) as sim:
+        remote = run_experiment(exp, tmp / "remote", plot=False, config_dir=config, sim_info=sim.info)
+    return local.summary, remote.summary, first_difference(telemetry(local.folder), telemetry(remote.folder))
