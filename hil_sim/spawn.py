@@ -6,8 +6,8 @@
 For two-process runs and the tests and drills that need them: the simulator writes its addresses
 (CAN channels with their options, F/T UDP/HTTP, pty paths) to an info file once everything is
 listening; the context waits for that file (or the child's death, with its stderr in the error).
-`udp_config()` makes a copy of a config folder whose CAN buses are python-can `udp_multicast`
-channels: two processes on a host without SocketCAN (no AF_CAN) still talk CAN frames.
+`local_config()` makes a copy of a config folder whose CAN buses are `localcan` channels
+(drivers.canbus_local): two processes on a host without SocketCAN (no AF_CAN) still talk CAN.
 """
 
 from __future__ import annotations
@@ -91,32 +91,22 @@ class SimulatorChild:
         self.stop()
 
 
-def udp_config(base: Path, folder: Path, group_base: int | None = None) -> Path:
-    """Copy config folder `base` into `folder` with every CAN bus on its own udp_multicast group/port.
+def local_config(base: Path, folder: Path, tag: str | None = None) -> Path:
+    """Copy config folder `base` into `folder` with every SocketCAN bus moved to `localcan`.
 
-    `group_base` picks the port range (default: from the pid, so concurrent runs do not share
-    channels); returns the new config folder.
+    drivers.canbus_local carries CAN frames between processes on a host without AF_CAN. The
+    channels are named `<vcanN>-<tag>` (default: this pid), so concurrent runs do not meet.
+    Returns the new config folder.
     """
     out = Path(folder)
     if out.exists():
         shutil.rmtree(out)
     shutil.copytree(base, out)
     devices = out / "devices.yaml"
-    text = devices.read_text()
-    port0 = group_base if group_base is not None else 20000 + (os.getpid() * 7) % 30000
-    n = 0
-
-    def repl(m: re.Match) -> str:
-        nonlocal n
-        name = m.group(1)
-        port = port0 + n
-        line = (f"{name}: {{interface: udp_multicast, channel: 239.74.{(port >> 8) & 0xFF}.{port & 0xFF}, "
-                f"options: {{port: {port}}}}}")
-        n += 1
-        return line
-
-    text = re.sub(r"(can\d+): \{interface: socketcan, channel: vcan\d+\}", repl, text)
+    tag = tag or str(os.getpid())
+    text, n = re.subn(r"\{interface: socketcan, channel: (vcan\d+)\}",
+                      lambda m: f"{{interface: localcan, channel: {m.group(1)}-{tag}}}", devices.read_text())
     if n == 0:
-        raise RtControlError(f"{devices}: no `canN: {{interface: socketcan, channel: vcanN}}` bus to move to udp")
+        raise RtControlError(f"{devices}: no `{{interface: socketcan, channel: vcanN}}` bus to move to localcan")
     devices.write_text(text)
     return out

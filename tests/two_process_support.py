@@ -1,4 +1,4 @@
-"""Shared by tests/test_two_processes.py (udp_multicast) and tests/vcan (SocketCAN): one experiment
+"""Shared by tests/test_two_processes.py (localcan) and tests/vcan (SocketCAN): one experiment
 in-process and across processes (`hil-sim serve` + `rtcontrol run --sim-info`), compared."""
 
 from __future__ import annotations
