@@ -16,8 +16,11 @@ pay). Frames travel in SocketCAN's own 16-byte `struct can_frame` layout.
   at run time, as nodes on a bus do, and no send probes a slot nobody holds. Like a node plugged
   into a running bus, a new member misses what the others send before they next receive; a
   request it sends is answered (the HELLO is queued ahead of it).
-- Non-blocking send: a peer whose receive buffer is full loses the frame (the others still get
-  it) and send() raises can.CanOperationError("Transmit buffer full"), as inproc does.
+- Non-blocking send: a peer whose receive queue is full (a Unix datagram socket holds
+  net.unix.max_dgram_qlen frames, 10 by default) loses the frame, as a CAN controller that is not
+  read in time overruns; the others still get it and the sender counts it (`overruns`). The
+  sender's transmission itself never fails: on a CAN bus another node's overrun is not the
+  sender's error.
 - recv(0) without filters is one syscall; a blocking recv waits in select() on the socket.
 - Classic CAN only (8 data bytes; no CAN FD); error frames and RTR pass as flags in the id.
 """
@@ -87,7 +90,7 @@ class LocalCanBus(can.BusABC):
         self._own: deque[can.Message] = deque()
         self._peers: dict[int, bytes] = {}
         self._open = True
-        self.dropped = 0  # frames a full peer did not take
+        self.overruns = 0  # frames a peer did not take (its queue was full)
         hello = _HELLO + bytes([self.slot])
         for slot in range(SLOTS):
             if slot != self.slot:
@@ -126,14 +129,13 @@ class LocalCanBus(can.BusABC):
             raise can.CanOperationError("localcan carries classic CAN frames (at most 8 data bytes)")
         buf = self._buf
         _FRAME.pack_into(buf, 0, cid, msg.dlc if msg.is_remote_frame else n, bytes(data or b""))
-        full = False
         sock = self._sock
         gone = None
         for slot, addr in self._peers.items():
             try:
                 sock.sendto(buf, addr)
             except BlockingIOError:
-                full = True
+                self.overruns += 1
             except _GONE:
                 gone = [slot] if gone is None else [*gone, slot]
         if gone is not None:
@@ -141,9 +143,6 @@ class LocalCanBus(can.BusABC):
                 del self._peers[slot]
         if self.receive_own_messages:
             self._own.append(self._decode(bytes(buf), False))
-        if full:
-            self.dropped += 1
-            raise can.CanOperationError("Transmit buffer full: a localcan peer is not reading")
 
     def flush_tx_buffer(self) -> None:
         """Nothing to flush: frames are handed to the kernel at once."""

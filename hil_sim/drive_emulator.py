@@ -416,6 +416,13 @@ class DriveEmulator:
         self.by_leg = {d.leg: d for d in self.drives}
         self._sync_counts = [0] * len(self.buses)
         self.steps = 0
+        # Wall clock across processes (hil-sim serve): answer a SYNC at once with the sample taken at
+        # it, and advance the plant to the next SYNC afterwards (poll's end), as a drive samples at
+        # SYNC while the physics runs on. The same arithmetic as lockstep's step-then-answer, moved
+        # off the controller's SYNC -> TPDO round trip.
+        self.answer_first = False
+        self._answered = 0
+        self._due = 0
         self.on_step: Callable[[], None] | None = None  # called after each plant step, before the TPDOs
         # Sees every frame on the buses in bus order (the controller's and, with receive_own_messages
         # on the buses, the drives' own echoed back): the simulator's CAN log, with no extra receiver.
@@ -476,6 +483,11 @@ class DriveEmulator:
             now = self.clock()
             for d in self.drives:
                 d.tick(now)
+            while self.steps < self._due:  # answer_first: the plant runs on to the next SYNC
+                self._apply_outputs()
+                self.plant.advance(self.period_s)
+                self.steps += 1
+                self._sample()
             self._apply_outputs()
         return handled
 
@@ -519,6 +531,17 @@ class DriveEmulator:
 
     def _on_sync(self, b: int) -> None:
         self._sync_counts[b] += 1
+        if self.answer_first:
+            cycle = max(self._sync_counts)
+            if self._answered < cycle:
+                self._answered = cycle
+                if self.on_step is not None:  # this SYNC's F/T sample, before the TPDOs
+                    self.on_step()
+            velocities = self.plant.leg_velocities()
+            for d in self._by_bus[b]:
+                d.on_sync(velocities[d.leg])
+            self._due = min(self._sync_counts)  # once every bus's drives have answered and latched
+            return
         # Several buses each carry a SYNC per cycle: the plant advances once per cycle, on the first.
         while self.steps < max(self._sync_counts):
             self._apply_outputs()

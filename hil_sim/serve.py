@@ -60,6 +60,7 @@ class SimulatorProcess:
             sim.publish_step()
 
         sim.drives.on_step = on_step
+        sim.drives.answer_first = not self.lockstep  # wall clock: TPDOs at once, the plant steps after
         while self.running and (t_end is None or time.monotonic() < t_end):
             if fds:
                 select.select(fds, [], [], 0.005)

@@ -160,8 +160,23 @@ class Simulator:
 
     # --- as a separate process (hil_sim.serve) -------------------------------------------------
     def service(self) -> None:
-        """Handle whatever arrived; a SYNC steps the plant, publishes its F/T sample, then the drives answer."""
+        """Handle whatever arrived; a SYNC steps the plant, publishes its F/T sample, then the drives answer.
+
+        Wall clock (drives.answer_first): the drives answer a SYNC first (F/T sample and TPDOs of
+        the state at the SYNC), then the boards run and the plant steps on to the next SYNC.
+        """
         before = self.drives.steps
+        if self.drives.answer_first:
+            self.drives.poll()
+            now = self.clock.ns()
+            self._run_events()
+            self.estop.step(now)
+            self._sync_power()
+            if self.haptic_active:
+                self.haptic.step(now)
+            if self.drives.steps != before:
+                self.steps += 1
+            return
         now = self.clock.ns()
         self._run_events()
         self.estop.step(now)

@@ -2,11 +2,17 @@
 
 Runs cyclictest (rt-tests: the latency yardstick, SCHED_FIFO, mlockall, absolute clock_nanosleep)
 for N seconds at the control period, then the real control loop for the same duration in
-wall-clock mode against the embedded simulator (Fig 9: approach, contact, force hold), and reports
-both wake-up latency distributions, the ratio of their p99s (ours / cyclictest's: what Python and
-our cycle add on top of the host), the loop's compute p99 and overruns, and whether the host meets
-the timing contract: p99(wake-up) + p99(compute) within `timing.contract_fraction` of the period
-and no more than `timing.max_overrun_fraction` of cycles overrun.
+wall-clock mode against the simulator (Fig 9: approach, contact, force hold), and reports both
+wake-up latency distributions, the ratio of their p99s (ours / cyclictest's: what Python and our
+cycle add on top of the host), the loop's compute p99 and overruns, and whether the host meets the
+timing contract: p99(wake-up) + p99(compute) <= 80 % of the period and at most 0.1 % of cycles
+overrun.
+
+The simulator runs as its own process (`hil-sim serve`, wall clock), as the hardware would be: on
+the other CPUs than the loop's, at a SCHED_FIFO priority below the loop's when permitted, over
+SocketCAN vcan when the kernel has it, else over `localcan` (drivers.canbus_local). The control
+process then holds one busy thread, as in production; compute includes the SYNC -> TPDO round
+trip to the simulator, as it includes the drives' answer on the platform.
 """
 
 from __future__ import annotations
@@ -61,33 +67,96 @@ def cyclictest(seconds: float, period_us: int, priority: int, cpu: int | None) -
     return {"p50": pct(0.5), "p99": pct(0.99), "max": float(max_us), "samples": total}
 
 
+def _vcan_ready(channels: list[str]) -> bool:
+    import socket
+
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except (OSError, AttributeError):
+        return False
+    return all(Path(f"/sys/class/net/{c}").exists() for c in channels)
+
+
+def simulator_config(config_dir: Path, work: Path) -> tuple[Path, str]:
+    """The config the two processes use, and the CAN transport: as configured, or localcan."""
+    from hil_sim.spawn import local_config
+    from rtcontrol.devices import DeviceConfig
+
+    buses = DeviceConfig.from_yaml(config_dir / "devices.yaml").can.buses
+    if all(b.interface == "socketcan" for b in buses) and not _vcan_ready([b.channel for b in buses]):
+        return local_config(config_dir, work / "config"), "localcan (no SocketCAN here)"
+    return config_dir, buses[0].interface
+
+
+def _place_simulator(pid: int, settings: rt.RtSettings) -> list[str]:
+    """Keep the simulator off the loop's CPU and below its priority (best effort; what was done)."""
+    import os
+
+    done = []
+    cpus = os.sched_getaffinity(0)
+    if settings.cpu is not None and len(cpus) > 1:
+        others = cpus - {settings.cpu}
+        try:
+            os.sched_setaffinity(pid, others)
+            done.append(f"simulator on CPU {','.join(map(str, sorted(others)))}")
+        except OSError as exc:
+            done.append(f"simulator affinity not set: {exc}")
+    if settings.priority > 1:
+        try:
+            os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(max(1, settings.priority - 10)))
+            done.append(f"simulator SCHED_FIFO {max(1, settings.priority - 10)}")
+        except (OSError, AttributeError) as exc:
+            done.append(f"simulator priority not set: {exc}")
+    return done
+
+
 def own_loop(seconds: float, config_dir: Path) -> dict:
-    s = Setup.load(config_dir / "experiments" / "fig9-sponge-5N.yaml", config_dir)
-    s.experiment = dataclasses.replace(s.experiment, duration_s=seconds + 5.0)
-    session = SimSession(s, None, lockstep=False, telemetry=False)
+    import tempfile
+
+    from hil_sim.spawn import SimulatorChild
+
+    with tempfile.TemporaryDirectory(prefix="rtcontrol-qualify-") as tmp:
+        cfg, transport = simulator_config(config_dir, Path(tmp))
+        exp = cfg / "experiments" / "fig9-sponge-5N.yaml"
+        s = Setup.load(exp, cfg)
+        s.experiment = dataclasses.replace(s.experiment, duration_s=seconds + 5.0)
+        with SimulatorChild(cfg, exp, lockstep=False) as sim:
+            placed = _place_simulator(sim.proc.pid, s.timing)  # type: ignore[union-attr]
+            result = _run_loop(s, seconds, sim.info)
+        result["simulator"] = {"process": "hil-sim serve (wall clock)", "can": transport, "placement": placed}
+        return result
+
+
+def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
+    session = SimSession(s, None, lockstep=False, telemetry=False, remote_info=sim_info)
     host = rt.RtHost(s.timing)
     report = host.apply()
     try:
         if not session.prepare():
-            raise RtControlError("qualify: the loop did not reach HOLD against the simulator")
+            sup = session.loop.sup if session.loop is not None else None
+            why = sup.active.describe() if sup is not None and sup.active is not None else "no fault"
+            raise RtControlError(f"qualify: the loop did not reach HOLD against the simulator ({why})")
         loop = session.loop
         assert loop is not None
         loop.command("start", s.experiment)
         cycles = int(seconds / s.law.dt)
         late = np.zeros(cycles)
         compute = np.zeros(cycles)
+        fresh = 0
         k = 0
 
         def sample() -> bool:
-            nonlocal k
+            nonlocal k, fresh
             late[k] = loop.wakeup_latency_us
             compute[k] = loop.compute_us
+            fresh += loop.dev.drives.fb.all_fresh  # type: ignore[attr-defined]
             k += 1
             return k >= cycles
 
         missed0 = loop.missed_total
         loop.run_wallclock(cycles, until=sample)
         state = loop.sup.state
+        active = loop.sup.active
     finally:
         host.release()
         session.close()
@@ -97,7 +166,9 @@ def own_loop(seconds: float, config_dir: Path) -> dict:
         "compute_us": _pct(compute),
         "overruns": int(loop.missed_total - missed0),
         "cycles": k,
+        "feedback_in_time_fraction": round(fresh / max(1, k), 4),
         "final_state": state.name,
+        "fault": active.describe() if active is not None else None,
         "rt_applied": report.applied,
         "rt_warnings": report.warnings,
         "rate_hz": 1.0 / s.law.dt,
@@ -144,7 +215,11 @@ def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR) -> int:
         print(f"rtcontrol    wake-up latency p50 {w['p50']:8.1f}  p99 {w['p99']:8.1f}  max {w['max']:8.1f} us")
         print(f"rtcontrol    compute         p50 {c['p50']:8.1f}  p99 {c['p99']:8.1f}  max {c['max']:8.1f} us")
         print(f"p99 ratio (rtcontrol / cyclictest): {ratio:.2f}")
-        print(f"overruns: {ours['overruns']} of {ours['cycles']} cycles; final state {ours['final_state']}")
+        print(f"overruns: {ours['overruns']} of {ours['cycles']} cycles; all TPDOs in time in "
+              f"{100 * ours['feedback_in_time_fraction']:.1f} % of cycles; final state {ours['final_state']}"
+              + (f" ({ours['fault']})" if ours["fault"] else ""))
+        sim = ours["simulator"]
+        print(f"simulator: {sim['process']}, CAN over {sim['can']}; {'; '.join(sim['placement']) or 'not placed'}")
         for warn in ours["rt_warnings"]:
             print(f"warning: {warn}")
         print(f"timing contract (wake-up p99 + compute p99 <= {contract:.0f} us, overruns <= 0.1 %): "

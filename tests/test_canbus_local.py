@@ -138,3 +138,20 @@ def test_across_processes_and_a_killed_peer_is_dropped_without_an_error() -> Non
         if child.poll() is None:
             child.kill()
             child.wait()
+
+
+def test_a_peer_that_does_not_read_overruns_and_the_sender_carries_on() -> None:
+    c = chan("overrun")
+    a, b = LocalCanBus(c), LocalCanBus(c)
+    try:
+        a.recv(0)
+        for i in range(200):  # far more than a Unix datagram queue holds
+            a.send(can.Message(arbitration_id=0x200 + (i % 16), data=bytes([i]), is_extended_id=False))
+        got = []
+        while (m := b.recv(0)) is not None:
+            got.append(m.data[0])
+        assert got == list(range(len(got))) and 0 < len(got) < 200  # the first ones, in order; the rest lost
+        assert a.overruns == 200 - len(got)
+    finally:
+        a.shutdown()
+        b.shutdown()
