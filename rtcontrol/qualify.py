@@ -132,13 +132,14 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
     host = rt.RtHost(s.timing)
     report = host.apply()
     try:
-        if not session.prepare():
-            sup = session.loop.sup if session.loop is not None else None
-            why = sup.active.describe() if sup is not None and sup.active is not None else "no fault"
-            raise RtControlError(f"qualify: the loop did not reach HOLD against the simulator ({why})")
+        held = session.prepare()
         loop = session.loop
         assert loop is not None
-        loop.command("start", s.experiment)
+        startup_fault = None
+        if held:
+            loop.command("start", s.experiment)
+        else:  # a host that cannot hold the loop: still measured (the loop cycles on in FAULT), not met
+            startup_fault = loop.sup.active.describe() if loop.sup.active is not None else loop.sup.state.name
         cycles = int(seconds / s.law.dt)
         late = np.zeros(cycles)
         compute = np.zeros(cycles)
@@ -169,10 +170,11 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
         "feedback_in_time_fraction": round(fresh / max(1, k), 4),
         "final_state": state.name,
         "fault": active.describe() if active is not None else None,
+        "startup_fault": startup_fault,
         "rt_applied": report.applied,
         "rt_warnings": report.warnings,
         "rate_hz": 1.0 / s.law.dt,
-        "state_ok": state in (State.RUNNING, State.HOLD, State.STOPPING),
+        "state_ok": held and state in (State.RUNNING, State.HOLD, State.STOPPING),
     }
 
 
@@ -218,6 +220,8 @@ def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR) -> int:
         print(f"overruns: {ours['overruns']} of {ours['cycles']} cycles; all TPDOs in time in "
               f"{100 * ours['feedback_in_time_fraction']:.1f} % of cycles; final state {ours['final_state']}"
               + (f" ({ours['fault']})" if ours["fault"] else ""))
+        if ours["startup_fault"]:
+            print(f"the loop did not reach HOLD against the simulator: {ours['startup_fault']}")
         sim = ours["simulator"]
         print(f"simulator: {sim['process']}, CAN over {sim['can']}; {'; '.join(sim['placement']) or 'not placed'}")
         for warn in ours["rt_warnings"]:

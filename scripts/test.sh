@@ -4,5 +4,10 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 bash scripts/venv.sh
+# cyclictest for the qualify test (rt-tests); best effort, the test says so when it is missing
+if ! command -v cyclictest >/dev/null && command -v apt-get >/dev/null && [[ $(id -u) == 0 ]]; then
+    apt-get install -y -qq rt-tests >/dev/null 2>&1 || { apt-get update -qq && apt-get install -y -qq rt-tests >/dev/null; } ||
+        echo "warning: could not install rt-tests: tests/test_qualify.py's qualify run will skip" >&2
+fi
 .venv/bin/ruff check .
 .venv/bin/python -m pytest -q "$@"

@@ -1,0 +1,72 @@
+"""rtcontrol qualify: the cyclictest histogram it reads, and one short run of the real loop against
+the simulator process (structure and bookkeeping only: the figures depend on the host)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import types
+from pathlib import Path
+
+import pytest
+
+from rtcontrol import qualify
+from rtcontrol.errors import RtControlError
+from rtcontrol.run import CONFIG_DIR
+
+HISTOGRAM = "# /dev/cpu_dma_latency set to 0us\n# Histogram\n" + "".join(
+    f"{us:06d} {n:06d}\n" for us, n in [(0, 0), (5, 10), (6, 40), (7, 30), (8, 15), (9, 0), (50, 4), (400, 1)]
+) + "# Total: 000000100\n# Min Latencies: 00005\n# Avg Latencies: 00010\n# Max Latencies: 00412\n" \
+    "# Histogram Overflows: 00000\n# Thread 0:\n"
+
+
+def test_cyclictest_percentiles_from_its_histogram(monkeypatch: pytest.MonkeyPatch) -> None:
+    seen = {}
+
+    def run(args, **kw):  # noqa: ANN001, ANN003
+        seen["args"] = args
+        return types.SimpleNamespace(stdout=HISTOGRAM)
+
+    monkeypatch.setattr(qualify.shutil, "which", lambda exe: "/usr/bin/cyclictest")
+    monkeypatch.setattr(qualify.subprocess, "run", run)
+    r = qualify.cyclictest(3, 1000, 80, 1)
+    # 100 samples: 10 at 5 us, 40 at 6, 30 at 7, 15 at 8, 4 at 50, 1 at 400
+    assert r == {"p50": 6.0, "p99": 50.0, "max": 412.0, "samples": 100}
+    assert seen["args"][seen["args"].index("-i") + 1] == "1000" and seen["args"][-2:] == ["-a", "1"]
+
+
+def test_missing_cyclictest_names_the_package(monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(qualify.shutil, "which", lambda exe: None)
+    with pytest.raises(RtControlError, match="apt-get install rt-tests"):
+        qualify.cyclictest(1, 1000, 80, None)
+
+
+def test_without_socketcan_the_simulator_process_talks_localcan(tmp_path: Path) -> None:
+    cfg, transport = qualify.simulator_config(CONFIG_DIR, tmp_path)
+    text = (cfg / "devices.yaml").read_text()
+    if transport == "socketcan":  # a machine with vcan0..2: used as configured
+        assert cfg == CONFIG_DIR
+    else:
+        assert transport.startswith("localcan") and "socketcan" not in text and text.count("interface: localcan") == 3
+
+
+@pytest.mark.timeout(300)
+def test_a_short_qualify_run_reports_both_distributions_and_the_contract(tmp_path: Path) -> None:
+    import shutil
+    import sys
+
+    if shutil.which("cyclictest") is None:
+        pytest.skip("cyclictest (rt-tests) not installed")
+    out = subprocess.run([sys.executable, "-m", "rtcontrol.cli", "qualify", "--seconds", "1", "--json"],
+                         capture_output=True, text=True, timeout=240, check=False)
+    assert out.returncode in (0, 1), out.stderr[-2000:]  # 1 = contract not met on this host: still a report
+    r = json.loads(out.stdout)
+    ours = r["rtcontrol"]
+    assert ours["cycles"] == 1000 and r["period_us"] == 1000
+    for dist in (r["cyclictest_wakeup_latency_us"], ours["wakeup_latency_us"], ours["compute_us"]):
+        assert 0 <= dist["p50"] <= dist["p99"] <= dist["max"]
+    assert r["p99_ratio"] == pytest.approx(ours["wakeup_latency_us"]["p99"] / r["cyclictest_wakeup_latency_us"]["p99"],
+                                           rel=1e-2)
+    assert ours["simulator"]["process"].startswith("hil-sim serve")
+    assert 0.0 <= ours["feedback_in_time_fraction"] <= 1.0
+    assert r["timing_contract"]["met"] == (out.returncode == 0)
