@@ -1,4 +1,4 @@
-"""`rtcontrol drill estop [--sim] [--json] [--wallclock] [--rate-hz HZ] [--only NAME] [--out DIR]`.
+"""`rtcontrol drill estop [--sim] [--json] [--wallclock] [--rate-hz HZ] [--can IF] [--only NAME] [--out DIR]`.
 
 Runs the safety drills of rtcontrol.drill against the embedded simulator and prints a table (or
 one JSON object); exit 0 when every drill passed, 1 when any failed, 2 on a usage/config error.
@@ -28,7 +28,8 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     try:
         report = run_drills(lockstep=not args.wallclock, rate_hz=rate, only=args.only or None,
                             out=Path(args.out) if args.out else None, config_dir=Path(args.config),
-                            progress=progress, realtime=args.realtime)
+                            progress=progress, realtime=args.realtime, process_rate_hz=args.sigkill_rate_hz,
+                            can_interface=args.can)
     except ValueError as exc:
         print(f"rtcontrol drill estop: {exc}", file=sys.stderr)
         return 2
@@ -56,6 +57,10 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
                    help="control rate for the drills (a temporary copy of the config; wall clock default 500)")
     e.add_argument("--realtime", action="store_true",
                    help="wall clock: apply controller.yaml's timing section (SCHED_FIFO, CPU pin, mlockall, ...)")
+    e.add_argument("--can", choices=("auto", "socketcan", "udp_multicast"), default="auto",
+                   help="daemon_sigkill's cross-process CAN (auto: vcan0..2 if present, else udp_multicast)")
+    e.add_argument("--sigkill-rate-hz", type=float, default=250.0,
+                   help="daemon_sigkill: the daemon's control rate (wall clock, two processes; default 250)")
     e.add_argument("--only", action="append", metavar="NAME", help="run only this drill (repeatable)")
     e.add_argument("--out", default=None, help="keep each drill's run folder here (default: a temporary folder)")
     e.add_argument("--config", default=str(CONFIG_DIR), help="config folder")

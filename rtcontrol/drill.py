@@ -26,11 +26,15 @@ contact, force hold), injects its fault through hil_sim.faults, and measures:
 * telemetry: telemetry.csv holds one row per cycle, cycles 1..last without a gap, and the
   detection cycle's row records the expected state and fault.
 
-The daemon-SIGKILL drill models the dead controller in-process (a real second process cannot
-share the in-process CAN bus; the cross-process variant belongs to the vcan harness): the loop
-stops (no SYNC, RPDO or controller heartbeat any more) while the simulator keeps running on its
-clock, the plant advancing with whatever the drives still apply; the drives' 0x1016 consumer must
-fault them (EMCY 0x8130, amplifiers off) within drive_consumer_timeout_ms.
+Two daemon-SIGKILL drills. `daemon_sigkill` is the real one (rtcontrol.drill_process): `hil-sim
+serve` and `rtcontrol daemon` as two processes over a cross-process CAN channel (SocketCAN vcan
+when the kernel has it, else python-can's udp_multicast), the daemon killed with SIGKILL while it
+runs a free-space move, an independent listener on every channel timing each drive's EMCY 0x8130
+from the kill; always wall clock (the daemon has no lockstep), at its own rate. `daemon_sigkill_model`
+models the dead controller in-process: the loop stops (no SYNC, RPDO or controller heartbeat any
+more) while the simulator keeps running on its clock, the plant advancing with whatever the drives
+still apply; the drives' 0x1016 consumer must fault them (EMCY 0x8130, amplifiers off) within
+drive_consumer_timeout_ms.
 
 Lockstep runs at the configured rate on a simulated clock; wall-clock runs use a copy of the
 config folder at a reduced control rate (default 250 Hz; the drives' heartbeat timing unchanged).
@@ -57,6 +61,7 @@ from hil_sim.faults import Fault, FaultInjector, Fired
 from rtcontrol import rt
 from rtcontrol.config import load_yaml
 from rtcontrol.control_law import Phase
+from rtcontrol.drill_process import PROCESS_RATE_HZ, REACTION_SLACK_MS, run_process_drill
 from rtcontrol.run import CONFIG_DIR, Setup, SimSession
 from rtcontrol.supervisor import FaultKind, State
 from rtcontrol.telemetry import FIELDS
@@ -93,7 +98,7 @@ class Drill:
     expect_kind: str  # FaultKind name, or the drives' EMCY for the SIGKILL drill
     category: str
     bounds: Bounds
-    special: str = ""  # "" | "overrun" | "sigkill"
+    special: str = ""  # "" | "overrun" | "sigkill" (in-process model) | "sigkill_process" (two processes)
 
     @property
     def expected_text(self) -> str:
@@ -104,6 +109,7 @@ FREE = "free-space-precision.yaml"
 FIG9 = "fig9-sponge-5N.yaml"
 HARDWIRED = "Cat 0 by the board's relay (amplifier power cut, no software); software quick stop + latch as monitor"
 PROTECTIVE = "software protective stop (Cat 2 layer): quick stop, then disable voltage; latched until reset"
+CONSUMER = "drives' own heartbeat consumer (0x1016): fault reaction, amplifier off, independent of the daemon"
 
 
 def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop_hb_ms: float,
@@ -142,11 +148,16 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
               "quick stop goes in the next cycle's RPDOs",
               Bounds(detect_cycles=overruns - 1, qs_after_trip_cycles=1, disabled_after_qs_ms=PROTECTIVE_OFF_MS),
               special="overrun"),
-        Drill("daemon_sigkill", "the daemon is killed (SIGKILL) during a free-space move: no SYNC, RPDO or "
-              "heartbeat any more", FREE, "free_motion", (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}",
-              "drives' own heartbeat consumer (0x1016): fault reaction, amplifier off, independent of the daemon",
+        Drill("daemon_sigkill", "`rtcontrol daemon` killed (SIGKILL) during a free-space move, `hil-sim serve` "
+              "in another process: the drives must disable through their heartbeat consumer", FREE, "free_motion",
+              (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}", CONSUMER,
               Bounds(detect_cycles=None, disabled_after_qs_ms=math.inf, still_after_qs_ms=None,
-                     off_after_kill_ms=consumer_ms + period_ms),
+                     off_after_kill_ms=consumer_ms + REACTION_SLACK_MS),
+              special="sigkill_process"),
+        Drill("daemon_sigkill_model", "the daemon's death modelled in-process during a free-space move: no SYNC, "
+              "RPDO or heartbeat any more", FREE, "free_motion", (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}",
+              CONSUMER, Bounds(detect_cycles=None, disabled_after_qs_ms=math.inf, still_after_qs_ms=None,
+                               off_after_kill_ms=consumer_ms + period_ms),
               special="sigkill"),
     )
 
@@ -591,12 +602,18 @@ class DrillReport:
 
 
 def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True,
-              realtime: bool = False) -> dict[str, Any]:
+              realtime: bool = False, process_rate_hz: float = PROCESS_RATE_HZ,
+              can_interface: str = "auto") -> dict[str, Any]:
     """One drill in a fresh session; returns its report row (passed, failures, measurements).
 
     `realtime`: controller.yaml's timing applied for the drill (after the session forked its
     telemetry drainer, which must not inherit SCHED_FIFO or the pinned CPU), released after.
+    The two-process SIGKILL drill runs in wall clock whatever `lockstep` says, at `process_rate_hz`,
+    over `can_interface` (auto: vcan if present, else udp_multicast), from the setup's config folder.
     """
+    if drill.special == "sigkill_process":
+        return run_process_drill(drill, Path(setup.devices_file).parent, folder, rate_hz=process_rate_hz,
+                                 interface=can_interface, realtime=realtime)
     (folder / "config").mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
     session = SimSession(setup, folder, lockstep=lockstep)
@@ -681,11 +698,14 @@ def run_drills(
     config_dir: Path = CONFIG_DIR,
     progress: Callable[[str], None] | None = None,
     realtime: bool = False,
+    process_rate_hz: float = PROCESS_RATE_HZ,
+    can_interface: str = "auto",
 ) -> DrillReport:
     """Every drill (or those named in `only`), each in its own session; wall clock at `rate_hz`.
 
     `realtime`: apply controller.yaml's timing section (SCHED_FIFO, affinity, mlockall, gc freeze,
     cpu_dma_latency) for the wall-clock drills, as the daemon does; what was refused is reported.
+    The two-process SIGKILL drill always runs in wall clock, at `process_rate_hz`, over `can_interface`.
     """
     if not lockstep and rate_hz is None:
         rate_hz = WALLCLOCK_RATE_HZ
@@ -699,7 +719,8 @@ def run_drills(
             if n not in names:
                 raise ValueError(f"no drill named {n!r} (drills: {', '.join(names)})")
         report = DrillReport("lockstep" if lockstep else "wallclock", 1.0 / probe.law.dt)
-        _run_all(report, drills, only, cfg, base, lockstep, progress, realtime and not lockstep)
+        process = {"process_rate_hz": process_rate_hz, "can_interface": can_interface, "config_dir": config_dir}
+        _run_all(report, drills, only, cfg, base, lockstep, progress, realtime and not lockstep, process)
         return report
     finally:
         if rate_hz is not None:
@@ -709,20 +730,26 @@ def run_drills(
 
 
 def _run_all(report: DrillReport, drills: tuple[Drill, ...], only: list[str] | None, cfg: Path, base: Path,
-             lockstep: bool, progress: Callable[[str], None] | None, realtime: bool) -> None:
+             lockstep: bool, progress: Callable[[str], None] | None, realtime: bool,
+             process: dict[str, Any]) -> None:
     for d in drills:
         if only and d.name not in only:
             continue
-        setup = Setup.load(cfg / "experiments" / d.experiment, cfg)
-        folder = base / f"{d.name}-{report.mode}"
-        row = run_drill(d, setup, folder, lockstep=lockstep, realtime=realtime)
-        if row["setup_failed"] and not lockstep:
+        two = d.special == "sigkill_process"
+        # the two-process drill makes its own copy (rate, channels) of the caller's config folder
+        c = Path(process["config_dir"]) if two else cfg
+        setup = Setup.load(c / "experiments" / d.experiment, c)
+        folder = base / f"{d.name}-{'wallclock' if two else report.mode}"
+        kw = {"lockstep": lockstep, "realtime": realtime, "process_rate_hz": process["process_rate_hz"],
+              "can_interface": process["can_interface"]}
+        row = run_drill(d, setup, folder, **kw)
+        if row["setup_failed"] and (two or not lockstep):
             # the host stalled before the fault was injected (e.g. > drive_consumer_timeout without a
             # cycle): once more, and the report says so
             first = row["failures"]
-            row = run_drill(d, setup, folder.with_name(folder.name + "-2"), lockstep=lockstep, realtime=realtime)
+            row = run_drill(d, setup, folder.with_name(folder.name + "-2"), **kw)
             row["first_attempt_failures"] = first
-        if realtime:
+        if realtime and "realtime" in row:
             report.realtime = row.pop("realtime")
         report.rows.append(row)
         if progress:
@@ -731,6 +758,16 @@ def _run_all(report: DrillReport, drills: tuple[Drill, ...], only: list[str] | N
 
 def _f(v: object, spec: str = ".1f") -> str:
     return "-" if v is None else format(v, spec) if isinstance(v, float | int) else str(v)
+
+
+def _sigkill_detail(r: dict[str, Any]) -> str:
+    if r["name"] == "daemon_sigkill_model":
+        return (f"kill->off {_f(r.get('kill_to_off_ms'))} ms, last heartbeat->off "
+                f"{_f(r.get('last_heartbeat_to_off_ms'))} ms (sim ticks late <= {_f(r.get('sim_tick_late_ms'))})")
+    return (f"kill->off {_f(r.get('kill_to_off_ms'))} ms (the sixth EMCY), last heartbeat->off "
+            f"{_f(r.get('last_heartbeat_to_off_ms'))} ms, kill->last controller frame "
+            f"{_f(r.get('kill_to_last_controller_frame_ms'), '.2f')} ms [{r.get('mode', '?')}, "
+            f"{_f(r.get('rate_hz'), 'g')} Hz]")
 
 
 def format_table(report: DrillReport) -> str:
@@ -743,9 +780,8 @@ def format_table(report: DrillReport) -> str:
         lines[1:1] = [f"real-time: applied {', '.join(report.realtime['applied']) or 'nothing'}"] + [
             f"  warning: {w}" for w in report.realtime["warnings"]]
     for r in report.rows:
-        if r["name"] == "daemon_sigkill":
-            detail = (f"kill->off {_f(r.get('kill_to_off_ms'))} ms, last heartbeat->off "
-                      f"{_f(r.get('last_heartbeat_to_off_ms'))} ms (sim ticks late <= {_f(r.get('sim_tick_late_ms'))})")
+        if r["name"] in ("daemon_sigkill", "daemon_sigkill_model"):
+            detail = _sigkill_detail(r)
             final = r.get("final_state", "?") + "/" + r.get("fault_kind", "?")
             lines.append(f"{r['name']:<22} {'pass' if r['passed'] else 'FAIL':<6} {final:<36} {detail}  "
                          f"telemetry {r['telemetry']}")

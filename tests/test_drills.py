@@ -36,12 +36,12 @@ def run(name: str, tmp_path: Path, config_dir: Path = CONFIG_DIR, lockstep: bool
     return row
 
 
-@pytest.mark.parametrize("name", list(DRILLS))
-def test_drill_passes_in_lockstep(name: str, tmp_path: Path) -> None:
+@pytest.mark.parametrize("name", [n for n, d in DRILLS.items() if d.special != "sigkill_process"])  # two processes:
+def test_drill_passes_in_lockstep(name: str, tmp_path: Path) -> None:  # tests/test_drill_sigkill.py
     row = run(name, tmp_path)
     assert row["passed"], row["failures"]
     assert row["telemetry"] == "ok"
-    if name == "daemon_sigkill":
+    if name == "daemon_sigkill_model":
         consumer_ms = Setup.load(EXPERIMENTS / FREE).devices.can.drive_consumer_timeout_s * 1000
         assert row["final_state"] == "DRIVES_FAULT" and row["fault_kind"] == "EMCY_8130"
         assert consumer_ms - 20 <= row["last_heartbeat_to_off_ms"] <= consumer_ms + 1  # the consumer, not luck
@@ -92,7 +92,7 @@ def test_estop_in_free_motion_in_wall_clock_at_250_hz(config_250: Path, tmp_path
 
 def test_daemon_kill_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
     # generous: a loaded host wakes the simulator's ticks late; the drives' consumer itself is 100 ms
-    row = run("daemon_sigkill", tmp_path, config_250, lockstep=False, off_after_kill_ms=250.0)
+    row = run("daemon_sigkill_model", tmp_path, config_250, lockstep=False, off_after_kill_ms=250.0)
     assert row["passed"], row["failures"]
     assert 80.0 <= row["last_heartbeat_to_off_ms"] <= 250.0
 

@@ -1,0 +1,194 @@
+"""The real daemon-SIGKILL drill: `hil-sim serve` + `rtcontrol daemon` as two processes, the daemon killed.
+
+On this host (no AF_CAN) the cross-process CAN is python-can's udp_multicast; tests/vcan/test_sigkill.py
+runs the same drill over SocketCAN vcan in the VM. The drill itself is wall clock (real processes,
+real time); its measurement logic is tested on synthetic frames, deterministically.
+"""
+
+from __future__ import annotations
+
+import random
+import struct
+from pathlib import Path
+
+import pytest
+import yaml
+
+from drivers.canopen402 import codecs as cc
+from drivers.canopen402.config import load_can_config
+from rtcontrol import drill_process as dp
+from rtcontrol.drill import FREE, DrillReport, drills_for, format_table, run_drill
+from rtcontrol.run import CONFIG_DIR, Setup
+
+EXPERIMENTS = CONFIG_DIR / "experiments"
+SETUP = Setup.load(EXPERIMENTS / FREE, CONFIG_DIR)
+DRILLS = {d.name: d for d in drills_for(SETUP)}
+CONSUMER_MS = SETUP.devices.can.drive_consumer_timeout_s * 1000.0
+
+
+def test_the_real_drill_and_the_model_are_named_apart() -> None:
+    real, model = DRILLS["daemon_sigkill"], DRILLS["daemon_sigkill_model"]
+    assert real.special == "sigkill_process" and model.special == "sigkill"
+    assert real.expected_text == model.expected_text == "DRIVES_FAULT/EMCY_8130"
+    assert real.bounds.off_after_kill_ms == CONSUMER_MS + dp.REACTION_SLACK_MS
+
+
+@pytest.mark.timeout(600)
+def test_daemon_sigkill_across_processes_over_udp_multicast(tmp_path: Path) -> None:
+    kw = {"can_interface": "udp_multicast"}
+    row = run_drill(DRILLS["daemon_sigkill"], SETUP, tmp_path / "a", **kw)
+    if row["setup_failed"]:  # the loaded host stalled the daemon before the kill (run_drills retries too)
+        row = run_drill(DRILLS["daemon_sigkill"], SETUP, tmp_path / "b", **kw)
+    assert row["passed"], row["failures"]
+    assert row["mode"] == "wallclock, two processes over udp_multicast" and row["rate_hz"] == dp.PROCESS_RATE_HZ
+    # before the kill: the daemon RUNNING the move, the drives enabled, the legs moving
+    assert row["state_at_kill"] == "RUNNING" and row["run_time_at_kill_s"] >= dp.KILL_AT_RUN_S
+    assert row["drive_states_at_kill"] == ["OPERATION_ENABLED"] * 6
+    assert row["leg_speed_at_kill_mm_per_s"] > dp.MOVING_MM_PER_S
+    # the kill: the process is gone, nothing from the controller on the wire after it
+    assert row["daemon_exit"] == "SIGKILL" and row["controller_frames_after_kill"] == 0
+    assert row["kill_to_last_controller_frame_ms"] <= 1.0
+    # every drive disabled by its own consumer: EMCY 0x8130, Fault, consumer timeout after the last heartbeat
+    assert row["final_state"] == "DRIVES_FAULT" and row["fault_kind"] == "EMCY_8130"
+    assert row["drive_states_after"] == ["FAULT"] * 6
+    assert all(0.0 < t <= CONSUMER_MS + dp.REACTION_SLACK_MS for t in row["kill_to_emcy_ms"])
+    assert row["kill_to_off_ms"] == max(row["kill_to_emcy_ms"])
+    assert CONSUMER_MS - 1.0 <= row["last_heartbeat_to_off_ms"] <= CONSUMER_MS + dp.REACTION_SLACK_MS
+    assert all(n > 0 for n in row["drive_heartbeats_after_kill"])  # the drives live on, faulted
+    # the service process noticed and finished the run folder from what the daemon left
+    assert row["service_exited"] and row["run_summary"]["daemon_died"] is True
+    assert row["telemetry"] == "ok"
+    assert "daemon_sigkill" in format_table(DrillReport("lockstep", 1000.0, [row]))
+
+
+def test_no_cross_process_channel_fails_loudly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(dp, "vcan_available", lambda: False)
+    monkeypatch.setattr(dp, "udp_multicast_available", lambda: False)
+    row = run_drill(DRILLS["daemon_sigkill"], SETUP, tmp_path)
+    assert not row["passed"] and row["setup_failed"]
+    assert "no cross-process CAN channel" in row["failures"][0]
+    with pytest.raises(ValueError, match="unknown CAN interface"):
+        dp.cross_process_interface("virtual")
+
+
+def test_config_copies(tmp_path: Path) -> None:
+    cfg = dp.make_configs(CONFIG_DIR, tmp_path, 200.0, "udp_multicast", seed=7)
+    ctl = (cfg / "controller.yaml").read_text()
+    assert "rate_hz: 200" in ctl and "sched_fifo_priority: 0" in ctl and "cpu: null" in ctl
+    dev = yaml.safe_load((cfg / "devices.yaml").read_text())
+    assert dev["ft_sensor"]["filter"]["cutoff_hz"] == 80.0  # below Nyquist at 200 Hz
+    can = load_can_config(cfg / "devices.yaml")
+    assert {b.interface for b in can.buses} == {"udp_multicast"}
+    ports = [b.options["port"] for b in can.buses]
+    assert len(set(ports)) == 3 and len({b.channel for b in can.buses}) == 3  # one port per bus: no cross-talk
+    assert can.drive_consumer_timeout_s == SETUP.devices.can.drive_consumer_timeout_s  # timeouts unchanged
+    info = {"can": [{"name": b.name, "interface": b.interface, "channel": b.channel} for b in can.buses],
+            "ft_sensor": {"host": "127.0.0.1", "port": 40001, "url": "http://127.0.0.1:40002/netftapi2.xml"},
+            "estop": "/dev/pts/97", "haptic": "/dev/pts/98"}
+    d = dp.point_at_simulator(cfg, tmp_path, info)
+    dev = yaml.safe_load((d / "devices.yaml").read_text())
+    assert dev["ft_sensor"]["port"] == 40001 and dev["estop"]["port"] == "/dev/pts/97"
+    assert load_can_config(d / "devices.yaml").buses == can.buses  # the options (ports) survive
+    vcan = load_can_config(dp.make_configs(CONFIG_DIR, tmp_path / "v", 250.0, "socketcan") / "devices.yaml")
+    assert [(b.interface, b.channel) for b in vcan.buses] == [("socketcan", c) for c in dp.VCAN_CHANNELS]
+
+
+# --- the measurement, on synthetic frames ----------------------------------------------------------
+CAN = SETUP.devices.can
+MPC = SETUP.platform.actuator.metres_per_count
+KILL = 10_000_000_000
+MS = 1_000_000
+
+
+def _frames(emcy_after_ms: list[float | None], hb_before_ms: float = 7.0,
+            drive_hb_ms: tuple[float, ...] = (5.0,)) -> list[dp.Frame]:
+    """A cycle every 4 ms up to the kill (SYNC, RPDOs, TPDOs: Operation enabled, moving), then EMCYs."""
+    out: list[dp.Frame] = []
+    for k in range(20):
+        t = KILL - (20 - k) * 4 * MS + MS // 2
+        out.append(dp.Frame(t, 0, cc.COB_SYNC, b""))
+        for d in CAN.drives:
+            b = CAN.bus_index(d.bus)
+            tpdo = cc.TPDO1.pack(0x1237, 1000, 80 * (d.leg + 1))  # Operation enabled, moving
+            out.append(dp.Frame(t + 100_000, b, cc.COB_TPDO1 + d.node_id, tpdo))
+            out.append(dp.Frame(t + 200_000 + d.leg * 1000, b, cc.COB_RPDO1 + d.node_id, cc.RPDO1.pack(0x0F, 500)))
+    out.append(dp.Frame(KILL - round(hb_before_ms * MS), 0, cc.COB_HEARTBEAT + CAN.controller_node_id, b"\x05"))
+    for d, after in zip(CAN.drives, emcy_after_ms, strict=True):
+        b = CAN.bus_index(d.bus)
+        for t in drive_hb_ms:
+            out.append(dp.Frame(KILL + round(t * MS), b, cc.COB_HEARTBEAT + d.node_id, b"\x05"))
+        if after is not None:
+            out.append(dp.Frame(KILL + round(after * MS), b, cc.COB_EMCY + d.node_id,
+                                cc.encode_emcy(cc.EMCY_HEARTBEAT, cc.error_register_for(cc.EMCY_HEARTBEAT))))
+    random.Random(1).shuffle(out)  # the listener's order across buses is not the wire's
+    return out
+
+
+def test_analyse_times_the_reaction_from_the_kill() -> None:
+    w = dp.analyse(_frames([93.0, 93.1, 93.2, 93.3, 93.4, 95.0]), CAN, KILL, MPC)
+    assert w.kill_to_last_controller_frame_ms == pytest.approx(-3.295)  # the last cycle's last RPDO
+    assert w.last_controller_frame == f"0x{cc.COB_RPDO1 + CAN.drives[-1].node_id:03X}"
+    assert w.kill_to_last_heartbeat_ms == pytest.approx(-7.0)
+    assert w.kill_to_emcy_ms == pytest.approx([93.0, 93.1, 93.2, 93.3, 93.4, 95.0])
+    assert w.state_at_kill == ["OPERATION_ENABLED"] * 6
+    assert w.leg_speed_at_kill_mm_per_s == pytest.approx(480 * cc.VELOCITY_UNIT_COUNTS_PER_S * MPC * 1000.0)
+    assert w.drive_heartbeats_after == [1] * 6 and w.frames_after_kill_from_controller == 0
+    row: dict = {}
+    failures: list[str] = []
+    fault_sw = 0x0218
+    dp._judge(row, w, [fault_sw] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS)
+    assert failures == []
+    assert row["kill_to_off_ms"] == pytest.approx(95.0) and row["last_heartbeat_to_off_ms"] == pytest.approx(102.0)
+    assert row["final_state"] == "DRIVES_FAULT" and row["fault_kind"] == "EMCY_8130" and row["meets_target_100ms"]
+    assert row["sim_stall_ms"] == 0.0
+
+
+def test_a_stalled_simulator_process_is_measured_and_allowed_for() -> None:
+    """The drives' heartbeats after the kill show how late the simulator process ran (10 ms producer)."""
+    hb = (5.0, 15.0, 25.0, 65.0, 75.0, 85.0, 95.0, 105.0, 115.0, 125.0)  # a 40 ms gap: stalled ~25 ms
+    w = dp.analyse(_frames([93.0] * 5 + [120.0], drive_hb_ms=hb), CAN, KILL, MPC)
+    assert w.drive_heartbeat_max_gap_ms == pytest.approx(40.0)
+    row: dict = {}
+    failures: list[str] = []
+    dp._judge(row, w, [0x0218] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS)
+    assert failures == [] and row["sim_stall_ms"] == pytest.approx(40.0 - 10.0 - dp.SIM_POLL_MS)
+    assert not row["meets_target_100ms"]  # reported as it was
+
+
+def test_judge_fails_what_the_consumer_did_not_do() -> None:
+    bound = CONSUMER_MS + dp.REACTION_SLACK_MS
+
+    def judge(emcy: list[float | None], sw: int = 0x0218, hb_before_ms: float = 7.0) -> list[str]:
+        failures: list[str] = []
+        dp._judge({}, dp.analyse(_frames(emcy, hb_before_ms), CAN, KILL, MPC), [sw] * 6, failures, CONSUMER_MS, bound)
+        return failures
+
+    assert any("no EMCY 0x8130 from legs [4]" in f for f in judge([93.0, 93.0, 93.0, None, 93.0, 93.0]))
+    assert any("> 110.0 ms" in f for f in judge([93.0] * 5 + [120.0]))
+    assert any("not the consumer" in f for f in judge([50.0] * 6))  # 57 ms after the last heartbeat
+    assert any("not all in Fault" in f for f in judge([93.0] * 6, sw=0x0237))  # still Operation enabled
+    frames = _frames([93.0] * 6) + [dp.Frame(KILL + 2 * MS, 0, cc.COB_SYNC, b"")]  # the controller lives on
+    failures: list[str] = []
+    dp._judge({}, dp.analyse(frames, CAN, KILL, MPC), [0x0218] * 6, failures, CONSUMER_MS, bound)
+    assert any("controller frames after the kill" in f for f in failures)
+    assert struct.calcsize("<Hih") == cc.TPDO1.size
+
+
+def test_telemetry_gaps(tmp_path: Path) -> None:
+    from rtcontrol.telemetry import FIELDS
+
+    path = tmp_path / "telemetry.csv"
+    ci = FIELDS.index("cycle")
+
+    def write(cycles: list[int]) -> None:
+        rows = []
+        for c in cycles:
+            r = ["0"] * len(FIELDS)
+            r[ci] = str(c)
+            rows.append(",".join(r))
+        path.write_text(",".join(FIELDS) + "\n" + "\n".join(rows) + "\n")
+
+    write([40, 41, 42])
+    assert dp.telemetry_gaps(path) == ("ok", 40, 42)
+    write([40, 42])
+    assert dp.telemetry_gaps(path) == ("gap: cycle 42 after 40", 40, 42)
