@@ -1,11 +1,18 @@
 """Whole-cycle cost: one control cycle through the real drivers and codecs, the supervisor, the law
 and the telemetry record, in lockstep against the embedded simulator (the simulator's own time is
-excluded: it stands for the hardware on the other side of the wire)."""
+excluded: it stands for the hardware on the other side of the wire).
+
+Beside it, interleaved cycle by cycle so both see the same host: a fixed pure-Python workload
+(no I/O, no allocation to speak of) sized to the cycle's median, timed the same way. Its p99/p50
+is what the host alone does to a workload of that length (preemption, other tenants, frequency);
+the cycle's p99/p50 beyond it is the cycle's own (I/O, branches, Newton iterations).
+"""
 
 from __future__ import annotations
 
 import gc
 import statistics
+import time
 from pathlib import Path
 
 from rtcontrol.run import CONFIG_DIR, Setup, SimSession
@@ -29,6 +36,11 @@ def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]
             assert loop is not None
             loop.command("start", s.experiment)  # approach, contact and force control: the busy path
             samples = [0.0] * cycles
+            ref = [0.0] * cycles
+            for _ in range(200):  # warm up, then size the reference workload to the cycle's median
+                loop.step()
+            warm = sorted(_cycle_us(loop) for _ in range(300))[150]
+            reps = _reference_reps(warm)
             # as in the real-time process (rtcontrol.rt): the collector frozen and off while cycling
             gc.collect()
             gc.freeze()
@@ -37,6 +49,7 @@ def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]
                 for i in range(cycles):
                     loop.step()
                     samples[i] = loop.compute_us
+                    ref[i] = _reference_us(reps)
             finally:
                 gc.enable()
                 gc.unfreeze()
@@ -45,10 +58,41 @@ def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]
         finally:
             session.close()
     samples.sort()
+    ref.sort()
     n = len(samples)
+    p99 = min(n - 1, int(0.99 * n))
     return {
         "cycle_compute_us_p50": statistics.median(samples),
-        "cycle_compute_us_p99": samples[min(n - 1, int(0.99 * n))],
+        "cycle_compute_us_p99": samples[p99],
         "cycle_compute_us_max": samples[-1],
         "cycle_compute_cycles": float(n),
+        "host_reference_us_p50": statistics.median(ref),
+        "host_reference_us_p99": ref[p99],
+        "host_reference_p99_over_p50": ref[p99] / statistics.median(ref),
+        "cycle_p99_over_p50": samples[p99] / statistics.median(samples),
     }
+
+
+def _cycle_us(loop) -> float:  # noqa: ANN001
+    loop.step()
+    return loop.compute_us
+
+
+def _work(reps: int) -> float:
+    acc = 0.0
+    for i in range(reps):
+        acc += (i * 1.0001) * 0.5
+    return acc
+
+
+def _reference_us(reps: int) -> float:
+    t0 = time.perf_counter_ns()
+    _work(reps)
+    return (time.perf_counter_ns() - t0) / 1000.0
+
+
+def _reference_reps(target_us: float) -> int:
+    """Repetitions of the reference workload that take about target_us on this host now."""
+    reps = 1000
+    per = sorted(_reference_us(reps) for _ in range(21))[10] / reps
+    return max(1, round(target_us / per))
