@@ -183,6 +183,11 @@ class EStopBoard:
         return EStopReason(self._latched if self.relay_closed else self._latched | _RELAY_OPEN)
 
     @property
+    def reason_bits(self) -> int:
+        """`reason` as a plain int (the control cycle's read: no enum built per cycle)."""
+        return self._latched if self.relay_closed else self._latched | _RELAY_OPEN
+
+    @property
     def healthy(self) -> bool:
         """The link is good right now: port open, fresh heartbeat, no broken stream (ignores the button)."""
         return self._fresh and self.port.is_open and self.parser.bad_streak < self.config.crc_broken_after

@@ -55,6 +55,8 @@ assert (_I["ref_x"], _I["cmd_z"], _I["meas_x"], _I["force_ref_N"], _I["force_int
 _RELAY_OPEN = int(EStopReason.BOARD_RELAY_OPEN)
 _BUTTON = int(EStopReason.BUTTON)
 _ARMED = frozenset({State.ENABLING, State.HOLD, State.RUNNING, State.STOPPING})
+_ENERGISED = frozenset({State.HOLD, State.RUNNING, State.STOPPING})  # drives enabled and the law running
+_STOPPED = frozenset({State.FAULT, State.ESTOP})
 
 
 @dataclass
@@ -210,7 +212,7 @@ class ControlLoop:
 
         # --- supervise -------------------------------------------------------------------------
         if estop is not None:
-            reason = int(estop.reason)  # type: ignore[attr-defined]
+            reason = estop.reason_bits  # type: ignore[attr-defined]
             latched = reason & ~_RELAY_OPEN
             if latched:
                 # a dead link is reported as such even though the driver also assumes the button pressed
@@ -222,8 +224,7 @@ class ControlLoop:
             sup.trip(FaultKind.ESTOP_SOFTWARE, k, 1.0, 0.0)
         for ev in drives.drain_events():  # type: ignore[attr-defined]
             sup.trip(_DRIVE_FAULTS[ev.kind], k, float(ev.code), 0.0, ev.leg)
-        enabled_states = sup.state in (State.HOLD, State.RUNNING, State.STOPPING)
-        if enabled_states:
+        if sup.state in _ENERGISED:
             if ft.fault is FtFault.STATUS:
                 sup.trip(FaultKind.FT_STATUS, k, float(ft.status), 0.0)
             elif ft.age >= sup.limits.feedback_timeout_periods:
@@ -239,7 +240,7 @@ class ControlLoop:
         off, home = self.offset, self.home
         for i in range(6):
             off[i] = mp[i] - home[i]
-        if sup.state in (State.HOLD, State.RUNNING, State.STOPPING) and fk_ok:
+        if fk_ok and sup.state in _ENERGISED:
             sup.check_motion(k, fb.length_m, fb.velocity_m_per_s, off, self.force)
 
         # --- act on the state ------------------------------------------------------------------
@@ -297,7 +298,7 @@ class ControlLoop:
                 sup.stopped()
                 self.finished_runs += 1
                 self._notify("HOLD: run finished")
-        if sup.state in (State.FAULT, State.ESTOP) and not entered and volts is not self.zeros:
+        if volts is not self.zeros and not entered and sup.state in _STOPPED:
             volts = self.zeros
         self.volts = volts
         self.force_ref = force_ref if force_ref is not None else 0.0

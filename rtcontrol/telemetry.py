@@ -34,6 +34,7 @@ FIELDS: tuple[str, ...] = (
 )  # fmt: skip
 INDEX = {name: i for i, name in enumerate(FIELDS)}
 _HEADER = struct.Struct("<8Q")
+_COUNTER = struct.Struct("<Q")  # header word 0: records written
 
 
 class TelemetryRing:
@@ -62,6 +63,7 @@ class TelemetryRing:
         self.owner = create
         self.count = 0  # producer's write counter (mirrors the header)
         self.values = [0.0] * self.nfields  # the cycle fills this, then push() packs it
+        self._buf = self.shm.buf  # SharedMemory.buf is a property: looked up once, not twice a cycle
 
     @property
     def name(self) -> str:
@@ -71,9 +73,10 @@ class TelemetryRing:
         """Pack self.values as the next record, then publish it by bumping the counter."""
         n = self.count
         offset = _HEADER.size + (n % self.capacity) * self.record.size
-        self.record.pack_into(self.shm.buf, offset, *self.values)
+        buf = self._buf
+        self.record.pack_into(buf, offset, *self.values)
         self.count = n + 1
-        struct.pack_into("<Q", self.shm.buf, 0, self.count)
+        _COUNTER.pack_into(buf, 0, self.count)
 
     def header(self) -> tuple[int, ...]:
         return _HEADER.unpack_from(self.shm.buf, 0)
