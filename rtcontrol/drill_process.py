@@ -63,6 +63,7 @@ from drivers.canopen402.statemachine import State402, decode_state
 REPO = Path(__file__).resolve().parents[1]
 VCAN_CHANNELS = ("vcan0", "vcan1", "vcan2")
 SIM_POLL_MS = 5.0  # hil-sim serve's select() timeout: a quiet bus still runs its ticks this often
+LATE_LIMIT_MS = 50.0  # a simulator process further behind the wire than this makes the drill meaningless: fail
 REACTION_SLACK_MS = 10.0  # the simulator's poll + scheduling; a longer stall of that process is measured, added
 TARGET_MS = 100.0  # issue 9: daemon SIGKILL -> drives disabled <= 100 ms
 KILL_AT_RUN_S = 0.3  # kill this long into the move (the first waypoint ramps over 1 s: every leg moving)
@@ -138,7 +139,7 @@ def _free_udp_ports(n: int, rng: random.Random) -> list[int]:
 
 # --- configuration copies --------------------------------------------------------------------------
 def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime: bool = False,
-                 seed: int | None = None) -> Path:
+                 seed: int | None = None, physics_rate_hz: float | None = None) -> Path:
     """`dst/config`: the config folder at `rate_hz` on the cross-process `interface`.
 
     The copy keeps the drives' timing (heartbeats, the 0x1016 consumer timeout); it changes the rate
@@ -146,6 +147,8 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
     (udp_multicast: a random group and port per bus), widens the controller's own detections to
     ride out a HOST_STALL_MS stall and, unless `realtime`, drops the real-time host settings (no
     SCHED_FIFO, CPU pin or cpu_dma_latency: the daemon shares the host with the simulator process).
+    `physics_rate_hz`: the plant's sub-step rate (and its mass-matrix refresh at most a quarter of
+    it), for a simulator that cannot otherwise keep real time (the emulated VM).
     """
     from rtcontrol.drill import config_for_rate
 
@@ -168,6 +171,16 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
         if n != 1:
             raise ValueError(f"{ctl}: no {key} line to replace")
     ctl.write_text(text)
+    if physics_rate_hz is not None:
+        plat = cfg / "platform.yaml"
+        text = plat.read_text()
+        refresh = float(re.search(r"(?m)^\s+mass_matrix_refresh_hz:\s*([0-9.e+]+)", text).group(1))
+        for key, value in (("physics_rate_hz", physics_rate_hz), ("mass_matrix_refresh_hz",
+                                                                  min(refresh, physics_rate_hz / 4))):
+            text, n = re.subn(rf"(?m)^(\s+){key}:\s*\S+", rf"\g<1>{key}: {value:g}", text)
+            if n != 1:
+                raise ValueError(f"{plat}: no simulation.{key} line to replace")
+        plat.write_text(text)
     dev_file = cfg / "devices.yaml"
     dev = yaml.safe_load(dev_file.read_text())
     # the controller's own detections (tested by the other drills) ride out a host stall; the drives'
@@ -357,7 +370,8 @@ def _wait(what: str, cond: Callable[[], bool], timeout_s: float, procs: list[_Pr
             if not p.alive():
                 raise DrillSetupError(f"{p.name} exited ({p.proc.returncode}) while waiting for {what}:\n{p.tail()}")
         if time.monotonic() > deadline:
-            raise DrillSetupError(f"no {what} within {timeout_s:g} s")
+            tails = "".join(f"\n--- {p.name}:\n{p.tail(800)}" for p in procs)
+            raise DrillSetupError(f"no {what} within {timeout_s:g} s{tails}")
         time.sleep(poll_s)
 
 
@@ -392,8 +406,10 @@ class Wire:
     leg_speed_at_kill_mm_per_s: float | None = None
     drive_heartbeats_after: list[int] = field(default_factory=lambda: [0] * 6)
     drive_nmt_after: list[int | None] = field(default_factory=lambda: [None] * 6)
-    drive_heartbeat_max_gap_ms: float | None = None  # between a drive's heartbeats after the kill, until it faulted
+    drive_heartbeat_max_gap_ms: float | None = None  # between a drive's heartbeats around the kill, until it faulted
+    sim_lag_ms: float | None = None  # the controller's last SYNC -> the drives' answer to it
     frames_after_kill_from_controller: int = 0
+    emcy_before_kill: list[str] = field(default_factory=list)  # within the listener's window
 
 
 def analyse(frames: list[Frame], can_cfg: CanConfig, kill_ns: int, metres_per_count: float) -> Wire:
@@ -404,31 +420,41 @@ def analyse(frames: list[Frame], can_cfg: CanConfig, kill_ns: int, metres_per_co
     last_ctrl: Frame | None = None
     last_hb: Frame | None = None
     last_tpdo: dict[int, Frame] = {}
-    hb_after: list[list[int]] = [[] for _ in range(6)]
+    hb_times: list[list[int]] = [[] for _ in range(6)]  # the drives' heartbeats: the last before the kill, all after
+    last_sync: dict[int, int] = {}
+    last_answer: dict[int, int] = {}  # per bus: the last TPDO (the answer to the last SYNC, however late)
     for f in sorted(frames, key=lambda f: f.t_ns):
         cob = f.cob
         if cob == cc.COB_SYNC or cob == cc.COB_NMT or cob in rpdos or cob == ctrl_hb:
             last_ctrl = f
             if cob == ctrl_hb:
                 last_hb = f
+            elif cob == cc.COB_SYNC:
+                last_sync[f.bus] = f.t_ns
             if f.t_ns > kill_ns:
                 w.frames_after_kill_from_controller += 1
-        elif cc.COB_TPDO1 < cob <= cc.COB_TPDO1 + 127 and cob - cc.COB_TPDO1 in nodes and f.t_ns <= kill_ns:
-            last_tpdo[nodes[cob - cc.COB_TPDO1]] = f
-        elif cc.COB_EMCY < cob <= cc.COB_EMCY + 127 and cob - cc.COB_EMCY in nodes and f.t_ns > kill_ns:
+        elif cc.COB_TPDO1 < cob <= cc.COB_TPDO1 + 127 and cob - cc.COB_TPDO1 in nodes:
+            last_answer[f.bus] = f.t_ns
+            if f.t_ns <= kill_ns:
+                last_tpdo[nodes[cob - cc.COB_TPDO1]] = f
+        elif cc.COB_EMCY < cob <= cc.COB_EMCY + 127 and cob - cc.COB_EMCY in nodes:
             leg = nodes[cob - cc.COB_EMCY]
             code = cc.decode_emcy(f.data).code if len(f.data) >= 3 else None
-            if w.kill_to_emcy_ms[leg] is None and code == cc.EMCY_HEARTBEAT:
+            if f.t_ns <= kill_ns:
+                w.emcy_before_kill.append(f"leg {leg + 1}: 0x{code or 0:04X} at {(f.t_ns - kill_ns) / 1e6:.1f} ms")
+            elif w.kill_to_emcy_ms[leg] is None and code == cc.EMCY_HEARTBEAT:
                 w.kill_to_emcy_ms[leg] = (f.t_ns - kill_ns) / 1e6
                 w.emcy_codes[leg] = code
             elif w.emcy_codes[leg] is None:
                 w.emcy_codes[leg] = code
-        elif cc.COB_HEARTBEAT < cob <= cc.COB_HEARTBEAT + 127 and cob - cc.COB_HEARTBEAT in nodes \
-                and f.t_ns > kill_ns and f.data:
+        elif cc.COB_HEARTBEAT < cob <= cc.COB_HEARTBEAT + 127 and cob - cc.COB_HEARTBEAT in nodes and f.data:
             leg = nodes[cob - cc.COB_HEARTBEAT]
+            if f.t_ns <= kill_ns:
+                hb_times[leg] = [f.t_ns]
+                continue
             w.drive_heartbeats_after[leg] += 1
             w.drive_nmt_after[leg] = f.data[0]
-            hb_after[leg].append(f.t_ns)
+            hb_times[leg].append(f.t_ns)
     if last_ctrl is not None:
         w.kill_to_last_controller_frame_ms = (last_ctrl.t_ns - kill_ns) / 1e6
         w.last_controller_frame = f"0x{last_ctrl.cob:03X}"
@@ -438,10 +464,15 @@ def analyse(frames: list[Frame], can_cfg: CanConfig, kill_ns: int, metres_per_co
     # poll as the 0x1016 consumer, so a long gap up to the fault is a stall of that process
     gaps = []
     for leg in range(6):
-        t_off = kill_ns + round((w.kill_to_emcy_ms[leg] or 0.0) * 1e6) if w.kill_to_emcy_ms[leg] is not None else None
-        ts = [t for t in hb_after[leg] if t_off is None or t <= t_off + 20_000_000]
+        off = w.kill_to_emcy_ms[leg]
+        ts = [t for t in hb_times[leg] if off is None or t <= kill_ns + round(off * 1e6) + 20_000_000]
         gaps += [(b - a) / 1e6 for a, b in zip(ts, ts[1:], strict=False)]
     w.drive_heartbeat_max_gap_ms = max(gaps) if gaps else None
+    # and how far it lagged behind the wire: it answers the controller's last SYNC this late (a
+    # simulator slower than real time works through a backlog, and its drives see the controller's
+    # last heartbeat only then: their consumer counts from there)
+    lags = [(last_answer[b] - t) / 1e6 for b, t in last_sync.items() if last_answer.get(b, 0) > t]
+    w.sim_lag_ms = max(lags) if lags else None
     speeds = []
     for leg, f in last_tpdo.items():
         sw, _, vel = cc.TPDO1.unpack(f.data[: cc.TPDO1.size])
@@ -475,11 +506,15 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
                       interface: str = "auto", realtime: bool = False, startup_s: float = 120.0,
                       listen_after_s: float = LISTEN_AFTER_S, sdo_timeout_s: float = 2.0,
                       controller: str = "daemon", hold_volts: float = HOLD_VOLTS,
+                      physics_rate_hz: float | None = None, late_limit_ms: float = LATE_LIMIT_MS,
                       progress: Callable[[str], None] | None = None) -> dict[str, Any]:
     """The daemon-SIGKILL drill across processes; returns its report row (see rtcontrol.drill.run_drill).
 
     `controller`: "daemon" (`rtcontrol daemon` RUNNING the free-space move, killed) or "hold" (the bare
     controller of `hold_drives`: drives enabled at `hold_volts`, killed; for the emulated VM).
+    `late_limit_ms`: fail when the simulator process ran later than this behind the wire (the
+    emulated VM, whose vCPUs the loaded host preempts for 100+ ms, passes inf: lateness measured
+    and added to the bound, the figure then says how much of it is the VM).
     """
     from rtcontrol import client
     from rtcontrol.run import Setup
@@ -496,7 +531,9 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
     if iface is None:
         failures.append(f"no cross-process CAN channel ({interface}): neither vcan0..2 nor udp_multicast (msgpack)")
         return _finish(row, drill, failures, t0, setup_failed=True)
-    cfg = make_configs(config_dir, folder, rate_hz, iface, realtime)
+    cfg = make_configs(config_dir, folder, rate_hz, iface, realtime, physics_rate_hz=physics_rate_hz)
+    if physics_rate_hz is not None:
+        row["sim_physics_rate_hz"] = physics_rate_hz
     setup = Setup.load(cfg / "experiments" / FREE_MOVE, cfg)
     can_cfg = load_can_config(cfg / "devices.yaml")
     consumer_ms = can_cfg.drive_consumer_timeout_s * 1000.0
@@ -508,6 +545,8 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
     exp.write_text(re.sub(r"(?m)^duration_s:\s*\S+", "duration_s: 60.0",
                           (cfg / "experiments" / FREE_MOVE).read_text()))
     info_file = folder / "sim.json"
+    for stale in (info_file, folder / "hold-ready.json", folder / "control.sock"):  # a reused folder
+        stale.unlink(missing_ok=True)
     procs: list[_Proc] = []
     listeners: list[WireListener] = []  # closed at the end whatever happened
     sim = None
@@ -550,7 +589,8 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
         row["daemon_exit"] = "SIGKILL" if daemon.proc.returncode == -signal.SIGKILL else daemon.proc.returncode
         statuswords = [listener.sdo_statusword(leg, sdo_timeout_s) for leg in range(6)]
         wire = analyse(listener.snapshot(), can_cfg, kill_ns, setup.platform.actuator.metres_per_count)
-        _judge(row, wire, statuswords, failures, consumer_ms, bound_ms, can_cfg.drive_heartbeat_s * 1000.0)
+        _judge(row, wire, statuswords, failures, consumer_ms, bound_ms, can_cfg.drive_heartbeat_s * 1000.0,
+               late_limit_ms)
         if controller == "daemon":
             # the service process notices that the real-time process is gone, finishes the run folder, exits
             gone = time.monotonic() + max(30.0, startup_s / 2)
@@ -574,6 +614,14 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
             p.stop()
     row["bounds"] = {"off_after_kill_ms": bound_ms, "target_ms": TARGET_MS}
     return _finish(row, drill, failures, t0, setup_failed=setup_failed)
+
+
+def _check_enabled(listener: WireListener, can_cfg: CanConfig) -> None:
+    """Right before the kill, from the wire: every drive's last TPDO says Operation enabled."""
+    w = analyse(listener.snapshot(), can_cfg, time.time_ns(), 1.0)
+    if any(s != State402.OPERATION_ENABLED.name for s in w.state_at_kill):
+        raise DrillSetupError(f"the drives left Operation enabled before the kill: {w.state_at_kill}"
+                              + (f" (EMCY {', '.join(w.emcy_before_kill)})" if w.emcy_before_kill else ""))
 
 
 def _daemon_at_the_kill_point(cfg: Path, folder: Path, info: dict, exp: Path, can_cfg: CanConfig,
@@ -620,6 +668,7 @@ def _daemon_at_the_kill_point(cfg: Path, folder: Path, info: dict, exp: Path, ca
     st = status()
     if st.get("state") != "RUNNING":
         raise DrillSetupError(f"not RUNNING at the kill point: {st.get('state')} {st.get('fault')}")
+    _check_enabled(listeners[0], can_cfg)
     row["state_at_kill"] = st["state"]
     row["run_time_at_kill_s"] = st["experiment"]["run_time_s"]
     row["cycle_at_kill"] = st["cycle"]
@@ -634,34 +683,41 @@ def _hold_at_the_kill_point(cfg: Path, folder: Path, info_file: Path, can_cfg: C
     hold = _Proc("bare controller", [sys.executable, "-m", "rtcontrol.drill_process", "hold", "--config", str(cfg),
                                      "--sim-info", str(info_file), "--rate-hz", str(row["rate_hz"]), "--volts",
                                      str(volts), "--ready", str(ready), "--startup-s", str(startup_s)],
-                 folder / "hold.log")
+                 folder / "hold.log", fifo_priority=SIM_FIFO_PRIORITY - 10)  # a controller's RT loop, below the drives
     procs.append(hold)
+    row["controller_sched_fifo"] = hold.fifo
     _wait("the drives enabled by the bare controller", ready.exists, startup_s, procs, 0.1)
     listeners.append(WireListener(can_cfg))
     time.sleep(KILL_AT_RUN_S)
     if not hold.alive():
         raise DrillSetupError(f"the bare controller exited ({hold.proc.returncode}): {hold.tail()}")
+    _check_enabled(listeners[0], can_cfg)
     row["state_at_kill"] = f"drives enabled, {volts:g} V on every leg"
     row["daemon_pid"] = hold.pid
     return hold
 
 
 def _judge(row: dict[str, Any], w: Wire, statuswords: list[int | None], failures: list[str], consumer_ms: float,
-           bound_ms: float, heartbeat_ms: float = 10.0) -> None:
+           bound_ms: float, heartbeat_ms: float = 10.0, late_limit_ms: float = LATE_LIMIT_MS) -> None:
     offs = w.kill_to_emcy_ms
     # how late the simulator process ran its ticks (a loaded host stalls it; the emulated drives cannot
     # react before they run): added to the bound, as the in-process model does with its late ticks
     gap = w.drive_heartbeat_max_gap_ms
     stall = 0.0 if gap is None else max(0.0, gap - heartbeat_ms - SIM_POLL_MS)
+    lag = w.sim_lag_ms
     row["sim_stall_ms"] = stall
+    row["sim_lag_ms"] = lag
     row["drive_heartbeat_max_gap_ms"] = gap
-    bound_ms += stall
+    late = max(stall, 0.0 if lag is None else max(0.0, lag - SIM_POLL_MS))
+    row["sim_late_ms"] = late
+    bound_ms += late
     row.update(
         kill_to_last_controller_frame_ms=w.kill_to_last_controller_frame_ms,
         last_controller_frame=w.last_controller_frame,
         controller_frames_after_kill=w.frames_after_kill_from_controller,
         kill_to_emcy_ms=offs,
         drive_states_at_kill=w.state_at_kill,
+        emcy_before_kill=w.emcy_before_kill,
         leg_speed_at_kill_mm_per_s=w.leg_speed_at_kill_mm_per_s,
         drive_heartbeats_after_kill=w.drive_heartbeats_after,
         drive_nmt_after_kill=[None if s is None else f"0x{s:02X}" for s in w.drive_nmt_after],
@@ -692,7 +748,10 @@ def _judge(row: dict[str, Any], w: Wire, statuswords: list[int | None], failures
         failures.append(f"no EMCY 0x{cc.EMCY_HEARTBEAT:04X} from legs {missing} after the kill")
     elif row["kill_to_off_ms"] > bound_ms:
         failures.append(f"kill -> all drives disabled {row['kill_to_off_ms']:.1f} ms > {bound_ms:.1f} ms "
-                        f"(consumer {consumer_ms:g} + {REACTION_SLACK_MS:g} + the simulator's stall {stall:.1f})")
+                        f"(consumer {consumer_ms:g} + {REACTION_SLACK_MS:g} + the simulator late {late:.1f})")
+    if late > late_limit_ms:
+        failures.append(f"the simulator process ran {late:.0f} ms behind the wire (> {late_limit_ms:g} ms): "
+                        "the drill measured its lag, not the drives' reaction")
     if row["last_heartbeat_to_off_ms"] is not None and min(seen) - hb < consumer_ms - 1.0:
         failures.append(f"a drive faulted {min(seen) - hb:.1f} ms after the last controller heartbeat, "
                         f"before its {consumer_ms:g} ms consumer timeout: not the consumer")
@@ -794,7 +853,8 @@ def hold_drives(config: Path, sim_info: dict, rate_hz: float, volts: float, read
         rt.sleep_until(deadline)
         cycle += 1
         drives.send_sync()
-        fb = drives.collect(drives.deadline())
+        drives.wait_for_feedback(0.5 * period_ns / 1e9)  # in select(), not spinning: the VM has two CPUs
+        fb = drives.collect(None)
         now = rt.now_ns()
         power = True
         if estop is not None:
@@ -805,7 +865,8 @@ def hold_drives(config: Path, sim_info: dict, rate_hz: float, volts: float, read
         if power and not fb.all_enabled:
             drives.enable()
         drives.write(command if fb.all_enabled else zeros)
-        drives.drain_events()
+        for e in drives.drain_events():
+            print(f"hold: cycle {cycle}: {e}", file=sys.stderr, flush=True)
         if fb.all_enabled:
             enabled_since = now if enabled_since is None else enabled_since
             if not written and now - enabled_since > 200_000_000:

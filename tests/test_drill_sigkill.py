@@ -7,6 +7,7 @@ real time); its measurement logic is tested on synthetic frames, deterministical
 
 from __future__ import annotations
 
+import math
 import random
 import struct
 from pathlib import Path
@@ -153,6 +154,16 @@ def test_a_stalled_simulator_process_is_measured_and_allowed_for() -> None:
     dp._judge(row, w, [0x0218] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS)
     assert failures == [] and row["sim_stall_ms"] == pytest.approx(40.0 - 10.0 - dp.SIM_POLL_MS)
     assert not row["meets_target_100ms"]  # reported as it was
+    # a simulator 85 ms behind (100 ms gap) measures its own lag: a failure, unless the caller allows it (VM)
+    hb = (5.0, 105.0, 115.0, 125.0, 135.0, 145.0, 155.0, 165.0, 175.0, 185.0)
+    w = dp.analyse(_frames([150.0] * 6, drive_hb_ms=hb), CAN, KILL, MPC)
+    failures = []
+    dp._judge({}, w, [0x0218] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS)
+    assert any("behind the wire" in f for f in failures)
+    failures = []
+    dp._judge(row, w, [0x0218] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS,
+              late_limit_ms=math.inf)
+    assert failures == [] and row["sim_late_ms"] == pytest.approx(85.0)
 
 
 def test_judge_fails_what_the_consumer_did_not_do() -> None:
