@@ -363,16 +363,21 @@ class ControlLoop:
     def _stop_done(self, state: State, fb, k: int) -> bool:  # noqa: ANN001
         """When to disable after the quick stop.
 
-        E-stop: as soon as no drive is in Operation enabled any more (the quick stop was taken; the
-        holding brakes stop the legs: stop category 0 for the drives once the command is out, within
-        a few ms). Protective FAULT: a controlled stop — wait until every drive has finished its
-        quick-stop ramp (none enabled or quick-stopping), or QUICK_STOP_TIMEOUT_S, e.g. when a
-        drive's feedback is lost and its state is stale.
+        E-stop: in the next cycle, without waiting for the drives to report the quick stop (that
+        report takes another period: 6 ms at 500 Hz): the quick stop is latched at the next SYNC
+        and the disable at the one after, so every amplifier is off two periods after the quick
+        stop went out; the holding brakes stop the legs (stop category 0 for the drives; the
+        board's relay has cut their power already when the button was pressed). Disable voltage
+        is honoured from Quick stop active and from Operation enabled alike (CiA 402 transitions
+        12 and 9), so a lost quick-stop frame does not delay it. Protective FAULT: a controlled
+        stop — wait until every drive has finished its quick-stop ramp (none enabled or
+        quick-stopping), or QUICK_STOP_TIMEOUT_S, e.g. when a drive's feedback is lost and its
+        state is stale.
         """
+        if state is State.ESTOP:
+            return k > self._stop_cycle
         if (k - self._stop_cycle) * self.law.dt >= self.QUICK_STOP_TIMEOUT_S:
             return True
-        if state is State.ESTOP:
-            return not any(s_enabled(s) for s in fb.state)
         return not any(s.name in _BRAKING for s in fb.state)
 
     def _notify(self, text: str) -> None:
@@ -417,10 +422,6 @@ class ControlLoop:
             if until is not None and until():
                 break
         return done
-
-
-def s_enabled(state) -> bool:  # noqa: ANN001 - drivers.canopen402.statemachine.State402
-    return state.name == "OPERATION_ENABLED"
 
 
 _BRAKING = frozenset({"OPERATION_ENABLED", "QUICK_STOP_ACTIVE"})
