@@ -45,6 +45,8 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--lockstep", action="store_true", help="advance one control period per SYNC (default: wall clock)")
     p.add_argument("--info", help="write the addresses (F/T port, pty paths, CAN channels) as JSON here")
     p.add_argument("--max-seconds", type=float, default=None, help="stop after this much wall time")
+    p.add_argument("--busy-poll", action="store_true",
+                   help="spin instead of sleeping between frames (give it a CPU: SYNCs answered without a wake-up)")
     p.set_defaults(run=lambda a: __import__("hil_sim.serve", fromlist=["main"]).main(a))
 
 

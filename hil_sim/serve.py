@@ -43,6 +43,7 @@ class SimulatorProcess:
                              can_interface=interface, environment_file=env_file,
                              haptic="haptic" in env)
         self.lockstep = lockstep
+        self.busy_poll = False
         self.running = True
 
     def addresses(self) -> dict:
@@ -61,8 +62,11 @@ class SimulatorProcess:
 
         sim.drives.on_step = on_step
         sim.drives.answer_first = not self.lockstep  # wall clock: TPDOs at once, the plant steps after
+        spin = self.busy_poll
         while self.running and (t_end is None or time.monotonic() < t_end):
-            if fds:
+            if spin:
+                pass  # the drives are always awake: no wake-up latency between a SYNC and its TPDOs
+            elif fds:
                 select.select(fds, [], [], 0.005)
             else:
                 time.sleep(0.0005)
@@ -71,6 +75,7 @@ class SimulatorProcess:
 
 def main(args: Any) -> int:
     proc = SimulatorProcess(Path(args.config), Path(args.experiment) if args.experiment else None, args.lockstep)
+    proc.busy_poll = bool(getattr(args, "busy_poll", False))
 
     def stop(signum: int, frame: object) -> None:
         proc.running = False

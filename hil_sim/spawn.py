@@ -30,12 +30,13 @@ class SimulatorChild:
     """`hil-sim serve` in a child process (lockstep or wall clock)."""
 
     def __init__(self, config_dir: Path, experiment: Path | None = None, *, lockstep: bool = True,
-                 start_timeout_s: float = 300.0, settle_s: float = 0.3) -> None:
+                 start_timeout_s: float = 300.0, settle_s: float = 0.3, busy_poll: bool = False) -> None:
         self.config_dir = Path(config_dir)
         self.experiment = experiment
         self.lockstep = lockstep
         self.start_timeout_s = start_timeout_s
         self.settle_s = settle_s
+        self.busy_poll = busy_poll
         self.proc: subprocess.Popen | None = None
         self.info: dict = {}
         self._dir = tempfile.TemporaryDirectory(prefix="hil-sim-")
@@ -46,6 +47,8 @@ class SimulatorChild:
         args = [sys.executable, "-m", "hil_sim.cli", "serve", "--config", str(self.config_dir), "--info", str(info)]
         if self.lockstep:
             args.append("--lockstep")
+        if self.busy_poll:
+            args.append("--busy-poll")
         if self.experiment is not None:
             args += ["--experiment", str(self.experiment)]
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)

@@ -8,9 +8,10 @@ cycle add on top of the host), the loop's compute p99 and overruns, and whether 
 timing contract: p99(wake-up) + p99(compute) <= 80 % of the period and at most 0.1 % of cycles
 overrun.
 
-The simulator runs as its own process (`hil-sim serve`, wall clock), as the hardware would be: on
-the other CPUs than the loop's, at a SCHED_FIFO priority below the loop's when permitted, over
-SocketCAN vcan when the kernel has it, else over `localcan` (drivers.canbus_local). The control
+The simulator runs as its own process (`hil-sim serve --busy-poll`, wall clock), as the hardware
+would be: on the other CPUs than the loop's, spinning so that it answers a SYNC without a wake-up
+of its own (drives are always awake), over SocketCAN vcan when the kernel has it, else over
+`localcan` (drivers.canbus_local). The control
 process then holds one busy thread, as in production; compute includes the SYNC -> TPDO round
 trip to the simulator, as it includes the drives' answer on the platform.
 """
@@ -89,7 +90,7 @@ def simulator_config(config_dir: Path, work: Path) -> tuple[Path, str]:
 
 
 def _place_simulator(pid: int, settings: rt.RtSettings) -> list[str]:
-    """Keep the simulator off the loop's CPU and below its priority (best effort; what was done)."""
+    """Keep the simulator off the loop's CPU (best effort; what was done)."""
     import os
 
     done = []
@@ -101,12 +102,7 @@ def _place_simulator(pid: int, settings: rt.RtSettings) -> list[str]:
             done.append(f"simulator on CPU {','.join(map(str, sorted(others)))}")
         except OSError as exc:
             done.append(f"simulator affinity not set: {exc}")
-    if settings.priority > 1:
-        try:
-            os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(max(1, settings.priority - 10)))
-            done.append(f"simulator SCHED_FIFO {max(1, settings.priority - 10)}")
-        except (OSError, AttributeError) as exc:
-            done.append(f"simulator priority not set: {exc}")
+    done.append("simulator busy-polling (SCHED_OTHER: its CPU's kernel workers still run)")
     return done
 
 
@@ -120,7 +116,7 @@ def own_loop(seconds: float, config_dir: Path) -> dict:
         exp = cfg / "experiments" / "fig9-sponge-5N.yaml"
         s = Setup.load(exp, cfg)
         s.experiment = dataclasses.replace(s.experiment, duration_s=seconds + 5.0)
-        with SimulatorChild(cfg, exp, lockstep=False) as sim:
+        with SimulatorChild(cfg, exp, lockstep=False, busy_poll=True) as sim:
             placed = _place_simulator(sim.proc.pid, s.timing)  # type: ignore[union-attr]
             result = _run_loop(s, seconds, sim.info)
         result["simulator"] = {"process": "hil-sim serve (wall clock)", "can": transport, "placement": placed}
