@@ -30,6 +30,13 @@ The bound: every drive disabled <= drive_consumer_timeout_ms + REACTION_SLACK_MS
 (the issue's target is 100 ms from the kill). The last controller heartbeat precedes the kill by
 0..controller_heartbeat_ms, so kill -> disabled is the consumer timeout minus that, plus how late
 the simulator process's poll (its select() times out every 5 ms when the bus is quiet) notices.
+How late the simulator process ran is measured on the wire (gaps in the drives' heartbeats, its
+answer to the controller's last SYNC) and added to the bound; beyond LATE_LIMIT_MS the drill fails
+(it would measure the simulator, not the drives) unless the caller allows it (the emulated VM).
+
+Where the daemon's loop cannot run (the VM: Python ~15x slower, and the shipped gains need >= 200
+Hz), `python -m rtcontrol.drill_process hold` is the controller process killed instead: the same
+drivers, the e-stop chain reset, the drives enabled, SYNC + RPDO + heartbeat at a low rate.
 """
 
 from __future__ import annotations
@@ -83,6 +90,7 @@ HOST_STALL_MS = 100
 HOST_STALL_S = HOST_STALL_MS / 1000.0
 FT_CUTOFF_FRACTION = 0.4  # at low drill rates the F/T low-pass cutoff is capped at this fraction of the rate
 HOLD_VOLTS = 0.3  # the bare controller's armature voltage on every leg (the legs move at a few mm/s)
+HOLD_LISTEN_S = 0.5  # with the bare controller: listen at least this long before the kill
 
 
 # --- the cross-process channel ---------------------------------------------------------------------
@@ -263,17 +271,21 @@ class WireListener:
 
     def _run(self) -> None:
         fds = {bus.fileno(): i for i, bus in enumerate(self.buses)}
-        while not self._stop.is_set():
-            ready, _, _ = select.select(list(fds), [], [], 0.01)
-            for fd in ready:
-                i = fds[fd]
-                bus = self.buses[i]
-                while (msg := bus.recv(0.0)) is not None:
-                    if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
-                        continue
-                    f = Frame(round(msg.timestamp * 1e9), i, msg.arbitration_id, bytes(msg.data))
-                    with self._lock:
-                        self.frames.append(f)
+        try:
+            while not self._stop.is_set():
+                ready, _, _ = select.select(list(fds), [], [], 0.01)
+                for fd in ready:
+                    i = fds[fd]
+                    bus = self.buses[i]
+                    while (msg := bus.recv(0.0)) is not None:
+                        if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
+                            continue
+                        f = Frame(round(msg.timestamp * 1e9), i, msg.arbitration_id, bytes(msg.data))
+                        with self._lock:
+                            self.frames.append(f)
+        except (OSError, ValueError):  # the buses were shut down under a thread that ran late (a slow VM)
+            if not self._stop.is_set():
+                raise
 
     def snapshot(self) -> list[Frame]:
         with self._lock:
@@ -312,8 +324,11 @@ def _enlarge_receive_buffer(bus: Any) -> None:  # noqa: ANN401 - a python-can bu
     """Room for a burst while the listener thread waits for the GIL (best effort)."""
     sock = getattr(bus, "socket", None) or getattr(getattr(bus, "_multicast", None), "_socket", None)
     if isinstance(sock, socket.socket):
-        with contextlib.suppress(OSError):
-            sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 21)
+        try:  # beyond net.core.rmem_max when permitted (root): a starved thread must not lose frames
+            sock.setsockopt(socket.SOL_SOCKET, getattr(socket, "SO_RCVBUFFORCE", 33), 1 << 22)
+        except OSError:
+            with contextlib.suppress(OSError):
+                sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 22)
 
 
 # --- processes -------------------------------------------------------------------------------------
@@ -616,6 +631,23 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
     return _finish(row, drill, failures, t0, setup_failed=setup_failed)
 
 
+def _settled_enabled(frames: list[Frame], can_cfg: CanConfig, now_ns: int, settled_s: float = 0.3) -> bool:
+    """Every drive's TPDOs of the last `settled_s` say Operation enabled, and no EMCY in that time."""
+    nodes = {d.node_id: d.leg for d in can_cfg.drives}
+    since = now_ns - round(settled_s * 1e9)
+    seen: dict[int, bool] = {}
+    for f in frames:
+        if f.t_ns < since:
+            continue
+        node = f.cob - cc.COB_TPDO1
+        if node in nodes and cc.COB_TPDO1 < f.cob <= cc.COB_TPDO1 + 127:
+            ok = decode_state(cc.TPDO1.unpack(f.data[: cc.TPDO1.size])[0]) is State402.OPERATION_ENABLED
+            seen[nodes[node]] = seen.get(nodes[node], True) and ok
+        elif cc.COB_EMCY < f.cob <= cc.COB_EMCY + 127 and f.cob - cc.COB_EMCY in nodes:
+            return False
+    return len(seen) == len(nodes) and all(seen.values())
+
+
 def _check_enabled(listener: WireListener, can_cfg: CanConfig) -> None:
     """Right before the kill, from the wire: every drive's last TPDO says Operation enabled."""
     w = analyse(listener.snapshot(), can_cfg, time.time_ns(), 1.0)
@@ -687,11 +719,21 @@ def _hold_at_the_kill_point(cfg: Path, folder: Path, info_file: Path, can_cfg: C
     procs.append(hold)
     row["controller_sched_fifo"] = hold.fifo
     _wait("the drives enabled by the bare controller", ready.exists, startup_s, procs, 0.1)
-    listeners.append(WireListener(can_cfg))
-    time.sleep(KILL_AT_RUN_S)
-    if not hold.alive():
-        raise DrillSetupError(f"the bare controller exited ({hold.proc.returncode}): {hold.tail()}")
-    _check_enabled(listeners[0], can_cfg)
+    listener = WireListener(can_cfg)
+    listeners.append(listener)
+    time.sleep(HOLD_LISTEN_S)
+    # a slow VM stalls the controller process past the consumer timeout now and then: the drives fault
+    # and the bare controller re-enables them; kill at an instant the wire shows them settled enabled
+    deadline = time.monotonic() + startup_s
+    while True:
+        if not hold.alive():
+            raise DrillSetupError(f"the bare controller exited ({hold.proc.returncode}): {hold.tail()}")
+        if _settled_enabled(listener.snapshot(), can_cfg, time.time_ns()):
+            break
+        if time.monotonic() > deadline:
+            _check_enabled(listener, can_cfg)  # raises with what the wire showed
+            raise DrillSetupError("the drives never settled in Operation enabled")
+        time.sleep(0.02)
     row["state_at_kill"] = f"drives enabled, {volts:g} V on every leg"
     row["daemon_pid"] = hold.pid
     return hold
@@ -842,6 +884,7 @@ def hold_drives(config: Path, sim_info: dict, rate_hz: float, volts: float, read
     zeros, command = [0.0] * 6, [volts] * 6
     enabled_since = None
     written = False
+    last_reset = 0
     deadline = rt.now_ns()
     t_end = deadline + round(startup_s * 1e9)
     cycle = 0
@@ -863,7 +906,11 @@ def hold_drives(config: Path, sim_info: dict, rate_hz: float, volts: float, read
                 estop.reset(now)
             power = estop.amplifier_power
         if power and not fb.all_enabled:
-            drives.enable()
+            if fb.any_fault and now - last_reset > 500_000_000:  # e.g. a VM stall > the consumer timeout
+                drives.fault_reset()
+                last_reset = now
+            else:
+                drives.enable()
         drives.write(command if fb.all_enabled else zeros)
         for e in drives.drain_events():
             print(f"hold: cycle {cycle}: {e}", file=sys.stderr, flush=True)
