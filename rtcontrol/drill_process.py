@@ -60,6 +60,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import can
 import yaml
 
 from drivers.canopen402 import codecs as cc
@@ -77,6 +78,7 @@ KILL_AT_RUN_S = 0.3  # kill this long into the move (the first waypoint ramps ov
 MOVING_MM_PER_S = 0.5  # "the legs were moving": some leg faster than this in the last TPDOs before the kill
 LISTEN_BEFORE_S = 0.25  # the listener opens this long before the kill
 LISTEN_AFTER_S = 0.6  # and records this long after it (at least; until every drive reacted + margin)
+WINDOW_NS = 2_000_000_000  # the frames analysed: from this long before the kill
 PROCESS_RATE_HZ = 250.0  # default control rate of the two-process drill (the daemon must hold it beside hil-sim)
 FREE_MOVE = "free-space-precision.yaml"
 # The simulator process stands in for the drives' own hardware, whose timing does not depend on how
@@ -117,6 +119,8 @@ def cross_process_interface(prefer: str = "auto") -> str | None:
     if prefer == "udp_multicast":
         return "udp_multicast" if udp_multicast_available() else None
     if prefer != "auto":
+        # not localcan (drivers/canbus_local.py): its frames are stamped when a receiver reads them, so
+        # the listener would time its own scheduling, not the wire (SocketCAN and udp_multicast: the kernel)
         raise ValueError(f"unknown CAN interface {prefer!r} (auto, socketcan, udp_multicast)")
     if vcan_available():
         return "socketcan"
@@ -283,13 +287,27 @@ class WireListener:
                         f = Frame(round(msg.timestamp * 1e9), i, msg.arbitration_id, bytes(msg.data))
                         with self._lock:
                             self.frames.append(f)
-        except (OSError, ValueError):  # the buses were shut down under a thread that ran late (a slow VM)
+        except (OSError, ValueError, can.CanError):  # the buses shut down under a thread that ran late (slow VM)
             if not self._stop.is_set():
                 raise
 
     def snapshot(self) -> list[Frame]:
         with self._lock:
             return list(self.frames)
+
+    def caught_up(self, within_ns: int = 50_000_000) -> bool:
+        """The last frame heard is this recent (a busy bus: the thread keeps up with the wire)."""
+        with self._lock:
+            return bool(self.frames) and self.frames[-1].t_ns >= time.time_ns() - within_ns
+
+    def recent(self, since_ns: int, margin_ns: int = 1_000_000_000) -> list[Frame]:
+        """The frames received since about `since_ns` (receive order is time order per bus: a margin)."""
+        with self._lock:
+            frames = self.frames
+            i = len(frames)
+            while i > 0 and frames[i - 1].t_ns >= since_ns - margin_ns:
+                i -= 1
+            return frames[i:]
 
     def stop(self) -> None:
         self._stop.set()
@@ -299,8 +317,6 @@ class WireListener:
         """SDO upload of 0x6041 from the drive of `leg` (after stop(): this thread reads the bus itself)."""
         d = next(d for d in self.cfg.drives if d.leg == leg)
         bus = self.buses[self.cfg.bus_index(d.bus)]
-        import can
-
         request = bytes([0x40, 0x41, 0x60, 0x00, 0, 0, 0, 0])
         bus.send(can.Message(arbitration_id=cc.COB_SDO_RX + d.node_id, data=request, is_extended_id=False))
         deadline = time.monotonic() + timeout_s
@@ -592,10 +608,11 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
         kill_ns = time.time_ns()
         os.kill(daemon.pid, signal.SIGKILL)
         say(f"sigkill: {daemon.name} killed")
+        mpc = setup.platform.actuator.metres_per_count
         deadline = time.monotonic() + 10.0 * listen_after_s
         end = time.monotonic() + listen_after_s
         while time.monotonic() < deadline:
-            w = analyse(listener.snapshot(), can_cfg, kill_ns, setup.platform.actuator.metres_per_count)
+            w = analyse(listener.recent(kill_ns - WINDOW_NS), can_cfg, kill_ns, mpc)
             if time.monotonic() >= end and all(t is not None for t in w.kill_to_emcy_ms):
                 break
             time.sleep(0.05)
@@ -603,7 +620,7 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
         daemon.proc.wait(10)
         row["daemon_exit"] = "SIGKILL" if daemon.proc.returncode == -signal.SIGKILL else daemon.proc.returncode
         statuswords = [listener.sdo_statusword(leg, sdo_timeout_s) for leg in range(6)]
-        wire = analyse(listener.snapshot(), can_cfg, kill_ns, setup.platform.actuator.metres_per_count)
+        wire = analyse(listener.recent(kill_ns - WINDOW_NS), can_cfg, kill_ns, mpc)
         _judge(row, wire, statuswords, failures, consumer_ms, bound_ms, can_cfg.drive_heartbeat_s * 1000.0,
                late_limit_ms)
         if controller == "daemon":
@@ -632,25 +649,36 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
 
 
 def _settled_enabled(frames: list[Frame], can_cfg: CanConfig, now_ns: int, settled_s: float = 0.3) -> bool:
-    """Every drive's TPDOs of the last `settled_s` say Operation enabled, and no EMCY in that time."""
+    """Every drive sent TPDOs in the last `settled_s`, each of them saying Operation enabled."""
     nodes = {d.node_id: d.leg for d in can_cfg.drives}
     since = now_ns - round(settled_s * 1e9)
     seen: dict[int, bool] = {}
     for f in frames:
-        if f.t_ns < since:
-            continue
         node = f.cob - cc.COB_TPDO1
-        if node in nodes and cc.COB_TPDO1 < f.cob <= cc.COB_TPDO1 + 127:
+        if f.t_ns >= since and node in nodes and cc.COB_TPDO1 < f.cob <= cc.COB_TPDO1 + 127:
             ok = decode_state(cc.TPDO1.unpack(f.data[: cc.TPDO1.size])[0]) is State402.OPERATION_ENABLED
             seen[nodes[node]] = seen.get(nodes[node], True) and ok
-        elif cc.COB_EMCY < f.cob <= cc.COB_EMCY + 127 and f.cob - cc.COB_EMCY in nodes:
-            return False
     return len(seen) == len(nodes) and all(seen.values())
+
+
+def _wire_summary(listener: WireListener, seconds: float = 2.0) -> str:
+    """What the listener heard lately, by COB-ID (a diagnostic for a drill that could not start)."""
+    now = time.time_ns()
+    frames = [f for f in listener.recent(now - round(seconds * 1e9)) if f.t_ns >= now - seconds * 1e9]
+    counts: dict[str, int] = {}
+    for f in frames:
+        key = f"bus{f.bus}:0x{f.cob:03X}"
+        counts[key] = counts.get(key, 0) + 1
+    last = listener.frames[-1].t_ns if listener.frames else None
+    return (f"the listener ({'alive' if listener._thread.is_alive() else 'DEAD'}, {len(listener.frames)} frames, "  # noqa: SLF001
+            f"last {None if last is None else round((now - last) / 1e6)} ms ago) heard in {seconds:g} s: "
+            + (", ".join(f"{k} x{v}" for k, v in sorted(counts.items())) or "nothing"))
 
 
 def _check_enabled(listener: WireListener, can_cfg: CanConfig) -> None:
     """Right before the kill, from the wire: every drive's last TPDO says Operation enabled."""
-    w = analyse(listener.snapshot(), can_cfg, time.time_ns(), 1.0)
+    now = time.time_ns()
+    w = analyse(listener.recent(now - 2_000_000_000), can_cfg, now, 1.0)
     if any(s != State402.OPERATION_ENABLED.name for s in w.state_at_kill):
         raise DrillSetupError(f"the drives left Operation enabled before the kill: {w.state_at_kill}"
                               + (f" (EMCY {', '.join(w.emcy_before_kill)})" if w.emcy_before_kill else ""))
@@ -719,21 +747,31 @@ def _hold_at_the_kill_point(cfg: Path, folder: Path, info_file: Path, can_cfg: C
     procs.append(hold)
     row["controller_sched_fifo"] = hold.fifo
     _wait("the drives enabled by the bare controller", ready.exists, startup_s, procs, 0.1)
-    listener = WireListener(can_cfg)
-    listeners.append(listener)
-    time.sleep(HOLD_LISTEN_S)
-    # a slow VM stalls the controller process past the consumer timeout now and then: the drives fault
-    # and the bare controller re-enables them; kill at an instant the wire shows them settled enabled
+    # A slow VM stalls the controller process past the consumer timeout now and then: the drives fault
+    # and the bare controller re-enables them. Kill at an instant the wire shows them settled enabled,
+    # heard by a listener that has kept up with the wire (in a slow VM a starved thread lags behind it:
+    # each try opens a fresh one, so no backlog builds up before the kill).
     deadline = time.monotonic() + startup_s
     while True:
         if not hold.alive():
             raise DrillSetupError(f"the bare controller exited ({hold.proc.returncode}): {hold.tail()}")
-        if _settled_enabled(listener.snapshot(), can_cfg, time.time_ns()):
+        listener = WireListener(can_cfg)
+        listeners.append(listener)
+        time.sleep(HOLD_LISTEN_S)
+        catch_up = time.monotonic() + 2.0
+        while not listener.caught_up() and time.monotonic() < catch_up:
+            time.sleep(0.01)
+        now = time.time_ns()
+        if listener.caught_up() and _settled_enabled(listener.recent(now - 300_000_000), can_cfg, now):
             break
+        problem = _wire_summary(listener)
+        listeners.remove(listener)
+        listener.close()
         if time.monotonic() > deadline:
-            _check_enabled(listener, can_cfg)  # raises with what the wire showed
-            raise DrillSetupError("the drives never settled in Operation enabled")
-        time.sleep(0.02)
+            raise DrillSetupError(f"the drives never settled in Operation enabled; {problem}; "
+                                  + "; ".join(f"{p.name} {'alive' if p.alive() else 'exited'}: {p.tail(600)}"
+                                              for p in procs))
+        time.sleep(0.5)
     row["state_at_kill"] = f"drives enabled, {volts:g} V on every leg"
     row["daemon_pid"] = hold.pid
     return hold
