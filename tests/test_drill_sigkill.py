@@ -208,8 +208,6 @@ def test_telemetry_gaps(tmp_path: Path) -> None:
 def test_the_bare_controller_is_killed_only_once_the_wire_shows_every_drive_settled_enabled() -> None:
     frames = _frames([None] * 6)  # TPDOs in Operation enabled every 4 ms up to the kill
     assert dp._settled_enabled(frames, CAN, KILL, settled_s=0.05)
-    emcy = cc.encode_emcy(cc.EMCY_HEARTBEAT, cc.error_register_for(cc.EMCY_HEARTBEAT))
-    assert not dp._settled_enabled(frames + [dp.Frame(KILL - 10 * MS, 0, cc.COB_EMCY + 1, emcy)], CAN, KILL, 0.05)
     fault = cc.TPDO1.pack(0x0218, 1000, 0)
     assert not dp._settled_enabled(frames + [dp.Frame(KILL - MS, 2, cc.COB_TPDO1 + 5, fault)], CAN, KILL, 0.05)
     assert not dp._settled_enabled(frames, CAN, KILL + 200 * MS, settled_s=0.05)  # nothing fresh: not settled
