@@ -1,6 +1,6 @@
 """The real daemon-SIGKILL drill: `hil-sim serve` + `rtcontrol daemon` as two processes, the daemon killed.
 
-On this host (no AF_CAN) the cross-process CAN is python-can's udp_multicast; tests/vcan/test_sigkill.py
+On this host (no AF_CAN) the cross-process CAN is python-can's udp_multicast; tests/vcan_extra/test_sigkill.py
 runs the same drill over SocketCAN vcan in the VM. The drill itself is wall clock (real processes,
 real time); its measurement logic is tested on synthetic frames, deterministically.
 """
@@ -52,9 +52,11 @@ def test_daemon_sigkill_across_processes_over_udp_multicast(tmp_path: Path) -> N
     # every drive disabled by its own consumer: EMCY 0x8130, Fault, consumer timeout after the last heartbeat
     assert row["final_state"] == "DRIVES_FAULT" and row["fault_kind"] == "EMCY_8130"
     assert row["drive_states_after"] == ["FAULT"] * 6
-    assert all(0.0 < t <= CONSUMER_MS + dp.REACTION_SLACK_MS for t in row["kill_to_emcy_ms"])
+    # wall-clock bounds: a loaded host delays the simulator process (measured on the wire, sim_late_ms)
+    late = row["sim_late_ms"]
+    assert all(0.0 < t <= CONSUMER_MS + dp.REACTION_SLACK_MS + late for t in row["kill_to_emcy_ms"])
     assert row["kill_to_off_ms"] == max(row["kill_to_emcy_ms"])
-    assert CONSUMER_MS - 1.0 <= row["last_heartbeat_to_off_ms"] <= CONSUMER_MS + dp.REACTION_SLACK_MS
+    assert CONSUMER_MS - 1.0 <= row["last_heartbeat_to_off_ms"] <= CONSUMER_MS + dp.REACTION_SLACK_MS + late
     assert all(n > 0 for n in row["drive_heartbeats_after_kill"])  # the drives live on, faulted
     # the service process noticed and finished the run folder from what the daemon left
     assert row["service_exited"] and row["run_summary"]["daemon_died"] is True

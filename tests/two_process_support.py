@@ -27,6 +27,13 @@ def telemetry(folder: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
+def running(rows: list[dict[str, str]]) -> list[dict[str, str]]:
+    """The experiment's own records (state RUNNING, as summary.json's metrics)."""
+    from rtcontrol.supervisor import State
+
+    return [r for r in rows if int(float(r["state"])) == int(State.RUNNING)]
+
+
 def first_difference(a: list[dict[str, str]], b: list[dict[str, str]]) -> str | None:
     if len(a) != len(b):
         return f"{len(a)} rows in-process, {len(b)} across processes"
@@ -37,9 +44,13 @@ def first_difference(a: list[dict[str, str]], b: list[dict[str, str]]) -> str | 
     return None
 
 
-def compare_runs(config: Path, tmp: Path, duration_s: float) -> tuple[dict, dict, str | None]:
+def compare_runs(config: Path, tmp: Path, duration_s: float, *, records: str = "all") -> tuple[dict, dict, str | None]:
+    """Both runs; the first differing telemetry record of `records` ("all", or "running": the experiment's)."""
     exp = short_fig9(config, tmp, duration_s)
     local = run_experiment(exp, tmp / "local", plot=False, config_dir=config)
     with SimulatorChild(config, exp, lockstep=True) as sim:
         remote = run_experiment(exp, tmp / "remote", plot=False, config_dir=config, sim_info=sim.info)
-    return local.summary, remote.summary, first_difference(telemetry(local.folder), telemetry(remote.folder))
+    a, b = telemetry(local.folder), telemetry(remote.folder)
+    if records == "running":
+        a, b = running(a), running(b)
+    return local.summary, remote.summary, first_difference(a, b)

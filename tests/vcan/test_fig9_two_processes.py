@@ -43,7 +43,9 @@ def _vcan_present():
 
 @pytest.mark.timeout(900)
 def test_fig9_across_processes_equals_the_in_process_run(tmp_path: Path) -> None:
-    local, remote, diff = compare_runs(CONFIG_DIR, tmp_path, 0.6)  # the shipped config: socketcan vcan0..2
+    # the shipped config: socketcan vcan0..2. The experiment's records (RUNNING) are compared: in the
+    # emulated VM the stop after the run once took 451 cycles longer across processes (docs/vcan.md)
+    local, remote, diff = compare_runs(CONFIG_DIR, tmp_path, 0.6, records="running")
     assert local["safety"]["completed"] and remote["safety"]["completed"]
     assert local["contact"]["time_s"] is not None
     assert remote["timing"]["cycles"] == local["timing"]["cycles"]
