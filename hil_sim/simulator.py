@@ -168,25 +168,11 @@ class Simulator:
         before = self.drives.steps
         if self.drives.answer_first:
             self.drives.poll()
-            now = self.clock.ns()
-            self._run_events()
-            self.estop.step(now)
-            self._sync_power()
-            if self.haptic_active:
-                self.haptic.step(now)
-            if self.drives.steps != before:
-                self.steps += 1
-            return
-        now = self.clock.ns()
-        self._run_events()
-        self.estop.step(now)
-        self._sync_power()
-        if self.haptic_active:
-            self.haptic.step(now)
-        self.estop.port.settle()
-        if self.haptic_active:
-            self.haptic.port.settle()
-        self.drives.poll()
+            self._step_boards()
+        else:
+            self._step_boards()
+            self._settle_boards()
+            self.drives.poll()
         if self.drives.steps != before:
             self.steps += 1
 
@@ -194,20 +180,28 @@ class Simulator:
         """Called by the drive emulator's SYNC hook between the plant step and the TPDOs."""
         self.ft.publish()
 
-    # --- lockstep -------------------------------------------------------------------------------
-    def after_sync(self) -> None:
-        """The controller has sent SYNC: boards step, drives advance the plant and answer, F/T publishes."""
+    def _step_boards(self) -> None:
+        """Scripted events, the e-stop board (and its relay on the amplifiers), the haptic bridge."""
         now = self.clock.ns()
         self._run_events()
         self.estop.step(now)
         self._sync_power()
         if self.haptic_active:
             self.haptic.step(now)
-        self.drives.poll()
-        self.ft_sent = self.ft.publish()
-        self.estop.port.settle()  # the boards' frames of this step are readable when the controller reads
+
+    def _settle_boards(self) -> None:
+        """The boards' frames of this step readable when the controller reads (PtyPort.settle)."""
+        self.estop.port.settle()
         if self.haptic_active:
             self.haptic.port.settle()
+
+    # --- lockstep -------------------------------------------------------------------------------
+    def after_sync(self) -> None:
+        """The controller has sent SYNC: boards step, drives advance the plant and answer, F/T publishes."""
+        self._step_boards()
+        self.drives.poll()
+        self.ft_sent = self.ft.publish()
+        self._settle_boards()
         self.steps += 1
 
     def after_write(self) -> None:
