@@ -118,11 +118,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("qualify", help="cyclictest beside the real loop in wall-clock mode: is this host fit?")
-    p.add_argument("--seconds", type=float, default=10.0, help="duration of each of the two runs (default 10)")
+    p.add_argument("--seconds", type=float, default=10.0, help="duration of each of the three runs (default 10)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
+    p.add_argument("--busy-poll", action="store_true",
+                   help="the simulator spins instead of sleeping on its sockets (a real-time host's model)")
     p.set_defaults(func=lambda a: __import__("rtcontrol.qualify", fromlist=["main"]).main(
-        a.seconds, a.json, Path(a.config)))
+        a.seconds, a.json, Path(a.config), a.busy_poll))
 
     p = sub.add_parser("plot", help="(re)draw plot.png of a run folder")
     p.add_argument("run", help="run folder")

@@ -1,19 +1,25 @@
-"""`rtcontrol qualify [--seconds N] [--json]`: is this host fit to run the loop in real time?
+"""`rtcontrol qualify [--seconds N] [--json] [--busy-poll]`: is this host fit to run the loop in real time?
 
 Runs cyclictest (rt-tests: the latency yardstick, SCHED_FIFO, mlockall, absolute clock_nanosleep)
-for N seconds at the control period, then the real control loop for the same duration in
-wall-clock mode against the simulator (Fig 9: approach, contact, force hold), and reports both
-wake-up latency distributions, the ratio of their p99s (ours / cyclictest's: what Python and our
-cycle add on top of the host), the loop's compute p99 and overruns, and whether the host meets the
-timing contract: p99(wake-up) + p99(compute) <= 80 % of the period and at most 0.1 % of cycles
-overrun.
+for N seconds at the control period on the loop's CPU, then the real control loop for the same
+duration in wall-clock mode against the simulator (Fig 9: approach, contact, force hold), and
+reports both wake-up latency distributions, the ratio of their p99s (ours / cyclictest's: what
+Python and our cycle add on top of the host), the loop's compute p99 and overruns, and whether the
+host meets the timing contract: p99(wake-up) + p99(compute) <= 80 % of the period and at most
+0.1 % of cycles overrun.
 
-The simulator runs as its own process (`hil-sim serve --busy-poll`, wall clock), as the hardware
-would be: on the other CPUs than the loop's, spinning so that it answers a SYNC without a wake-up
-of its own (drives are always awake), over SocketCAN vcan when the kernel has it, else over
-`localcan` (drivers.canbus_local). The control
-process then holds one busy thread, as in production; compute includes the SYNC -> TPDO round
-trip to the simulator, as it includes the drives' answer on the platform.
+The simulator runs as its own process (`hil-sim serve`, wall clock), as the hardware would be: on
+the other CPUs than the loop's, over SocketCAN vcan when the kernel has it, else over `localcan`
+(drivers.canbus_local). The control process then holds one busy thread, as in production; compute
+includes the SYNC -> TPDO round trip to the simulator, as it includes the drives' answer on the
+platform.
+
+cyclictest runs twice: on the idle host (the host's own figure), then with the simulator process
+up, so that the ratio compares the loop with cyclictest under the same conditions. That matters on
+a virtual machine: there a busy neighbour CPU delays the loop's CPU (on this project's 2-vCPU
+Firecracker VMs a spinning simulator took cyclictest's p99 from ~1-2 ms to ~13 ms), which is also
+why the simulator sleeps on its sockets unless `--busy-poll` is given (it then spins and answers a
+SYNC without a wake-up of its own, the better model of always-awake drives on a real-time host).
 """
 
 from __future__ import annotations
@@ -89,8 +95,8 @@ def simulator_config(config_dir: Path, work: Path) -> tuple[Path, str]:
     return config_dir, buses[0].interface
 
 
-def _place_simulator(pid: int, settings: rt.RtSettings) -> list[str]:
-    """Keep the simulator off the loop's CPU (best effort; what was done)."""
+def _place_simulator(pid: int, settings: rt.RtSettings, busy_poll: bool) -> list[str]:
+    """Keep every thread of the simulator off the loop's CPU (best effort; what was done)."""
     import os
 
     done = []
@@ -98,15 +104,18 @@ def _place_simulator(pid: int, settings: rt.RtSettings) -> list[str]:
     if settings.cpu is not None and len(cpus) > 1:
         others = cpus - {settings.cpu}
         try:
-            os.sched_setaffinity(pid, others)
+            for tid in os.listdir(f"/proc/{pid}/task"):  # the service threads too, not the main thread only
+                os.sched_setaffinity(int(tid), others)
             done.append(f"simulator on CPU {','.join(map(str, sorted(others)))}")
         except OSError as exc:
             done.append(f"simulator affinity not set: {exc}")
-    done.append("simulator busy-polling (SCHED_OTHER: its CPU's kernel workers still run)")
+    if busy_poll:
+        done.append("simulator busy-polling (SCHED_OTHER: its CPU's kernel workers still run)")
     return done
 
 
-def own_loop(seconds: float, config_dir: Path) -> dict:
+def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll: bool = False) -> tuple[dict, dict]:
+    """(cyclictest with the simulator process up, the loop against it), the same process placement for both."""
     import tempfile
 
     from hil_sim.spawn import SimulatorChild
@@ -116,11 +125,15 @@ def own_loop(seconds: float, config_dir: Path) -> dict:
         exp = cfg / "experiments" / "fig9-sponge-5N.yaml"
         s = Setup.load(exp, cfg)
         s.experiment = dataclasses.replace(s.experiment, duration_s=seconds + 5.0)
-        with SimulatorChild(cfg, exp, lockstep=False, busy_poll=True) as sim:
-            placed = _place_simulator(sim.proc.pid, s.timing)  # type: ignore[union-attr]
+        with SimulatorChild(cfg, exp, lockstep=False, busy_poll=busy_poll) as sim:
+            placed = _place_simulator(sim.proc.pid, s.timing, busy_poll)  # type: ignore[union-attr]
+            print(f"qualify: cyclictest for {seconds:g} s beside the simulator process ...", file=sys.stderr)
+            ct = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
+            print(f"qualify: the control loop for {seconds:g} s against the simulator ...", file=sys.stderr)
             result = _run_loop(s, seconds, sim.info)
-        result["simulator"] = {"process": "hil-sim serve (wall clock)", "can": transport, "placement": placed}
-        return result
+        mode = "wall clock, busy-polling" if busy_poll else "wall clock"
+        result["simulator"] = {"process": f"hil-sim serve ({mode})", "can": transport, "placement": placed}
+        return ct, result
 
 
 def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
@@ -179,14 +192,14 @@ def _pct(a: np.ndarray) -> dict:
             "max": round(float(np.max(a)), 1)}
 
 
-def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR) -> int:
+def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR, busy_poll: bool = False) -> int:
     s = Setup.load(config_dir / "experiments" / "fig9-sponge-5N.yaml", config_dir)
     period_us = int(round(s.law.dt * 1e6))
-    print(f"qualify: cyclictest for {seconds:g} s at {period_us} us ...", file=sys.stderr)
-    ct = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
-    print(f"qualify: the control loop for {seconds:g} s against the simulator ...", file=sys.stderr)
-    ours = own_loop(seconds, config_dir)
+    print(f"qualify: cyclictest for {seconds:g} s at {period_us} us on the idle host ...", file=sys.stderr)
+    idle = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
+    ct, ours = beside_simulator(seconds, config_dir, period_us, busy_poll)
     ratio = ours["wakeup_latency_us"]["p99"] / ct["p99"] if ct["p99"] > 0 else float("inf")
+    ratio_idle = ours["wakeup_latency_us"]["p99"] / idle["p99"] if idle["p99"] > 0 else float("inf")
     budget = ours["wakeup_latency_us"]["p99"] + ours["compute_us"]["p99"]
     contract = 0.8 * period_us
     overrun_fraction = ours["overruns"] / max(1, ours["cycles"])
@@ -194,9 +207,11 @@ def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR) -> int:
     result = {
         "seconds": seconds,
         "period_us": period_us,
-        "cyclictest_wakeup_latency_us": ct,
+        "cyclictest_wakeup_latency_us": ct,  # beside the simulator process: the conditions of the loop
+        "cyclictest_idle_host_wakeup_latency_us": idle,
         "rtcontrol": ours,
         "p99_ratio": round(ratio, 3),
+        "p99_ratio_to_idle_host": round(ratio_idle, 3),
         "timing_contract": {
             "wakeup_p99_plus_compute_p99_us": round(budget, 1),
             "limit_us": contract,
@@ -209,10 +224,14 @@ def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR) -> int:
         print(json.dumps(result, sort_keys=True))
     else:
         w, c = ours["wakeup_latency_us"], ours["compute_us"]
-        print(f"cyclictest   wake-up latency p50 {ct['p50']:8.1f}  p99 {ct['p99']:8.1f}  max {ct['max']:8.1f} us")
+        print(f"cyclictest   wake-up latency p50 {idle['p50']:8.1f}  p99 {idle['p99']:8.1f}  max {idle['max']:8.1f} us"
+              "  (idle host)")
+        print(f"cyclictest   wake-up latency p50 {ct['p50']:8.1f}  p99 {ct['p99']:8.1f}  max {ct['max']:8.1f} us"
+              "  (beside the simulator)")
         print(f"rtcontrol    wake-up latency p50 {w['p50']:8.1f}  p99 {w['p99']:8.1f}  max {w['max']:8.1f} us")
         print(f"rtcontrol    compute         p50 {c['p50']:8.1f}  p99 {c['p99']:8.1f}  max {c['max']:8.1f} us")
-        print(f"p99 ratio (rtcontrol / cyclictest): {ratio:.2f}")
+        print(f"p99 ratio (rtcontrol / cyclictest beside the simulator): {ratio:.2f}"
+              f"  (to the idle host's: {ratio_idle:.2f})")
         print(f"overruns: {ours['overruns']} of {ours['cycles']} cycles; all TPDOs in time in "
               f"{100 * ours['feedback_in_time_fraction']:.1f} % of cycles; final state {ours['final_state']}"
               + (f" ({ours['fault']})" if ours["fault"] else ""))

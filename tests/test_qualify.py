@@ -63,10 +63,37 @@ def test_a_short_qualify_run_reports_both_distributions_and_the_contract(tmp_pat
     r = json.loads(out.stdout)
     ours = r["rtcontrol"]
     assert ours["cycles"] == 1000 and r["period_us"] == 1000
-    for dist in (r["cyclictest_wakeup_latency_us"], ours["wakeup_latency_us"], ours["compute_us"]):
+    for dist in (r["cyclictest_wakeup_latency_us"], r["cyclictest_idle_host_wakeup_latency_us"],
+                 ours["wakeup_latency_us"], ours["compute_us"]):
         assert 0 <= dist["p50"] <= dist["p99"] <= dist["max"]
+    # the ratio compares like with like: cyclictest measured with the simulator process up
     assert r["p99_ratio"] == pytest.approx(ours["wakeup_latency_us"]["p99"] / r["cyclictest_wakeup_latency_us"]["p99"],
                                            rel=1e-2)
+    assert r["p99_ratio_to_idle_host"] == pytest.approx(
+        ours["wakeup_latency_us"]["p99"] / r["cyclictest_idle_host_wakeup_latency_us"]["p99"], rel=1e-2)
     assert ours["simulator"]["process"].startswith("hil-sim serve")
     assert 0.0 <= ours["feedback_in_time_fraction"] <= 1.0
     assert r["timing_contract"]["met"] == (out.returncode == 0)
+
+
+def test_the_simulator_is_kept_off_the_loops_cpu_with_all_its_threads() -> None:
+    import os
+    import sys
+
+    if len(os.sched_getaffinity(0)) < 2:
+        pytest.skip("one CPU: nothing to place")
+    loop_cpu = min(os.sched_getaffinity(0))
+    code = ("import threading, time\n"
+            "for _ in range(2): threading.Thread(target=time.sleep, args=(30,), daemon=True).start()\n"
+            "print('up', flush=True); time.sleep(30)")
+    child = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    try:
+        assert child.stdout.readline().strip() == "up"
+        done = qualify._place_simulator(child.pid, qualify.rt.RtSettings(cpu=loop_cpu), busy_poll=False)
+        tids = os.listdir(f"/proc/{child.pid}/task")
+        assert len(tids) == 3 and done[0].startswith("simulator on CPU")
+        for tid in tids:
+            assert loop_cpu not in os.sched_getaffinity(int(tid))
+    finally:
+        child.kill()
+        child.wait()
