@@ -41,8 +41,24 @@ def run(parts: tuple[tuple[str, str], ...] = PARTS, progress: Callable[[str], No
         "python": sys.version.split()[0],
         "machine": host.machine(),
         "cpus": os.cpu_count(),
+        "calibration_us": round(calibration_us(), 3),
     }
     return figures
+
+
+CALIBRATION = "sum(x * 1.0001 for x in a)", "a = [1.0] * 36"
+
+
+def calibration_us() -> float:
+    """This host's pure-Python speed now: best of 5 x 20000 runs of CALIBRATION (us per run).
+
+    Figures from hosts (or hours: a shared VM's speed drifts ~2x) compare after dividing by it; the
+    docs quote it as `python3 -m timeit -s 'a=[1.0]*36' 'sum(x*1.0001 for x in a)'`.
+    """
+    import timeit
+
+    stmt, setup = CALIBRATION
+    return min(timeit.repeat(stmt, setup, number=20000, repeat=5)) / 20000 * 1e6
 
 
 def main(as_json: bool) -> int:

@@ -13,3 +13,18 @@ def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
     assert f["cycle_compute_us_p99"] <= f["cycle_compute_us_max"]
     assert f["cycle_p99_over_p50"] == f["cycle_compute_us_p99"] / f["cycle_compute_us_p50"]
     assert f["host_reference_p99_over_p50"] >= 1.0
+
+
+def test_bench_run_merges_the_parts_and_states_the_hosts_speed(monkeypatch) -> None:  # noqa: ANN001
+    import sys
+    import types
+
+    from rtcontrol import bench as bench_cli
+
+    part = types.ModuleType("fake_part")
+    part.bench = lambda: {"a_us": 1.23456, "n": 3}
+    monkeypatch.setitem(sys.modules, "fake_part", part)
+    figures = bench_cli.run(parts=(("fake_part", "a part"),))
+    assert figures["a_us"] == 1.235 and figures["n"] == 3  # floats rounded to ns, the rest as given
+    # the calibration that docs/timing.md quotes beside every figure: a few microseconds on any host
+    assert 0.05 < figures["host"]["calibration_us"] < 100.0
