@@ -73,6 +73,7 @@ RESET_ABS_M = 20e-6  # and absolute (numerical noise, encoder quantisation)
 SETTLE_MAX_S = 0.25  # after the trip: until every amplifier is off and the legs have stopped, at most this
 PROTECTIVE_OFF_MS = 100.0  # protective stops: quick stop on the bus -> every amplifier off (the drives brake first)
 WALLCLOCK_RATE_HZ = 500.0  # 250 Hz is held more easily, but the 1 kHz force-law gains then fault on fig9's impact
+ESTOP_OFF_MS = 5.0  # every e-stop input (button, software, dead link): quick stop -> every amplifier off (issue 9)
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,7 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
     """The drills with bounds derived from the configuration they run against."""
     # "Stopped" (every leg below 1 mm/s) within 50 ms of the quick stop: the drives brake, and a disabled
     # amplifier engages the leg's holding brake (platform.yaml brake_*; a platform without brakes fails this).
-    button = Bounds(detect_cycles=0, qs_after_trip_cycles=0, disabled_after_qs_ms=5.0)
+    button = Bounds(detect_cycles=0, qs_after_trip_cycles=0, disabled_after_qs_ms=ESTOP_OFF_MS)
     return (
         Drill("estop_free_motion", "e-stop button pressed during a free-space move", FREE, "free_motion",
               (Fault(0.0, "estop_press"),), "ESTOP", "ESTOP_BUTTON", HARDWIRED, button),
@@ -127,12 +128,12 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
               (Fault(0.0, "estop_press"),), "ESTOP", "ESTOP_BUTTON", HARDWIRED, button),
         Drill("estop_software", "`rtcontrol estop` during a free-space move", FREE, "free_motion",
               (), "ESTOP", "ESTOP_SOFTWARE", PROTECTIVE + " (the hardwired chain stays closed)",
-              Bounds(detect_cycles=0, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
+              Bounds(detect_cycles=0, disabled_after_qs_ms=ESTOP_OFF_MS)),
         Drill("estop_heartbeat_lost", "the e-stop board goes silent (firmware hang) during a free-space move",
               FREE, "free_motion", (Fault(0.0, "estop_heartbeat_loss"),), "ESTOP", "ESTOP_LINK",
               PROTECTIVE + "; fail-safe: a dead link counts as pressed",
               Bounds(detect_cycles=None, detect_ms=estop_timeout_ms + estop_hb_ms + period_ms,
-                     disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
+                     disabled_after_qs_ms=ESTOP_OFF_MS)),
         Drill("ft_stream_lost", "the F/T sensor stops sending during force hold", FIG9, "force_hold",
               (Fault(0.0, "ft_stall"),), "FAULT", "FT_TIMEOUT", PROTECTIVE,
               Bounds(detect_cycles=limits_periods, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
