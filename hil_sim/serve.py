@@ -62,6 +62,8 @@ class SimulatorProcess:
 
         sim.drives.on_step = on_step
         sim.drives.answer_first = not self.lockstep  # wall clock: TPDOs at once, the plant steps after
+        if not self.lockstep:
+            sim.start_board_threads()  # a stalled pty write must not delay the TPDOs
         spin = self.busy_poll
         while self.running and (t_end is None or time.monotonic() < t_end):
             if spin:

@@ -133,6 +133,7 @@ class Simulator:
         self._log_buses: list[Any] = []
         self.steps = 0
         self.events: list[tuple[float, Callable[[], None], str]] = []
+        self._boards_threaded = False
 
     # --- the addresses the controller's drivers must use ---------------------------------------
     def device_config(self, base: Any) -> Any:
@@ -168,7 +169,11 @@ class Simulator:
         before = self.drives.steps
         if self.drives.answer_first:
             self.drives.poll()
-            self._step_boards()
+            if self._boards_threaded:  # the boards step on their own threads: the relay and scripted events
+                self._run_events()
+                self._sync_power()
+            else:
+                self._step_boards()
         else:
             self._step_boards()
             self._settle_boards()
@@ -288,6 +293,19 @@ class Simulator:
 
     def stop_service_threads(self) -> None:
         self.drives.stop_thread()
+
+    def start_board_threads(self) -> None:
+        """Wall clock: the e-stop board and the haptic bridge on threads of their own, off the SYNC path.
+
+        On some kernels a pty read or write stalls for milliseconds (measured in this project's
+        Firecracker VMs: p99 ~11-14 ms, max 105 ms, against ~10 us typical): on the thread that
+        answers SYNCs that delays every drive's TPDO. The pty syscalls release the GIL, so the
+        drives go on answering while a board waits. Lockstep keeps them in the step (deterministic).
+        """
+        self._boards_threaded = True
+        self.estop.start()
+        if self.haptic_active:
+            self.haptic.start()
 
     def close(self) -> None:
         self.stop_can_log()
