@@ -6,6 +6,11 @@ counter: no text, no disk, no lock. A drainer *process* (`drain_to_csv`) polls t
 real-time process loses at most about one drain interval of data. If the drainer falls a whole ring
 behind, the lost records are counted (the header's `lost` field) rather than blocking the cycle.
 
+The write counter is one aligned 64-bit word, stored and loaded whole (a `Q` view of the header):
+`struct.pack_into` zeroes its target and then writes it byte by byte, so a drainer that read the
+counter mid-store saw 0 (or a part of the new value) and wrote the ring's records again from there
+(duplicated rows in a slow VM, where such a window is long). The drainer also never moves back.
+
 Ring layout (little-endian): header of 8 uint64 — [write_count, capacity, record_doubles,
 stop_flag, lost, reserved...], then capacity x record_doubles float64.
 """
@@ -33,8 +38,7 @@ FIELDS: tuple[str, ...] = (
     "fault", "drive_missing", "ft_age_periods",
 )  # fmt: skip
 INDEX = {name: i for i, name in enumerate(FIELDS)}
-_HEADER = struct.Struct("<8Q")
-_COUNTER = struct.Struct("<Q")  # header word 0: records written
+_HEADER = struct.Struct("<8Q")  # also read through a native 64-bit view (little-endian: x86-64, aarch64)
 
 
 class TelemetryRing:
@@ -64,6 +68,7 @@ class TelemetryRing:
         self.count = 0  # producer's write counter (mirrors the header)
         self.values = [0.0] * self.nfields  # the cycle fills this, then push() packs it
         self._buf = self.shm.buf  # SharedMemory.buf is a property: looked up once, not twice a cycle
+        self._words = self._buf[: _HEADER.size].cast("Q")  # the header's words, each stored/loaded whole
 
     @property
     def name(self) -> str:
@@ -76,7 +81,7 @@ class TelemetryRing:
         buf = self._buf
         self.record.pack_into(buf, offset, *self.values)
         self.count = n + 1
-        _COUNTER.pack_into(buf, 0, self.count)
+        self._words[0] = self.count  # one 8-byte store: a reader sees the old count or the new one
 
     def header(self) -> tuple[int, ...]:
         return _HEADER.unpack_from(self.shm.buf, 0)
@@ -86,7 +91,9 @@ class TelemetryRing:
 
     def read_since(self, seen: int) -> tuple[list[tuple[float, ...]], int, int]:
         """Consumer: records written after `seen`; returns (rows, new seen, records lost)."""
-        written = self.header()[0]
+        written = self._words[0]
+        if written <= seen:  # nothing new (never backwards: a count below `seen` cannot be right)
+            return [], seen, 0
         lost = 0
         if written - seen > self.capacity:
             lost = written - seen - self.capacity
@@ -99,8 +106,14 @@ class TelemetryRing:
             struct.pack_into("<Q", self.shm.buf, 32, self.header()[4] + lost)
         return rows, written, lost
 
-    def close(self) -> None:
+    def detach(self) -> None:
+        """Unmap the ring (the views on it first); the creator's close() also removes it."""
+        self._words.release()
+        self._buf = None
         self.shm.close()
+
+    def close(self) -> None:
+        self.detach()
         if self.owner:
             with contextlib.suppress(FileNotFoundError):
                 self.shm.unlink()
@@ -131,4 +144,4 @@ def drain_to_csv(
             if stop:
                 break
             time.sleep(flush_s)
-    ring.shm.close()
+    ring.detach()
