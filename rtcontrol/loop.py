@@ -32,7 +32,7 @@ from drivers.estop import EStopReason
 from drivers.netft.driver import FtFault
 from rtcontrol import rt
 from rtcontrol.control_law import ControlLaw
-from rtcontrol.errors import KinematicsError
+from rtcontrol.errors import KinematicsError, RtControlError
 from rtcontrol.experiment import Experiment, ReferenceTrack
 from rtcontrol.shaping import RateLimiter
 from rtcontrol.supervisor import FaultKind, State, Supervisor
@@ -194,13 +194,15 @@ class ControlLoop:
         if dev.sim is not None:  # the embedded simulator runs inline, after SYNC and after the RPDOs
             t0 = time.perf_counter_ns()
             dev.sim.after_sync()  # type: ignore[attr-defined]
-            if self.lockstep and dev.sim.ft_sent:  # type: ignore[attr-defined]
-                # loopback UDP may still be in the kernel's backlog: lockstep must read this step's sample
-                dev.ft.wait(0.5)  # type: ignore[attr-defined]
+            # loopback UDP may still be in the kernel's backlog: lockstep must read this step's sample
+            if self.lockstep and dev.sim.ft_sent and not dev.ft.wait(self.LOCKSTEP_ANSWER_S):  # type: ignore[attr-defined]
+                self._no_answer(k, "the F/T datagram", self.LOCKSTEP_ANSWER_S)
             sim_ns += time.perf_counter_ns() - t0
         if self.remote_wait_s:  # lockstep against a simulator process: its answer takes real time
-            drives.wait_for_feedback(self.remote_wait_s)  # type: ignore[attr-defined]
-            dev.ft.wait(self.remote_wait_s)  # type: ignore[attr-defined]  # sent before the TPDOs
+            if not drives.wait_for_feedback(self.remote_wait_s):  # type: ignore[attr-defined]
+                self._no_answer(k, "every TPDO", self.remote_wait_s)
+            if not dev.ft.wait(self.remote_wait_s):  # type: ignore[attr-defined]  # sent before the TPDOs
+                self._no_answer(k, "the F/T datagram", self.remote_wait_s)
         fb = drives.collect(None if self.lockstep else now + drives._deadline_ns)  # type: ignore[attr-defined]
         mp = law.measured_pose
         ft = dev.ft.read((mp[3], mp[4], mp[5]))  # type: ignore[attr-defined]
@@ -315,6 +317,14 @@ class ControlLoop:
         self.sim_us = sim_ns / 1000.0
         if self.ring is not None:
             self._record(fb, ft)
+
+    LOCKSTEP_ANSWER_S = 30.0  # lockstep, embedded simulator: the F/T datagram it has just sent (loopback UDP)
+
+    @staticmethod
+    def _no_answer(k: int, what: str, waited_s: float) -> None:
+        """Lockstep never goes on without this SYNC's answer: a stale sample would silently change the run."""
+        raise RtControlError(f"lockstep cycle {k}: {what} of this SYNC not in after {waited_s:g} s of wall time "
+                             "(the simulator is stuck or gone)")
 
     def _haptic_target(self, now: int, target: list[float]) -> list[float]:
         # the object pushes the platform down: the operator feels that force along -z

@@ -40,6 +40,10 @@ from rtcontrol.supervisor import Limits, State, Supervisor
 from rtcontrol.telemetry import TelemetryRing, drain_to_csv
 
 CONFIG_DIR = Path(__file__).resolve().parents[1] / "config"
+# Lockstep against `hil-sim serve`: how long (wall time) a cycle waits for the simulator's answer to its
+# SYNC (every TPDO, the F/T datagram) before the run fails. Typically ms; 0.3-1.6 s in the emulated VM
+# under load. It was 1 s, after which the cycle went on with stale feedback: a silent divergence.
+REMOTE_ANSWER_S = 30.0
 
 
 @dataclass
@@ -213,7 +217,7 @@ class SimSession:
                                     self.ring, lockstep=lockstep, clock_ns=clock_ns,
                                     advance_clock=self.clock.advance if lockstep else None)
             if remote_info is not None and lockstep:
-                self.loop.remote_wait_s = 1.0
+                self.loop.remote_wait_s = REMOTE_ANSWER_S
             if progress:
                 self.loop.on_event = progress
         except BaseException:

@@ -8,7 +8,7 @@ from __future__ import annotations
 from pathlib import Path
 
 import pytest
-from two_process_support import compare_runs
+from two_process_support import compare_runs, short_fig9
 
 from hil_sim.spawn import local_config
 from rtcontrol.run import CONFIG_DIR
@@ -24,3 +24,32 @@ def test_fig9_across_processes_equals_the_in_process_run(tmp_path: Path) -> None
     for section in ("force", "contact", "position", "orientation", "safety"):
         assert remote[section] == local[section], section
     assert diff is None, diff
+
+
+@pytest.mark.timeout(300)
+def test_a_lockstep_cycle_never_goes_on_without_the_simulator_processes_answer(tmp_path: Path, monkeypatch) -> None:  # noqa: ANN001
+    """The simulator process is frozen (SIGSTOP) once the drives hold: the run fails with the cause, it does
+    not carry on with stale feedback (which silently made a different run)."""
+    import os
+    import signal
+
+    from hil_sim.spawn import SimulatorChild
+    from rtcontrol import run
+    from rtcontrol.errors import RtControlError
+
+    config = local_config(CONFIG_DIR, tmp_path / "config")
+    exp = short_fig9(config, tmp_path, 0.6)
+    monkeypatch.setattr(run, "REMOTE_ANSWER_S", 0.5)
+    with SimulatorChild(config, exp, lockstep=True) as sim:
+        pid = sim.proc.pid
+
+        def freeze(text: str) -> None:
+            if text.startswith("HOLD: drives enabled"):
+                os.kill(pid, signal.SIGSTOP)
+
+        try:
+            with pytest.raises(RtControlError, match=r"lockstep cycle \d+: every TPDO of this SYNC not in after 0.5 s"):
+                run.run_experiment(exp, tmp_path / "remote", plot=False, config_dir=config, sim_info=sim.info,
+                                   progress=freeze)
+        finally:
+            os.kill(pid, signal.SIGCONT)
