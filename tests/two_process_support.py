@@ -27,14 +27,12 @@ def telemetry(folder: Path) -> list[dict[str, str]]:
         return list(csv.DictReader(f))
 
 
-def running(rows: list[dict[str, str]]) -> list[dict[str, str]]:
-    """The experiment's own records (state RUNNING, as summary.json's metrics)."""
-    from rtcontrol.supervisor import State
-
-    return [r for r in rows if int(float(r["state"])) == int(State.RUNNING)]
-
-
 def first_difference(a: list[dict[str, str]], b: list[dict[str, str]]) -> str | None:
+    for name, rows in (("in-process", a), ("across processes", b)):
+        cycles = [int(float(r["cycle"])) for r in rows]
+        if cycles != list(range(1, len(cycles) + 1)):  # e.g. rows written twice (the drainer, docs/vcan.md)
+            at = next(i for i, c in enumerate(cycles) if c != i + 1)
+            return f"{name}: telemetry.csv row {at + 1} is cycle {cycles[at]}, not one record per cycle"
     if len(a) != len(b):
         return f"{len(a)} rows in-process, {len(b)} across processes"
     for ra, rb in zip(a, b, strict=True):
@@ -44,13 +42,10 @@ def first_difference(a: list[dict[str, str]], b: list[dict[str, str]]) -> str | 
     return None
 
 
-def compare_runs(config: Path, tmp: Path, duration_s: float, *, records: str = "all") -> tuple[dict, dict, str | None]:
-    """Both runs; the first differing telemetry record of `records` ("all", or "running": the experiment's)."""
+def compare_runs(config: Path, tmp: Path, duration_s: float) -> tuple[dict, dict, str | None]:
+    """Both runs; the first differing telemetry record of the whole run (None: every record equal)."""
     exp = short_fig9(config, tmp, duration_s)
     local = run_experiment(exp, tmp / "local", plot=False, config_dir=config)
     with SimulatorChild(config, exp, lockstep=True) as sim:
         remote = run_experiment(exp, tmp / "remote", plot=False, config_dir=config, sim_info=sim.info)
-    a, b = telemetry(local.folder), telemetry(remote.folder)
-    if records == "running":
-        a, b = running(a), running(b)
-    return local.summary, remote.summary, first_difference(a, b)
+    return local.summary, remote.summary, first_difference(telemetry(local.folder), telemetry(remote.folder))

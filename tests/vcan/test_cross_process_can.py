@@ -1,7 +1,8 @@
 """The leg-drive driver against the emulated drives in ANOTHER PROCESS, over real SocketCAN vcan0..2.
 
 Runs where SocketCAN vcan exists (a lab PC, or the VM of tests/vcan/vm.py); skipped elsewhere with
-the reason, unless RTCONTROL_VCAN=1 (set by the launcher), which turns a missing vcan into a failure.
+the reason, unless RTCONTROL_VCAN=1 (set by the launcher), which turns a missing vcan into a failure
+(tests/vcan/vcan_presence.py, through conftest.py).
 
 Lockstep across processes: the child (`python -m hil_sim.can_sim_main --lockstep`) keeps its drives'
 time as SYNC count x period; this process keeps the driver's time with a manual clock advanced one
@@ -13,10 +14,8 @@ TPDOs of this SYNC are in or a generous wall-clock time has passed.
 from __future__ import annotations
 
 import json
-import os
 import select
 import signal
-import socket
 import subprocess
 import sys
 import time
@@ -35,31 +34,10 @@ from rtcontrol.platform import Platform
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "config"
 CHANNELS = ("vcan0", "vcan1", "vcan2")
-REQUIRED = os.environ.get("RTCONTROL_VCAN") == "1"
 PERIOD = 0.001
 OE = State402.OPERATION_ENABLED
 STARTUP_S = 300.0  # a child Python importing numpy + canopen takes ~25 s in the emulated VM
 CYCLE_WAIT_S = 5.0  # real-clock deadline per cycle when every drive should answer (VM hiccups)
-
-
-def vcan_missing() -> str | None:
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-    except (OSError, AttributeError) as exc:
-        return f"no SocketCAN (AF_CAN) in this kernel: {exc}; run `python tests/vcan/vm.py`"
-    missing = [c for c in CHANNELS if not Path(f"/sys/class/net/{c}").exists()]
-    if missing:
-        return f"no {', '.join(missing)} (ip link add dev vcan0 type vcan); run `python tests/vcan/vm.py`"
-    return None
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _vcan_present():
-    reason = vcan_missing()
-    if reason is not None:
-        if REQUIRED:
-            pytest.fail(f"RTCONTROL_VCAN=1 but {reason}")
-        pytest.skip(reason)
 
 
 @pytest.fixture(scope="module")

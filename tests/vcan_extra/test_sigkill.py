@@ -1,7 +1,8 @@
 """The SIGKILL drill over real SocketCAN vcan0..2: `hil-sim serve` and the controller as two processes.
 
 Runs where SocketCAN vcan exists (a lab PC, or the VM of tests/vcan/vm.py); skipped elsewhere with
-the reason, unless RTCONTROL_VCAN=1 (set by the launcher), which turns a missing vcan into a failure.
+the reason, unless RTCONTROL_VCAN=1 (set by the launcher), which turns a missing vcan into a failure
+(tests/vcan/vcan_presence.py, through conftest.py).
 
 The emulated VM runs Python ~15x slower: `rtcontrol daemon`'s loop cannot hold the >= 200 Hz the
 shipped gains need there (its wall-clock cycles, TPDO deadline and overrun policy are the host's),
@@ -15,8 +16,6 @@ the daemon itself over udp_multicast.
 from __future__ import annotations
 
 import math
-import os
-import socket
 import time
 from pathlib import Path
 
@@ -26,8 +25,7 @@ from rtcontrol import drill_process as dp
 from rtcontrol.drill import FREE, drills_for
 from rtcontrol.run import CONFIG_DIR, Setup
 
-REQUIRED = os.environ.get("RTCONTROL_VCAN") == "1"
-RATE_HZ = 50.0  # the bare controller's rate in the VM (heartbeat every cycle: 20 ms, as configured)
+RATE_HZ = 50.0  # the bare controller's rate in the VM (heartbeat every cycle: 20 ms; configured 10, consumer 80)
 # The plant sub-steps at platform.yaml's 5 kHz: ~0.6x real time in the VM, so a wall-clock simulator falls
 # behind the bus and its drives see the controller's last heartbeat late. At 1 kHz (250 Hz mass-matrix
 # refresh) it mostly keeps up; what lateness remains (the loaded host preempts the VM's vCPUs for 100+
@@ -35,24 +33,6 @@ RATE_HZ = 50.0  # the bare controller's rate in the VM (heartbeat every cycle: 2
 PHYSICS_HZ = 1000.0
 STARTUP_S = 120.0  # a child Python importing numpy + canopen takes ~25 s in the emulated VM, more under load
 BUDGET_S = 150.0  # no further attempt after this: the harness runs every tests/vcan test within 840 s
-
-
-def _vcan_missing() -> str | None:
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-    except (OSError, AttributeError) as exc:
-        return f"no SocketCAN (AF_CAN) in this kernel: {exc}; run `python tests/vcan/vm.py`"
-    missing = [c for c in dp.VCAN_CHANNELS if not Path(f"/sys/class/net/{c}").exists()]
-    return f"no {', '.join(missing)}; run `python tests/vcan/vm.py`" if missing else None
-
-
-@pytest.fixture(scope="module", autouse=True)
-def _vcan_present():
-    reason = _vcan_missing()
-    if reason is not None:
-        if REQUIRED:
-            pytest.fail(f"RTCONTROL_VCAN=1 but {reason}")
-        pytest.skip(reason)
 
 
 @pytest.mark.timeout(600)
