@@ -37,6 +37,7 @@ from drivers.canopen402.statemachine import (
 
 EMCY_PARAMETER = 0x6320  # CiA 402 "parameter error": PDO configuration the drive cannot run
 QUICK_STOP_STANDSTILL_M_PER_S = 1e-3  # below this a quick stop counts as complete
+TIMER_MARGIN_S = 1e-4  # idle_s() wakes this long after a timer is due (tick() fires strictly after it)
 
 
 class FirstOrderLegs:
@@ -366,6 +367,13 @@ class EmulatedDrive:
             self.controller_heartbeat_lost = True
             self.fault(cc.EMCY_HEARTBEAT)
 
+    def next_due(self) -> float:
+        """The clock time at which tick() next has work: its heartbeat, or the 0x1016 consumer's timeout."""
+        due = self._next_hb if self._hb_period > 0 else math.inf
+        if self._last_ctrl_hb is not None and not self.controller_heartbeat_lost:
+            due = min(due, self._last_ctrl_hb + self._watch_timeout)
+        return due
+
     # --- frames out -----------------------------------------------------------------------------
     def _emcy(self, code: int, extra: bytes = b"") -> None:
         self.counters.emcy_sent.append(code)
@@ -490,6 +498,15 @@ class DriveEmulator:
                 self._sample()
             self._apply_outputs()
         return handled
+
+    def idle_s(self, longest_s: float) -> float:
+        """How long a free-running caller may wait for frames before a drive's timer is due (<= longest_s).
+
+        Wall clock: poll() then runs the heartbeat producers and the 0x1016 consumers on time instead
+        of at the caller's next timeout (tick() fires once the clock is strictly past the due time).
+        """
+        due = min(d.next_due() for d in self.drives)
+        return min(longest_s, max(0.0, due - self.clock() + TIMER_MARGIN_S))
 
     def _dispatch(self, b: int, msg: can.Message) -> None:
         if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:

@@ -68,8 +68,8 @@ class SimulatorProcess:
         while self.running and (t_end is None or time.monotonic() < t_end):
             if spin:
                 pass  # the drives are always awake: no wake-up latency between a SYNC and its TPDOs
-            elif fds:
-                select.select(fds, [], [], 0.005)
+            elif fds:  # wall clock: no later than the drives' next timer (heartbeat, 0x1016 consumer)
+                select.select(fds, [], [], 0.005 if self.lockstep else sim.drives.idle_s(0.005))
             else:
                 time.sleep(0.0005)
             sim.service()
