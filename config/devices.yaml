@@ -8,8 +8,15 @@ can:
   # check-config allows). Channels are the simulator's vcan; on the lab PC use can0/can1/can2.
   bitrate: 1000000
   controller_node_id: 127          # SYNC producer; heartbeat 0x77F
-  controller_heartbeat_ms: 20      # produced from inside the cycle
-  drive_consumer_timeout_ms: 100   # drives' 0x1016: no controller heartbeat this long -> fault, amplifier off
+  controller_heartbeat_ms: 10      # produced from inside the cycle, timed by the clock (late cycles do not stretch it)
+  # drives' 0x1016: no controller heartbeat this long -> fault, amplifier off. Sized for issue 9 (daemon
+  # SIGKILL -> all drives off <= 100 ms): the consumer counts from the last heartbeat, 0..10 ms (+ a cycle)
+  # before the death, so kill -> off = 70..80 ms + the drive's reaction (a real drive checks every ~1 ms;
+  # the emulated one measured <= 5 ms, <= 18 ms on a heavily loaded host), <= 100 ms from any instant of death
+  # (the drill checks consumer + 10 ms reaction <= 100). 8 heartbeat periods (CiA 301 practice >= ~3x,
+  # enforced): a controller stall up to ~80 - 10 = 70 ms faults nothing (at 20 ms heartbeats, 60 ms). On
+  # the shared test host a SCHED_OTHER daemon showed heartbeat gaps up to 78 ms, at SCHED_FIFO <= 30 ms.
+  drive_consumer_timeout_ms: 80
   drive_heartbeat_ms: 10           # drives' 0x1017 producer time
   drive_heartbeat_timeout_ms: 50   # the driver reports a drive lost after this
   tpdo_deadline_fraction: 0.5      # collect() waits for TPDOs at most this fraction of the period

@@ -30,7 +30,8 @@ Two daemon-SIGKILL drills. `daemon_sigkill` is the real one (rtcontrol.drill_pro
 serve` and `rtcontrol daemon` as two processes over a cross-process CAN channel (SocketCAN vcan
 when the kernel has it, else python-can's udp_multicast), the daemon killed with SIGKILL while it
 runs a free-space move, an independent listener on every channel timing each drive's EMCY 0x8130
-from the kill; always wall clock (the daemon has no lockstep), at its own rate. `daemon_sigkill_model`
+from the kill (all off <= 100 ms, issue 9's target; the consumer timeout + the drive's reaction must
+fit in it); always wall clock (the daemon has no lockstep), at its own rate. `daemon_sigkill_model`
 models the dead controller in-process: the loop stops (no SYNC, RPDO or controller heartbeat any
 more) while the simulator keeps running on its clock, the plant advancing with whatever the drives
 still apply; the drives' 0x1016 consumer must fault them (EMCY 0x8130, amplifiers off) within
@@ -61,7 +62,7 @@ from hil_sim.faults import Fault, FaultInjector, Fired
 from rtcontrol import rt
 from rtcontrol.config import load_yaml
 from rtcontrol.control_law import Phase
-from rtcontrol.drill_process import PROCESS_RATE_HZ, REACTION_SLACK_MS, run_process_drill
+from rtcontrol.drill_process import PROCESS_RATE_HZ, TARGET_MS, run_process_drill
 from rtcontrol.run import CONFIG_DIR, Setup, SimSession
 from rtcontrol.supervisor import FaultKind, State
 from rtcontrol.telemetry import FIELDS
@@ -153,7 +154,7 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
               "in another process: the drives must disable through their heartbeat consumer", FREE, "free_motion",
               (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}", CONSUMER,
               Bounds(detect_cycles=None, disabled_after_qs_ms=math.inf, still_after_qs_ms=None,
-                     off_after_kill_ms=consumer_ms + REACTION_SLACK_MS),
+                     off_after_kill_ms=TARGET_MS),  # issue 9; drill_process checks the config meets it
               special="sigkill_process"),
         Drill("daemon_sigkill_model", "the daemon's death modelled in-process during a free-space move: no SYNC, "
               "RPDO or heartbeat any more", FREE, "free_motion", (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}",

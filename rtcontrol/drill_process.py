@@ -26,12 +26,14 @@ elsewhere python-can's `udp_multicast` interface (loopback multicast; needs msgp
 one UDP port per bus, chosen at random per drill so concurrent runs on one host do not hear each
 other (a udp_multicast socket receives every group joined on its port, hence distinct ports).
 
-The bound: every drive disabled <= drive_consumer_timeout_ms + REACTION_SLACK_MS after the kill
-(the issue's target is 100 ms from the kill). The last controller heartbeat precedes the kill by
-0..controller_heartbeat_ms, so kill -> disabled is the consumer timeout minus that, plus how late
-the simulator process's poll (its select() times out every 5 ms when the bus is quiet) notices.
+The bound: every drive disabled <= TARGET_MS (issue 9: 100 ms) after the kill. The last controller
+heartbeat precedes the kill by 0..controller_heartbeat_ms, so kill -> disabled is the consumer timeout
+minus that, plus the drive's reaction; a death right after a heartbeat is the worst case, so the
+configuration meets the target by design only if drive_consumer_timeout_ms + REACTION_SLACK_MS <=
+TARGET_MS (checked: a failure otherwise), and each drive must fault between its consumer timeout
+and that plus REACTION_SLACK_MS after the last heartbeat on the wire (the consumer, promptly).
 How late the simulator process ran is measured on the wire (gaps in the drives' heartbeats, its
-answer to the controller's last SYNC) and added to the bound; beyond LATE_LIMIT_MS the drill fails
+answer to the controller's last SYNC) and added to both; beyond LATE_LIMIT_MS the drill fails
 (it would measure the simulator, not the drives) unless the caller allows it (the emulated VM).
 
 Where the daemon's loop cannot run (the VM: Python ~15x slower, and the shipped gains need >= 200
@@ -70,10 +72,16 @@ from drivers.canopen402.statemachine import State402, decode_state
 
 REPO = Path(__file__).resolve().parents[1]
 VCAN_CHANNELS = ("vcan0", "vcan1", "vcan2")
-SIM_POLL_MS = 5.0  # hil-sim serve's select() timeout: a quiet bus still runs its ticks this often
+SIM_POLL_MS = 5.0  # hil-sim serve's longest select() timeout (wall clock: shorter, to the drives' next timer)
 LATE_LIMIT_MS = 50.0  # a simulator process further behind the wire than this makes the drill meaningless: fail
-REACTION_SLACK_MS = 10.0  # the simulator's poll + scheduling; a longer stall of that process is measured, added
-TARGET_MS = 100.0  # issue 9: daemon SIGKILL -> drives disabled <= 100 ms
+REACTION_SLACK_MS = 10.0  # the drive's reaction beyond its consumer timeout (the emulated one: wake-up + scheduling;
+# a longer stall of the simulator process is measured, added)
+# A controller frame stamped this long after os.kill returned: the process lived on. Between time_ns() and
+# os.kill the runner can be preempted while the daemon runs on (measured 0.6 ms), and a loaded host's
+# loopback delivers (stamps) a frame late (measured 2.8 ms after os.kill returned); a live controller
+# would go on sending every cycle for the whole listening window.
+STAMP_SLACK_MS = 10.0
+TARGET_MS = 100.0  # issue 9: daemon SIGKILL -> drives disabled <= 100 ms (the drill's bound)
 KILL_AT_RUN_S = 0.3  # kill this long into the move (the first waypoint ramps over 1 s: every leg moving)
 MOVING_MM_PER_S = 0.5  # "the legs were moving": some leg faster than this in the last TPDOs before the kill
 LISTEN_BEFORE_S = 0.25  # the listener opens this long before the kill
@@ -85,9 +93,14 @@ FREE_MOVE = "free-space-precision.yaml"
 # loaded the controller PC is: it runs SCHED_FIFO when permitted (it sleeps in select() between
 # frames, never spins). Without it, on a loaded host, the controller's TPDO wait starves it.
 SIM_FIFO_PRIORITY = 20
+# The daemon's loop (and the bare controller) run SCHED_FIFO too, below the simulator, as on the lab PC
+# (there: 80, pinned): on this loaded shared host a SCHED_OTHER daemon stalled 70+ ms at times, past
+# the drives' consumer timeout less a heartbeat period, and the drives faulted before the kill.
+DAEMON_FIFO_PRIORITY = SIM_FIFO_PRIORITY - 10
 # The controller's own detections (feedback/TPDO/F/T timeouts, overruns, drive and e-stop board
-# heartbeats) are widened in the drill's copy to ride out a host stall as long as the drives' consumer
-# timeout: on a loaded shared host they otherwise trip before the kill. They are the other drills' subject.
+# heartbeats) are widened in the drill's copy to ride out a host stall this long: on a loaded shared
+# host they otherwise trip before the kill. They are the other drills' subject. (A stall longer than the
+# drives' consumer timeout minus the controller heartbeat period faults the drives themselves.)
 HOST_STALL_MS = 100
 HOST_STALL_S = HOST_STALL_MS / 1000.0
 FT_CUTOFF_FRACTION = 0.4  # at low drill rates the F/T low-pass cutoff is capped at this fraction of the rate
@@ -157,8 +170,9 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
     The copy keeps the drives' timing (heartbeats, the 0x1016 consumer timeout); it changes the rate
     (the F/T bias keeps its duration; the F/T low-pass stays below Nyquist), the CAN channels
     (udp_multicast: a random group and port per bus), widens the controller's own detections to
-    ride out a HOST_STALL_MS stall and, unless `realtime`, drops the real-time host settings (no
-    SCHED_FIFO, CPU pin or cpu_dma_latency: the daemon shares the host with the simulator process).
+    ride out a HOST_STALL_MS stall and, unless `realtime`, lowers the real-time host settings (SCHED_FIFO
+    DAEMON_FIFO_PRIORITY, below the simulator's; no CPU pin or cpu_dma_latency: the daemon shares the
+    host with the simulator process).
     `physics_rate_hz`: the plant's sub-step rate (and its mass-matrix refresh at most a quarter of
     it), for a simulator that cannot otherwise keep real time (the emulated VM).
     """
@@ -177,7 +191,7 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
     text = ctl.read_text()
     edits = [("feedback_timeout_periods", str(stall_periods)), ("overruns_in_a_row", str(10 * stall_periods))]
     if not realtime:
-        edits += [("sched_fifo_priority", "0"), ("cpu", "null"), ("dma_latency", "false")]
+        edits += [("sched_fifo_priority", str(DAEMON_FIFO_PRIORITY)), ("cpu", "null"), ("dma_latency", "false")]
     for key, value in edits:
         text, n = re.subn(rf"(?m)^(\s+){key}:\s*\S+", rf"\g<1>{key}: {value}", text)
         if n != 1:
@@ -431,6 +445,7 @@ class Wire:
     kill_to_last_controller_frame_ms: float | None = None
     last_controller_frame: str = ""
     kill_to_last_heartbeat_ms: float | None = None  # the controller's 0x77F; negative = before the kill
+    controller_heartbeat_max_gap_ms: float | None = None  # between its heartbeats before the kill (vs the consumer)
     kill_to_emcy_ms: list[float | None] = field(default_factory=lambda: [None] * 6)
     emcy_codes: list[int | None] = field(default_factory=lambda: [None] * 6)
     state_at_kill: list[str] = field(default_factory=lambda: ["?"] * 6)
@@ -443,13 +458,19 @@ class Wire:
     emcy_before_kill: list[str] = field(default_factory=list)  # within the listener's window
 
 
-def analyse(frames: list[Frame], can_cfg: CanConfig, kill_ns: int, metres_per_count: float) -> Wire:
+def analyse(frames: list[Frame], can_cfg: CanConfig, kill_ns: int, metres_per_count: float,
+            alive_after_ns: int | None = None) -> Wire:
+    """The wire around the kill: times from `kill_ns` (just before os.kill); a controller frame stamped
+    after `alive_after_ns` (default kill_ns) means the process lived on."""
     w = Wire()
+    alive_until = kill_ns if alive_after_ns is None else alive_after_ns
     nodes = {d.node_id: d.leg for d in can_cfg.drives}
     ctrl_hb = cc.COB_HEARTBEAT + can_cfg.controller_node_id
     rpdos = {cc.COB_RPDO1 + n for n in nodes}
     last_ctrl: Frame | None = None
     last_hb: Frame | None = None
+    ctrl_hb_gap_ns = 0  # per bus: each drive's consumer hears its own bus
+    last_hb_on: dict[int, int] = {}
     last_tpdo: dict[int, Frame] = {}
     hb_times: list[list[int]] = [[] for _ in range(6)]  # the drives' heartbeats: the last before the kill, all after
     last_sync: dict[int, int] = {}
@@ -459,10 +480,13 @@ def analyse(frames: list[Frame], can_cfg: CanConfig, kill_ns: int, metres_per_co
         if cob == cc.COB_SYNC or cob == cc.COB_NMT or cob in rpdos or cob == ctrl_hb:
             last_ctrl = f
             if cob == ctrl_hb:
+                if f.bus in last_hb_on and f.t_ns <= kill_ns:
+                    ctrl_hb_gap_ns = max(ctrl_hb_gap_ns, f.t_ns - last_hb_on[f.bus])
+                last_hb_on[f.bus] = f.t_ns
                 last_hb = f
             elif cob == cc.COB_SYNC:
                 last_sync[f.bus] = f.t_ns
-            if f.t_ns > kill_ns:
+            if f.t_ns > alive_until:
                 w.frames_after_kill_from_controller += 1
         elif cc.COB_TPDO1 < cob <= cc.COB_TPDO1 + 127 and cob - cc.COB_TPDO1 in nodes:
             last_answer[f.bus] = f.t_ns
@@ -491,6 +515,8 @@ def analyse(frames: list[Frame], can_cfg: CanConfig, kill_ns: int, metres_per_co
         w.last_controller_frame = f"0x{last_ctrl.cob:03X}"
     if last_hb is not None:
         w.kill_to_last_heartbeat_ms = (last_hb.t_ns - kill_ns) / 1e6
+    if ctrl_hb_gap_ns:
+        w.controller_heartbeat_max_gap_ms = ctrl_hb_gap_ns / 1e6
     # the simulator process's own ticks, seen on the wire: its heartbeat producer runs in the same
     # poll as the 0x1016 consumer, so a long gap up to the fault is a stall of that process
     gaps = []
@@ -568,7 +594,7 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
     setup = Setup.load(cfg / "experiments" / FREE_MOVE, cfg)
     can_cfg = load_can_config(cfg / "devices.yaml")
     consumer_ms = can_cfg.drive_consumer_timeout_s * 1000.0
-    bound_ms = consumer_ms + REACTION_SLACK_MS
+    bound_ms = getattr(getattr(drill, "bounds", None), "off_after_kill_ms", None) or TARGET_MS
     row.update(mode=f"wallclock, two processes over {iface}", rate_hz=1.0 / setup.law.dt, interface=iface,
                channels=[f"{b.channel}" + (f":{b.options['port']}" if "port" in b.options else "")
                          for b in can_cfg.buses])
@@ -607,6 +633,8 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
         setup_failed = False
         kill_ns = time.time_ns()
         os.kill(daemon.pid, signal.SIGKILL)
+        killed_ns = time.time_ns()
+        row["kill_call_ms"] = (killed_ns - kill_ns) / 1e6
         say(f"sigkill: {daemon.name} killed")
         mpc = setup.platform.actuator.metres_per_count
         deadline = time.monotonic() + 10.0 * listen_after_s
@@ -620,7 +648,8 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
         daemon.proc.wait(10)
         row["daemon_exit"] = "SIGKILL" if daemon.proc.returncode == -signal.SIGKILL else daemon.proc.returncode
         statuswords = [listener.sdo_statusword(leg, sdo_timeout_s) for leg in range(6)]
-        wire = analyse(listener.recent(kill_ns - WINDOW_NS), can_cfg, kill_ns, mpc)
+        wire = analyse(listener.recent(kill_ns - WINDOW_NS), can_cfg, kill_ns, mpc,
+                       killed_ns + round(STAMP_SLACK_MS * 1e6))
         _judge(row, wire, statuswords, failures, consumer_ms, bound_ms, can_cfg.drive_heartbeat_s * 1000.0,
                late_limit_ms)
         if controller == "daemon":
@@ -644,7 +673,8 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
                 with contextlib.suppress(ProcessLookupError):
                     os.kill(service_pid, signal.SIGTERM)
             p.stop()
-    row["bounds"] = {"off_after_kill_ms": bound_ms, "target_ms": TARGET_MS}
+    row["bounds"] = {"off_after_kill_ms": bound_ms, "target_ms": TARGET_MS,
+                     "last_heartbeat_to_off_ms": [consumer_ms, consumer_ms + REACTION_SLACK_MS]}
     return _finish(row, drill, failures, t0, setup_failed=setup_failed)
 
 
@@ -743,7 +773,7 @@ def _hold_at_the_kill_point(cfg: Path, folder: Path, info_file: Path, can_cfg: C
     hold = _Proc("bare controller", [sys.executable, "-m", "rtcontrol.drill_process", "hold", "--config", str(cfg),
                                      "--sim-info", str(info_file), "--rate-hz", str(row["rate_hz"]), "--volts",
                                      str(volts), "--ready", str(ready), "--startup-s", str(startup_s)],
-                 folder / "hold.log", fifo_priority=SIM_FIFO_PRIORITY - 10)  # a controller's RT loop, below the drives
+                 folder / "hold.log", fifo_priority=DAEMON_FIFO_PRIORITY)  # a controller's RT loop, below the drives
     procs.append(hold)
     row["controller_sched_fifo"] = hold.fifo
     _wait("the drives enabled by the bare controller", ready.exists, startup_s, procs, 0.1)
@@ -780,6 +810,9 @@ def _hold_at_the_kill_point(cfg: Path, folder: Path, info_file: Path, can_cfg: C
 def _judge(row: dict[str, Any], w: Wire, statuswords: list[int | None], failures: list[str], consumer_ms: float,
            bound_ms: float, heartbeat_ms: float = 10.0, late_limit_ms: float = LATE_LIMIT_MS) -> None:
     offs = w.kill_to_emcy_ms
+    if consumer_ms + REACTION_SLACK_MS > bound_ms:  # a death right after a heartbeat would miss the bound
+        failures.append(f"the configuration misses the bound by design: drive_consumer_timeout_ms {consumer_ms:g} + "
+                        f"{REACTION_SLACK_MS:g} ms reaction > {bound_ms:g} ms after the kill")
     # how late the simulator process ran its ticks (a loaded host stalls it; the emulated drives cannot
     # react before they run): added to the bound, as the in-process model does with its late ticks
     gap = w.drive_heartbeat_max_gap_ms
@@ -806,6 +839,8 @@ def _judge(row: dict[str, Any], w: Wire, statuswords: list[int | None], failures
     )
     hb = w.kill_to_last_heartbeat_ms
     row["last_heartbeat_to_kill_ms"] = None if hb is None else -hb
+    row["controller_heartbeat_max_gap_ms"] = w.controller_heartbeat_max_gap_ms
+    row["consumer_timeout_ms"] = consumer_ms
     seen = [t for t in offs if t is not None]
     row["kill_to_off_ms"] = max(seen) if len(seen) == 6 else None
     row["last_heartbeat_to_off_ms"] = (row["kill_to_off_ms"] - hb) if hb is not None and len(seen) == 6 else None
@@ -828,13 +863,20 @@ def _judge(row: dict[str, Any], w: Wire, statuswords: list[int | None], failures
         failures.append(f"no EMCY 0x{cc.EMCY_HEARTBEAT:04X} from legs {missing} after the kill")
     elif row["kill_to_off_ms"] > bound_ms:
         failures.append(f"kill -> all drives disabled {row['kill_to_off_ms']:.1f} ms > {bound_ms:.1f} ms "
-                        f"(consumer {consumer_ms:g} + {REACTION_SLACK_MS:g} + the simulator late {late:.1f})")
+                        f"(target {bound_ms - late:g} + the simulator late {late:.1f})")
     if late > late_limit_ms:
         failures.append(f"the simulator process ran {late:.0f} ms behind the wire (> {late_limit_ms:g} ms): "
                         "the drill measured its lag, not the drives' reaction")
     if row["last_heartbeat_to_off_ms"] is not None and min(seen) - hb < consumer_ms - 1.0:
         failures.append(f"a drive faulted {min(seen) - hb:.1f} ms after the last controller heartbeat, "
                         f"before its {consumer_ms:g} ms consumer timeout: not the consumer")
+    reaction_ms = consumer_ms + REACTION_SLACK_MS + late
+    # (not where any simulator lateness is allowed, the emulated VM: its measured lateness falls short there)
+    hb_to_off = row["last_heartbeat_to_off_ms"]
+    if math.isfinite(late_limit_ms) and hb_to_off is not None and hb_to_off > reaction_ms:
+        failures.append(f"the last drive faulted {hb_to_off:.1f} ms after the last controller "
+                        f"heartbeat > {reaction_ms:.1f} ms (consumer {consumer_ms:g} + {REACTION_SLACK_MS:g} + "
+                        f"the simulator late {late:.1f}): the consumer reacted late")
     if not faulted:
         failures.append(f"drives not all in Fault after the kill (statusword by SDO: {row['statusword_after']})")
     if codes and codes != [cc.EMCY_HEARTBEAT]:

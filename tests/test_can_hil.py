@@ -60,7 +60,7 @@ def test_bring_up_configures_every_drive_over_sdo(rig):
         assert d._value(0x1A00, 0) == 3 and d._value(0x1800, 2) == 1
         assert d._value(0x1600, 2) == (cc.OBJ_TARGET_VOLTAGE << 16) | 16
         assert d._value(0x1017) == 10
-        assert d._value(0x1016, 1) == (127 << 16) | 100
+        assert d._value(0x1016, 1) == (127 << 16) | round(rig.cfg.drive_consumer_timeout_s * 1000)
         assert d._value(0x1006) == 1000
     fb = rig.step()
     assert fb.all_fresh and fb.all_enabled and fb.statusword[0] & 0x6F == 0x27

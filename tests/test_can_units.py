@@ -128,7 +128,8 @@ def test_shipped_config_spreads_drives_and_passes_the_load_check():
     assert sorted(d.node_id for d in cfg.drives) == [1, 2, 3, 4, 5, 6]
     loads = cfg.check_bus_load(1000.0)
     assert all(0.4 < load.fraction < 0.70 for load in loads)
-    assert cfg.controller_heartbeat_s == 0.02 and cfg.drive_consumer_timeout_s == 0.1
+    # issue 9: consumer + the drive's reaction <= 100 ms after a death; >= 3 heartbeat periods (CiA 301 practice)
+    assert cfg.controller_heartbeat_s == 0.01 and cfg.drive_consumer_timeout_s == 0.08
 
 
 def _can_section(mutate) -> Section:  # noqa: ANN001
@@ -155,7 +156,9 @@ def test_overloaded_bus_is_refused_naming_the_bus():
         (lambda d: d["drives"][1].update(leg=1), "appears twice"),
         (lambda d: d["drives"][0].update(bus="can9"), "must be one of"),
         (lambda d: d["drives"][0].update(node_id=127), "controller's own node id"),
-        (lambda d: d.update(drive_consumer_timeout_ms=10), "must exceed controller_heartbeat_ms"),
+        (lambda d: d.update(drive_consumer_timeout_ms=10), "must be at least 3x controller_heartbeat_ms"),
+        (lambda d: d.update(controller_heartbeat_ms=20, drive_consumer_timeout_ms=59),
+         "must be at least 3x controller_heartbeat_ms"),
         (lambda d: d.update(eds="nope.eds"), "file not found"),
         (lambda d: d.update(bitrat=5), "unknown key"),
     ],
@@ -164,6 +167,12 @@ def test_config_errors_name_key_and_value(mutate, match):
     with pytest.raises(ConfigError, match=match) as info:
         parse_can_section(_can_section(mutate), CONFIG)
     assert str(info.value).startswith("devices.yaml: can.")
+
+
+def test_a_consumer_timeout_of_three_heartbeat_periods_is_accepted():
+    cfg = parse_can_section(_can_section(lambda d: d.update(controller_heartbeat_ms=20, drive_consumer_timeout_ms=60)),
+                            CONFIG)
+    assert cfg.drive_consumer_timeout_s == pytest.approx(0.06)
 
 
 def test_with_interface_keeps_layout():

@@ -17,6 +17,8 @@ import yaml
 
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
+from drivers.canopen402.statemachine import State402
+from hil_sim.drive_emulator import TIMER_MARGIN_S, LockstepRig
 from rtcontrol import drill_process as dp
 from rtcontrol.drill import FREE, DrillReport, drills_for, format_table, run_drill
 from rtcontrol.run import CONFIG_DIR, Setup
@@ -31,7 +33,10 @@ def test_the_real_drill_and_the_model_are_named_apart() -> None:
     real, model = DRILLS["daemon_sigkill"], DRILLS["daemon_sigkill_model"]
     assert real.special == "sigkill_process" and model.special == "sigkill"
     assert real.expected_text == model.expected_text == "DRIVES_FAULT/EMCY_8130"
-    assert real.bounds.off_after_kill_ms == CONSUMER_MS + dp.REACTION_SLACK_MS
+    assert real.bounds.off_after_kill_ms == dp.TARGET_MS == 100.0  # issue 9
+    # by design: a death right after a heartbeat still leaves the drive its reaction time within the target
+    assert CONSUMER_MS + dp.REACTION_SLACK_MS <= dp.TARGET_MS
+    assert CAN.drive_consumer_timeout_s >= 3 * CAN.controller_heartbeat_s  # a late heartbeat faults nothing
 
 
 @pytest.mark.timeout(600)
@@ -48,13 +53,13 @@ def test_daemon_sigkill_across_processes_over_udp_multicast(tmp_path: Path) -> N
     assert row["leg_speed_at_kill_mm_per_s"] > dp.MOVING_MM_PER_S
     # the kill: the process is gone, nothing from the controller on the wire after it
     assert row["daemon_exit"] == "SIGKILL" and row["controller_frames_after_kill"] == 0
-    assert row["kill_to_last_controller_frame_ms"] <= 1.0
+    assert row["kill_to_last_controller_frame_ms"] <= row["kill_call_ms"] + dp.STAMP_SLACK_MS
     # every drive disabled by its own consumer: EMCY 0x8130, Fault, consumer timeout after the last heartbeat
     assert row["final_state"] == "DRIVES_FAULT" and row["fault_kind"] == "EMCY_8130"
     assert row["drive_states_after"] == ["FAULT"] * 6
     # wall-clock bounds: a loaded host delays the simulator process (measured on the wire, sim_late_ms)
     late = row["sim_late_ms"]
-    assert all(0.0 < t <= CONSUMER_MS + dp.REACTION_SLACK_MS + late for t in row["kill_to_emcy_ms"])
+    assert all(0.0 < t <= dp.TARGET_MS + late for t in row["kill_to_emcy_ms"])
     assert row["kill_to_off_ms"] == max(row["kill_to_emcy_ms"])
     assert CONSUMER_MS - 1.0 <= row["last_heartbeat_to_off_ms"] <= CONSUMER_MS + dp.REACTION_SLACK_MS + late
     assert all(n > 0 for n in row["drive_heartbeats_after_kill"])  # the drives live on, faulted
@@ -77,7 +82,8 @@ def test_no_cross_process_channel_fails_loudly(tmp_path: Path, monkeypatch: pyte
 def test_config_copies(tmp_path: Path) -> None:
     cfg = dp.make_configs(CONFIG_DIR, tmp_path, 200.0, "udp_multicast", seed=7)
     ctl = (cfg / "controller.yaml").read_text()
-    assert "rate_hz: 200" in ctl and "sched_fifo_priority: 0" in ctl and "cpu: null" in ctl
+    assert "rate_hz: 200" in ctl and f"sched_fifo_priority: {dp.DAEMON_FIFO_PRIORITY}" in ctl and "cpu: null" in ctl
+    assert 0 < dp.DAEMON_FIFO_PRIORITY < dp.SIM_FIFO_PRIORITY  # the daemon's loop real time, below the drives
     dev = yaml.safe_load((cfg / "devices.yaml").read_text())
     assert dev["ft_sensor"]["filter"]["cutoff_hz"] == 80.0  # below Nyquist at 200 Hz
     can = load_can_config(cfg / "devices.yaml")
@@ -104,7 +110,7 @@ MS = 1_000_000
 
 
 def _frames(emcy_after_ms: list[float | None], hb_before_ms: float = 7.0,
-            drive_hb_ms: tuple[float, ...] = (5.0,)) -> list[dp.Frame]:
+            drive_hb_ms: tuple[float, ...] = (5.0,), earlier_hb_ms: tuple[float, ...] = ()) -> list[dp.Frame]:
     """A cycle every 4 ms up to the kill (SYNC, RPDOs, TPDOs: Operation enabled, moving), then EMCYs."""
     out: list[dp.Frame] = []
     for k in range(20):
@@ -115,7 +121,8 @@ def _frames(emcy_after_ms: list[float | None], hb_before_ms: float = 7.0,
             tpdo = cc.TPDO1.pack(0x1237, 1000, 80 * (d.leg + 1))  # Operation enabled, moving
             out.append(dp.Frame(t + 100_000, b, cc.COB_TPDO1 + d.node_id, tpdo))
             out.append(dp.Frame(t + 200_000 + d.leg * 1000, b, cc.COB_RPDO1 + d.node_id, cc.RPDO1.pack(0x0F, 500)))
-    out.append(dp.Frame(KILL - round(hb_before_ms * MS), 0, cc.COB_HEARTBEAT + CAN.controller_node_id, b"\x05"))
+    for before in (*earlier_hb_ms, hb_before_ms):
+        out.append(dp.Frame(KILL - round(before * MS), 0, cc.COB_HEARTBEAT + CAN.controller_node_id, b"\x05"))
     for d, after in zip(CAN.drives, emcy_after_ms, strict=True):
         b = CAN.bus_index(d.bus)
         for t in drive_hb_ms:
@@ -127,64 +134,100 @@ def _frames(emcy_after_ms: list[float | None], hb_before_ms: float = 7.0,
     return out
 
 
+# the judge's logic on synthetic frames, for a consumer timeout of its own (not the shipped one)
+C = 80.0
+
+
 def test_analyse_times_the_reaction_from_the_kill() -> None:
-    w = dp.analyse(_frames([93.0, 93.1, 93.2, 93.3, 93.4, 95.0]), CAN, KILL, MPC)
+    emcy = [73.0, 73.1, 73.2, 73.3, 73.4, 75.0]  # the last heartbeat 7 ms before the kill: its consumer at 73
+    w = dp.analyse(_frames(emcy, earlier_hb_ms=(47.0, 27.0)), CAN, KILL, MPC)
     assert w.kill_to_last_controller_frame_ms == pytest.approx(-3.295)  # the last cycle's last RPDO
     assert w.last_controller_frame == f"0x{cc.COB_RPDO1 + CAN.drives[-1].node_id:03X}"
     assert w.kill_to_last_heartbeat_ms == pytest.approx(-7.0)
-    assert w.kill_to_emcy_ms == pytest.approx([93.0, 93.1, 93.2, 93.3, 93.4, 95.0])
+    assert w.controller_heartbeat_max_gap_ms == pytest.approx(20.0)
+    assert w.kill_to_emcy_ms == pytest.approx(emcy)
     assert w.state_at_kill == ["OPERATION_ENABLED"] * 6
     assert w.leg_speed_at_kill_mm_per_s == pytest.approx(480 * cc.VELOCITY_UNIT_COUNTS_PER_S * MPC * 1000.0)
     assert w.drive_heartbeats_after == [1] * 6 and w.frames_after_kill_from_controller == 0
     row: dict = {}
     failures: list[str] = []
     fault_sw = 0x0218
-    dp._judge(row, w, [fault_sw] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS)
+    dp._judge(row, w, [fault_sw] * 6, failures, C, dp.TARGET_MS)
     assert failures == []
-    assert row["kill_to_off_ms"] == pytest.approx(95.0) and row["last_heartbeat_to_off_ms"] == pytest.approx(102.0)
+    assert row["kill_to_off_ms"] == pytest.approx(75.0) and row["last_heartbeat_to_off_ms"] == pytest.approx(82.0)
     assert row["final_state"] == "DRIVES_FAULT" and row["fault_kind"] == "EMCY_8130" and row["meets_target_100ms"]
-    assert row["sim_stall_ms"] == 0.0
+    assert row["sim_stall_ms"] == 0.0 and row["controller_heartbeat_max_gap_ms"] == pytest.approx(20.0)
 
 
 def test_a_stalled_simulator_process_is_measured_and_allowed_for() -> None:
     """The drives' heartbeats after the kill show how late the simulator process ran (10 ms producer)."""
     hb = (5.0, 15.0, 25.0, 65.0, 75.0, 85.0, 95.0, 105.0, 115.0, 125.0)  # a 40 ms gap: stalled ~25 ms
-    w = dp.analyse(_frames([93.0] * 5 + [120.0], drive_hb_ms=hb), CAN, KILL, MPC)
+    w = dp.analyse(_frames([75.0] * 5 + [105.0], drive_hb_ms=hb), CAN, KILL, MPC)
     assert w.drive_heartbeat_max_gap_ms == pytest.approx(40.0)
     row: dict = {}
     failures: list[str] = []
-    dp._judge(row, w, [0x0218] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS)
+    dp._judge(row, w, [0x0218] * 6, failures, C, dp.TARGET_MS)
     assert failures == [] and row["sim_stall_ms"] == pytest.approx(40.0 - 10.0 - dp.SIM_POLL_MS)
     assert not row["meets_target_100ms"]  # reported as it was
     # a simulator 85 ms behind (100 ms gap) measures its own lag: a failure, unless the caller allows it (VM)
     hb = (5.0, 105.0, 115.0, 125.0, 135.0, 145.0, 155.0, 165.0, 175.0, 185.0)
     w = dp.analyse(_frames([150.0] * 6, drive_hb_ms=hb), CAN, KILL, MPC)
     failures = []
-    dp._judge({}, w, [0x0218] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS)
+    dp._judge({}, w, [0x0218] * 6, failures, C, dp.TARGET_MS)
     assert any("behind the wire" in f for f in failures)
     failures = []
-    dp._judge(row, w, [0x0218] * 6, failures, CONSUMER_MS, CONSUMER_MS + dp.REACTION_SLACK_MS,
-              late_limit_ms=math.inf)
+    dp._judge(row, w, [0x0218] * 6, failures, C, dp.TARGET_MS, late_limit_ms=math.inf)
     assert failures == [] and row["sim_late_ms"] == pytest.approx(85.0)
 
 
 def test_judge_fails_what_the_consumer_did_not_do() -> None:
-    bound = CONSUMER_MS + dp.REACTION_SLACK_MS
-
-    def judge(emcy: list[float | None], sw: int = 0x0218, hb_before_ms: float = 7.0) -> list[str]:
+    def judge(emcy: list[float | None], sw: int = 0x0218, hb_before_ms: float = 7.0, consumer_ms: float = C,
+              frames: list[dp.Frame] | None = None) -> list[str]:
         failures: list[str] = []
-        dp._judge({}, dp.analyse(_frames(emcy, hb_before_ms), CAN, KILL, MPC), [sw] * 6, failures, CONSUMER_MS, bound)
+        frames = _frames(emcy, hb_before_ms) if frames is None else frames
+        dp._judge({}, dp.analyse(frames, CAN, KILL, MPC), [sw] * 6, failures, consumer_ms, dp.TARGET_MS)
         return failures
 
-    assert any("no EMCY 0x8130 from legs [4]" in f for f in judge([93.0, 93.0, 93.0, None, 93.0, 93.0]))
-    assert any("> 110.0 ms" in f for f in judge([93.0] * 5 + [120.0]))
+    assert judge([75.0] * 6) == []
+    assert any("no EMCY 0x8130 from legs [4]" in f for f in judge([75.0, 75.0, 75.0, None, 75.0, 75.0]))
+    assert any("> 100.0 ms" in f for f in judge([75.0] * 5 + [101.0]))  # issue 9's target
+    # within the target but 26 ms after the consumer timeout: not the prompt reaction the design counts on
+    late = judge([91.0] * 6, hb_before_ms=15.0)
+    assert not any("> 100.0 ms" in f for f in late) and any("the consumer reacted late" in f for f in late)
     assert any("not the consumer" in f for f in judge([50.0] * 6))  # 57 ms after the last heartbeat
-    assert any("not all in Fault" in f for f in judge([93.0] * 6, sw=0x0237))  # still Operation enabled
-    frames = _frames([93.0] * 6) + [dp.Frame(KILL + 2 * MS, 0, cc.COB_SYNC, b"")]  # the controller lives on
-    failures: list[str] = []
-    dp._judge({}, dp.analyse(frames, CAN, KILL, MPC), [0x0218] * 6, failures, CONSUMER_MS, bound)
-    assert any("controller frames after the kill" in f for f in failures)
+    assert any("not all in Fault" in f for f in judge([75.0] * 6, sw=0x0237))  # still Operation enabled
+    frames = _frames([75.0] * 6) + [dp.Frame(KILL + 2 * MS, 0, cc.COB_SYNC, b"")]  # the controller lives on
+    assert any("controller frames after the kill" in f for f in judge([], frames=frames))
+    # a frame while os.kill was still being called (the runner preempted, the daemon running on), or stamped
+    # late by a loaded host: not after the kill
+    assert dp.analyse(frames, CAN, KILL, MPC, alive_after_ns=KILL + 3 * MS).frames_after_kill_from_controller == 0
+    # a consumer timeout that leaves the drive no reaction time within the target fails, however the run went
+    assert any("misses the bound by design" in f for f in judge([95.0] * 6, consumer_ms=95.0))
     assert struct.calcsize("<Hih") == cc.TPDO1.size
+
+
+def test_the_emulated_drives_wake_for_their_consumer_timeout_not_a_coarse_tick() -> None:
+    """Wall-clock `hil-sim serve` waits for frames at most until the drives' next timer (DriveEmulator.idle_s),
+    so a dead controller's drives fault on time, not at the serve loop's next 5 ms select() timeout."""
+    rig = LockstepRig(CAN, SETUP.platform)
+    try:
+        rig.bring_up()
+        for _ in range(30):
+            rig.step()
+        em = rig.emulator
+        last_hb = max(d._last_ctrl_hb for d in em.drives)  # noqa: SLF001 - the controller dies after this cycle
+        waits = []
+        while not all(d.state is State402.FAULT for d in em.drives):
+            waits.append(em.idle_s(0.005))
+            rig.clock.advance(waits[-1])
+            em.poll()
+            assert len(waits) < 100
+        off = rig.clock.seconds() - last_hb
+        assert CONSUMER_MS / 1000 < off <= CONSUMER_MS / 1000 + TIMER_MARGIN_S + 1e-6
+        assert all(d.error_code == cc.EMCY_HEARTBEAT for d in em.drives)
+        assert max(waits) <= 0.005 and min(waits) < 0.005  # never longer than the loop's own timeout
+    finally:
+        rig.close()
 
 
 def test_telemetry_gaps(tmp_path: Path) -> None:

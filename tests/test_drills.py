@@ -81,7 +81,8 @@ def test_config_for_rate_keeps_the_bias_duration(config_250: Path) -> None:
     assert load_yaml(config_250 / "controller.yaml").number("rate_hz") == 250.0
     base = load_yaml(CONFIG_DIR / "devices.yaml").section("ft_sensor").integer("software_bias_samples")
     assert load_yaml(config_250 / "devices.yaml").section("ft_sensor").integer("software_bias_samples") == base // 4
-    assert (config_250 / "devices.yaml").read_text().count("drive_consumer_timeout_ms: 100") == 1
+    consumer = load_yaml(CONFIG_DIR / "devices.yaml").section("can").number("drive_consumer_timeout_ms")
+    assert load_yaml(config_250 / "devices.yaml").section("can").number("drive_consumer_timeout_ms") == consumer
 
 
 def test_estop_in_free_motion_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
@@ -91,10 +92,11 @@ def test_estop_in_free_motion_in_wall_clock_at_250_hz(config_250: Path, tmp_path
 
 
 def test_daemon_kill_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
-    # generous: a loaded host wakes the simulator's ticks late; the drives' consumer itself is 100 ms
+    # generous: a loaded host wakes the simulator's ticks late; the drives' consumer itself is as configured
+    consumer_ms = Setup.load(EXPERIMENTS / FREE, config_250).devices.can.drive_consumer_timeout_s * 1000
     row = run("daemon_sigkill_model", tmp_path, config_250, lockstep=False, off_after_kill_ms=250.0)
     assert row["passed"], row["failures"]
-    assert 80.0 <= row["last_heartbeat_to_off_ms"] <= 250.0
+    assert consumer_ms - 1.0 <= row["last_heartbeat_to_off_ms"] <= 250.0
 
 
 def test_telemetry_check_finds_gaps_and_wrong_rows(tmp_path: Path) -> None:

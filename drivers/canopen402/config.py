@@ -11,6 +11,8 @@ from drivers.canopen402.busload import CIA_MAX_LOAD, BusLoad, check_loads, cycli
 from rtcontrol.config import Section, load_yaml
 
 N_LEGS = 6
+# drives' 0x1016 consumer timeout >= this many controller heartbeat periods (CiA 301 practice: ~3x)
+CONSUMER_MIN_HEARTBEATS = 3
 
 
 @dataclass(frozen=True)
@@ -35,10 +37,10 @@ class CanConfig:
     drives: tuple[DriveConfig, ...]  # sorted by leg
     eds_path: Path
     controller_node_id: int = 127
-    controller_heartbeat_s: float = 0.020
+    controller_heartbeat_s: float = 0.010
     drive_heartbeat_s: float = 0.010
     drive_heartbeat_timeout_s: float = 0.050  # the driver declares a drive's heartbeat lost after this
-    drive_consumer_timeout_s: float = 0.100  # drives' 0x1016: controller heartbeat lost -> fault
+    drive_consumer_timeout_s: float = 0.080  # drives' 0x1016: controller heartbeat lost -> fault (devices.yaml)
     tpdo_deadline_fraction: float = 0.5  # collect() waits at most this fraction of the period
     tpdo_missing_limit: int = 3  # consecutive missing TPDOs before a TPDO_MISSING event
     quick_stop_option: int = 2  # 0x605A: 2 = stop, then Switch on disabled
@@ -137,10 +139,12 @@ def parse_can_section(s: Section, base_dir: Path) -> CanConfig:
     if len(drives) != N_LEGS:
         raise s.error("drives", f"must name all {N_LEGS} legs", sorted(d.leg + 1 for d in drives))
 
-    ctrl_hb = s.number("controller_heartbeat_ms", 20, gt=0) / 1000
-    consumer = s.number("drive_consumer_timeout_ms", 100, gt=0) / 1000
-    if consumer <= ctrl_hb:
-        raise s.error("drive_consumer_timeout_ms", "must exceed controller_heartbeat_ms", consumer * 1000)
+    ctrl_hb_ms = s.number("controller_heartbeat_ms", 10, gt=0)
+    consumer_ms = s.number("drive_consumer_timeout_ms", 80, gt=0)
+    if consumer_ms < CONSUMER_MIN_HEARTBEATS * ctrl_hb_ms:  # a late heartbeat must not fault the drives
+        raise s.error("drive_consumer_timeout_ms",
+                      f"must be at least {CONSUMER_MIN_HEARTBEATS}x controller_heartbeat_ms", consumer_ms)
+    ctrl_hb, consumer = ctrl_hb_ms / 1000, consumer_ms / 1000
     drive_hb = s.number("drive_heartbeat_ms", 10, gt=0, le=65535) / 1000
     drive_to = s.number("drive_heartbeat_timeout_ms", 50, gt=0) / 1000
     if drive_to <= drive_hb:

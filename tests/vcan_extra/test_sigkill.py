@@ -61,4 +61,4 @@ def test_sigkilled_controller_process_drives_disable_through_their_consumer_over
     assert row["drive_states_after"] == ["FAULT"] * 6  # read back by SDO from the listener
     # the consumer, not luck: no drive faulted before its timeout after the controller's last heartbeat
     assert row["last_heartbeat_to_off_ms"] >= consumer_ms - 1.0
-    assert row["kill_to_off_ms"] <= consumer_ms + dp.REACTION_SLACK_MS + row["sim_late_ms"]
+    assert row["kill_to_off_ms"] <= dp.TARGET_MS + row["sim_late_ms"]  # issue 9's target (+ the VM's lateness)
