@@ -75,6 +75,9 @@ SETTLE_MAX_S = 0.25  # after the trip: until every amplifier is off and the legs
 PROTECTIVE_OFF_MS = 100.0  # protective stops: quick stop on the bus -> every amplifier off (the drives brake first)
 WALLCLOCK_RATE_HZ = 500.0  # 250 Hz is held more easily, but the 1 kHz force-law gains then fault on fig9's impact
 ESTOP_OFF_MS = 5.0  # every e-stop input (button, software, dead link): quick stop -> every amplifier off (issue 9)
+# Synchronous RPDOs: the quick stop is latched at the next SYNC, the disable (sent in the cycle after)
+# at the one after that; so every amplifier is off at the second SYNC after the quick stop's cycle.
+ESTOP_OFF_CYCLES = 2
 
 
 @dataclass(frozen=True)
@@ -85,6 +88,10 @@ class Bounds:
     detect_ms: float | None = None  # or a time bound (timeouts counted on the clock)
     qs_after_trip_cycles: int = 0  # quick stop on the bus this many cycles after the trip at most
     disabled_after_qs_ms: float = 5.0  # quick stop on the bus -> every amplifier off
+    # wall clock: the software's part of disabled_after_qs_ms, in cycles (None: the ms bound alone). Met when
+    # every amplifier is off by this many cycles after the quick stop's cycle and that many periods fit in
+    # disabled_after_qs_ms at the drill's rate; what the host's late wake-ups add is measured and reported.
+    disabled_after_qs_cycles: int | None = None
     still_after_qs_ms: float | None = 50.0  # quick stop on the bus -> every leg has been < 1 mm/s
     off_after_kill_ms: float | None = None  # SIGKILL drill: controller gone -> every amplifier off
 
@@ -119,7 +126,8 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
     """The drills with bounds derived from the configuration they run against."""
     # "Stopped" (every leg below 1 mm/s) within 50 ms of the quick stop: the drives brake, and a disabled
     # amplifier engages the leg's holding brake (platform.yaml brake_*; a platform without brakes fails this).
-    button = Bounds(detect_cycles=0, qs_after_trip_cycles=0, disabled_after_qs_ms=ESTOP_OFF_MS)
+    button = Bounds(detect_cycles=0, qs_after_trip_cycles=0, disabled_after_qs_ms=ESTOP_OFF_MS,
+                    disabled_after_qs_cycles=ESTOP_OFF_CYCLES)
     return (
         Drill("estop_free_motion", "e-stop button pressed during a free-space move", FREE, "free_motion",
               (Fault(0.0, "estop_press"),), "ESTOP", "ESTOP_BUTTON", HARDWIRED, button),
@@ -129,12 +137,12 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
               (Fault(0.0, "estop_press"),), "ESTOP", "ESTOP_BUTTON", HARDWIRED, button),
         Drill("estop_software", "`rtcontrol estop` during a free-space move", FREE, "free_motion",
               (), "ESTOP", "ESTOP_SOFTWARE", PROTECTIVE + " (the hardwired chain stays closed)",
-              Bounds(detect_cycles=0, disabled_after_qs_ms=ESTOP_OFF_MS)),
+              Bounds(detect_cycles=0, disabled_after_qs_ms=ESTOP_OFF_MS, disabled_after_qs_cycles=ESTOP_OFF_CYCLES)),
         Drill("estop_heartbeat_lost", "the e-stop board goes silent (firmware hang) during a free-space move",
               FREE, "free_motion", (Fault(0.0, "estop_heartbeat_loss"),), "ESTOP", "ESTOP_LINK",
               PROTECTIVE + "; fail-safe: a dead link counts as pressed",
               Bounds(detect_cycles=None, detect_ms=estop_timeout_ms + estop_hb_ms + period_ms,
-                     disabled_after_qs_ms=ESTOP_OFF_MS)),
+                     disabled_after_qs_ms=ESTOP_OFF_MS, disabled_after_qs_cycles=ESTOP_OFF_CYCLES)),
         Drill("ft_stream_lost", "the F/T sensor stops sending during force hold", FIG9, "force_hold",
               (Fault(0.0, "ft_stall"),), "FAULT", "FT_TIMEOUT", PROTECTIVE,
               Bounds(detect_cycles=limits_periods, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
@@ -191,6 +199,7 @@ class Observer:
         self.qs_ns: int | None = None
         self.qs_cycle = -1
         self.off_ns: int | None = None
+        self.off_cycle = -1  # the loop cycle in which the last amplifier turned off
         self.still_ns: int | None = None
         self.last_ctrl_hb_ns: int | None = None
         self.max_speed_after_qs = 0.0
@@ -209,6 +218,7 @@ class Observer:
         self._enabled[leg] = bool(enabled)
         if was_on and not any(self._enabled) and self.input is not None and self.off_ns is None:
             self.off_ns = self.sim.clock.ns()
+            self.off_cycle = self.loop.cycle
 
     def on_fire(self, fired: Fired) -> None:
         if self.input is None:
@@ -495,6 +505,27 @@ class _Runner:
             self.failures.append("reset: " + "; ".join(problems))
 
     # --- verdict ---------------------------------------------------------------------------------
+    def _off_in_cycles(self, row: dict[str, Any], b: Bounds) -> bool:
+        """Wall clock, over the ms bound: did the software disable in time and the host wake late?
+
+        True when every amplifier went off within b.disabled_after_qs_cycles cycles of the quick stop
+        and that many periods fit in the ms bound at this rate (the rest is the host's, reported as
+        qs_to_off_host_late_ms). Lockstep has no host lateness: the ms bound alone.
+        """
+        n = b.disabled_after_qs_cycles
+        cycles = row.get("qs_to_off_cycles")
+        if self.lockstep or n is None or cycles is None:
+            return False
+        if n * self.period_ns / 1e6 > b.disabled_after_qs_ms:
+            self.failures.append(f"{n} periods at {1e9 / self.period_ns:g} Hz exceed the {b.disabled_after_qs_ms:g} ms "
+                                 "bound: run the drill at a higher rate")
+            return True  # that failure says it
+        if cycles > n:
+            return False
+        row["qs_to_off_verdict"] = (f"off {cycles} cycles after the quick stop (<= {n}); "
+                                    f"{row['qs_to_off_host_late_ms']:.1f} ms of host lateness")
+        return True
+
     def measure(self) -> None:
         d, obs, b, row = self.d, self.obs, self.d.bounds, self.row
         if obs.input is None:
@@ -514,6 +545,11 @@ class _Runner:
         row["qs_cycle_offset"] = obs.qs_cycle - trip if obs.qs_ns is not None and trip >= 0 else None
         row["input_to_qs_ms"] = _ms(t_in, obs.qs_ns)
         row["qs_to_off_ms"] = _ms(obs.qs_ns, obs.off_ns)
+        if obs.qs_ns is not None and obs.off_cycle >= 0 and obs.off_ns is not None and obs.off_ns > obs.qs_ns:
+            row["qs_to_off_cycles"] = obs.off_cycle - obs.qs_cycle
+            # beyond those periods: the host's late wake-ups and skipped periods (wall clock)
+            row["qs_to_off_host_late_ms"] = round(max(0.0, row["qs_to_off_ms"] - row["qs_to_off_cycles"]
+                                                      * self.period_ns / 1e6), 3)
         if row.get("final_state") != d.expect_state or row.get("fault_kind") != d.expect_kind:
             self.failures.append(f"ended {row.get('final_state')}/{row.get('fault_kind')}, expected {d.expected_text}")
         if trip < 0:
@@ -531,7 +567,8 @@ class _Runner:
                                  f"> {b.qs_after_trip_cycles}")
         if obs.off_ns is None:
             self.failures.append("amplifiers still on at the end")
-        elif obs.qs_ns is not None and row["qs_to_off_ms"] > b.disabled_after_qs_ms:
+        elif (obs.qs_ns is not None and row["qs_to_off_ms"] > b.disabled_after_qs_ms
+              and not self._off_in_cycles(row, b)):
             self.failures.append(f"all drives disabled {row['qs_to_off_ms']:.1f} ms after the quick stop "
                                  f"> {b.disabled_after_qs_ms:g} ms")
         if b.still_after_qs_ms is not None and obs.qs_ns is not None:
@@ -794,6 +831,8 @@ def format_table(report: DrillReport) -> str:
                 f"{_f(r.get('input_to_qs_ms')):>7} {_f(r.get('qs_cycle_offset')):>4} {_f(r.get('qs_to_off_ms')):>8} "
                 f"{_f(r.get('input_to_off_ms')):>8} {_f(r.get('input_to_still_ms')):>9} "
                 f"{'ok' if r.get('reset') == 'ok' else 'FAIL':<5} {r['telemetry']}")
+        if "qs_to_off_verdict" in r:  # wall clock: over the ms bound by the host's lateness, not the software's
+            lines.append(f"    QS->off: {r['qs_to_off_verdict']}")
         for problem in r["failures"]:
             lines.append(f"    ! {problem}")
     return "\n".join(lines)

@@ -57,6 +57,9 @@ def test_drill_passes_in_lockstep(name: str, tmp_path: Path) -> None:  # tests/t
         assert row["detect_cycles"] == 19 and row["qs_cycle_offset"] == 1
     else:
         assert row["qs_cycle_offset"] == 0 and row["qs_to_off_ms"] <= 20.0
+    if name in ("estop_software", "estop_heartbeat_lost"):
+        # e-stop: disabled at the second SYNC after the quick stop (latched at the first), 2 periods at 1 kHz
+        assert row["qs_to_off_cycles"] == drill_module.ESTOP_OFF_CYCLES and row["qs_to_off_ms"] == 2.0
 
 
 def test_a_wrong_expectation_fails_the_drill(tmp_path: Path) -> None:
@@ -89,6 +92,38 @@ def test_estop_in_free_motion_in_wall_clock_at_250_hz(config_250: Path, tmp_path
     row = run("estop_free_motion", tmp_path, config_250, lockstep=False)
     assert row["passed"], row["failures"]
     assert row["detect_cycles"] == 0 and row["qs_cycle_offset"] == 0  # same cycle, however late the cycle ran
+
+
+def _verdict(rate_hz: float, lockstep: bool, qs_to_off_ms: float, cycles: int) -> tuple[bool, dict, list[str]]:
+    runner = object.__new__(drill_module._Runner)  # the verdict alone: no session
+    runner.lockstep, runner.period_ns, runner.failures = lockstep, round(1e9 / rate_hz), []
+    row = {"qs_to_off_ms": qs_to_off_ms, "qs_to_off_cycles": cycles,
+           "qs_to_off_host_late_ms": max(0.0, qs_to_off_ms - cycles * 1000.0 / rate_hz)}
+    return runner._off_in_cycles(row, DRILLS["estop_software"].bounds), row, runner.failures
+
+
+def test_wall_clock_estop_over_5_ms_by_the_hosts_lateness_alone_is_the_hosts() -> None:
+    ok, row, failures = _verdict(500.0, False, 5.9, 2)  # 2 periods (4 ms) + 1.9 ms of late wake-ups
+    assert ok and not failures and "1.9 ms of host lateness" in row["qs_to_off_verdict"]
+
+
+def test_wall_clock_estop_a_cycle_late_or_too_slow_a_rate_fails() -> None:
+    assert _verdict(500.0, False, 6.1, 3)[0] is False  # the software took a third cycle: the ms bound fails it
+    ok, _, failures = _verdict(250.0, False, 8.2, 2)  # 2 periods at 250 Hz are 8 ms: cannot meet 5 ms
+    assert ok and failures == ["2 periods at 250 Hz exceed the 5 ms bound: run the drill at a higher rate"]
+    assert _verdict(1000.0, True, 6.0, 2)[0] is False  # lockstep has no host: the ms bound alone
+
+
+def test_software_estop_in_wall_clock_at_500_hz(tmp_path: Path) -> None:
+    cfg = config_for_rate(500.0)
+    try:
+        row = run("estop_software", tmp_path, cfg, lockstep=False)
+    finally:
+        import shutil
+
+        shutil.rmtree(cfg.parent, ignore_errors=True)
+    assert row["passed"], row["failures"]
+    assert row["qs_to_off_cycles"] <= drill_module.ESTOP_OFF_CYCLES
 
 
 def test_daemon_kill_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
