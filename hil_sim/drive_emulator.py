@@ -432,6 +432,7 @@ class DriveEmulator:
         self._answered = 0
         self._due = 0
         self.on_step: Callable[[], None] | None = None  # called after each plant step, before the TPDOs
+        self.on_advanced: Callable[[], None] | None = None  # answer_first: after the plant ran on to the next SYNC
         # Sees every frame on the buses in bus order (the controller's and, with receive_own_messages
         # on the buses, the drives' own echoed back): the simulator's CAN log, with no extra receiver.
         self.tap: Callable[[int, can.Message], None] | None = None
@@ -491,11 +492,14 @@ class DriveEmulator:
             now = self.clock()
             for d in self.drives:
                 d.tick(now)
+            advanced = self.steps < self._due
             while self.steps < self._due:  # answer_first: the plant runs on to the next SYNC
                 self._apply_outputs()
                 self.plant.advance(self.period_s)
                 self.steps += 1
                 self._sample()
+            if advanced and self.on_advanced is not None:
+                self.on_advanced()
             self._apply_outputs()
         return handled
 

@@ -61,9 +61,8 @@ class SimulatorProcess:
             sim.publish_step()
 
         sim.drives.on_step = on_step
-        sim.drives.answer_first = not self.lockstep  # wall clock: TPDOs at once, the plant steps after
         if not self.lockstep:
-            sim.start_board_threads()  # a stalled pty write must not delay the TPDOs
+            sim.serve_wall_clock()  # TPDOs at once, the plant steps after; boards on their own threads
         spin = self.busy_poll
         while self.running and (t_end is None or time.monotonic() < t_end):
             if spin:

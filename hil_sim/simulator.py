@@ -134,6 +134,7 @@ class Simulator:
         self.steps = 0
         self.events: list[tuple[float, Callable[[], None], str]] = []
         self._boards_threaded = False
+        self._prepared_wrench: list[float] | None = None  # serve_wall_clock: the next SYNC's sensor sample
 
     # --- the addresses the controller's drivers must use ---------------------------------------
     def device_config(self, base: Any) -> Any:
@@ -170,7 +171,8 @@ class Simulator:
         if self.drives.answer_first:
             self.drives.poll()
             if self._boards_threaded:  # the boards step on their own threads: the relay and scripted events
-                self._run_events()
+                if self._run_events():
+                    self._prepared_wrench = None  # an event may change what the sensor sees: sample at the SYNC
                 self._sync_power()
             else:
                 self._step_boards()
@@ -183,7 +185,24 @@ class Simulator:
 
     def publish_step(self) -> None:
         """Called by the drive emulator's SYNC hook between the plant step and the TPDOs."""
-        self.ft.publish()
+        wrench, self._prepared_wrench = self._prepared_wrench, None
+        self.ft.publish(wrench)  # None: sampled now
+
+    def serve_wall_clock(self) -> None:
+        """Set up for `hil-sim serve` in wall clock: what stands between a SYNC and its TPDOs is the wire.
+
+        The drives answer a SYNC first and the plant then runs on to the next one (answer_first);
+        the sensor's sample of that state is computed right after the plant step, so at the SYNC
+        the F/T record only has to be sent (the sensor model costs ~100 us, which every TPDO waited
+        for); the boards run on threads of their own (start_board_threads).
+        """
+        self.drives.answer_first = True
+        self.drives.on_step = self.publish_step  # the SYNC's F/T record, before the TPDOs
+        self.drives.on_advanced = self._prepare_sample
+        self.start_board_threads()
+
+    def _prepare_sample(self) -> None:
+        self._prepared_wrench = list(self._sensor_sample())  # the sampler reuses its list
 
     def _step_boards(self) -> None:
         """Scripted events, the e-stop board (and its relay on the amplifiers), the haptic bridge."""
@@ -281,10 +300,14 @@ class Simulator:
         self.events.append((t_s, action, name))
         self.events.sort(key=lambda e: e[0])
 
-    def _run_events(self) -> None:
+    def _run_events(self) -> bool:
+        """Run the scripted events that are due; True if any ran."""
+        ran = False
         while self.events and self.events[0][0] <= self.plant.time:
             _, action, _ = self.events.pop(0)
             action()
+            ran = True
+        return ran
 
     # --- free-running (wall clock) ---------------------------------------------------------------
     def start_service_threads(self) -> None:

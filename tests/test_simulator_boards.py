@@ -1,6 +1,7 @@
-"""The simulator process in wall clock: the boards (e-stop, haptic) run on their own threads, so a
-pty write that stalls (they do, for milliseconds, on some kernels) never delays the drives' answer
-to a SYNC. Deterministic: the stall is a write blocked on an event, not a timing."""
+"""The simulator process in wall clock (Simulator.serve_wall_clock): the boards (e-stop, haptic) run on
+their own threads, so a pty write that stalls (they do, for milliseconds, on some kernels) never
+delays the drives' answer to a SYNC; and the F/T sample is computed after the plant step, not
+between a SYNC and its TPDOs. Deterministic: the stall is a write blocked on an event, not a timing."""
 
 from __future__ import annotations
 
@@ -24,7 +25,6 @@ def _simulator() -> tuple[Simulator, LegDrives]:
         drives.start(enable=False)
     finally:
         sim.stop_service_threads()
-    sim.drives.answer_first = True  # as hil-sim serve in wall clock
     return sim, drives
 
 
@@ -65,7 +65,7 @@ def _syncs_answered_while_the_board_is_stuck(sim: Simulator, drives: LegDrives, 
 def test_wall_clock_drives_answer_a_sync_while_a_board_write_is_stuck() -> None:
     sim, drives = _simulator()
     try:
-        sim.start_board_threads()
+        sim.serve_wall_clock()
         assert _syncs_answered_while_the_board_is_stuck(sim, drives) == 3
     finally:
         drives.close()
@@ -76,8 +76,37 @@ def test_without_board_threads_the_stuck_write_holds_the_answer_back() -> None:
     # the control experiment: the same stall on the SYNC thread keeps service() from returning
     sim, drives = _simulator()
     try:
+        sim.drives.answer_first = True  # serve_wall_clock without its board threads
         # service() steps the board inline after answering: at most the SYNC before the stall is answered
         assert _syncs_answered_while_the_board_is_stuck(sim, drives) <= 1
+    finally:
+        drives.close()
+        sim.close()
+
+
+def test_wall_clock_the_sensor_sample_is_taken_after_the_plant_step_not_at_the_sync() -> None:
+    sim, drives = _simulator()
+    calls: list[str] = []
+    real = sim._sensor_sample
+
+    def sample() -> list[float]:
+        calls.append("sample")
+        return real()
+
+    sim._sensor_sample = sample  # type: ignore[method-assign]
+    sent: list[object] = []
+    publish = sim.ft.publish
+    sim.ft.publish = lambda wrench=None: sent.append(wrench) or publish(wrench)  # type: ignore[method-assign]
+    try:
+        sim.serve_wall_clock()
+        for _ in range(4):
+            drives.send_sync()
+            sim.service()
+            assert drives.collect(None).all_fresh
+        # the first SYNC samples at once; after that each SYNC sends the sample its plant step prepared
+        assert sent[0] is None and all(isinstance(w, list) and len(w) == 6 for w in sent[1:])
+        # one sample per plant step, taken in the step (the first SYNC's by the emulator's own source)
+        assert len(sent) == 4 and len(calls) == sim.drives.steps == 4
     finally:
         drives.close()
         sim.close()
