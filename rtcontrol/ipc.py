@@ -5,6 +5,10 @@ every cycle and read by the service process whenever it likes. A sequence counte
 seqlock (odd while a write is in progress; a reader retries until it sees the same even value
 before and after copying), so neither side ever takes a lock. The per-cycle part is packed with
 one precompiled struct; the fault history (the last `EVENTS` supervisor events) only when it grew.
+The counter is one aligned 64-bit word stored and loaded whole (a `Q` view): `struct.pack_into`
+zeroes its target and then writes it byte by byte, so a reader could see 0 (even) on both sides of
+a copy made while the writer, preempted mid-store, was writing the record: a torn snapshot
+accepted (the telemetry ring's counter had the same hazard, rtcontrol.telemetry).
 
 Command channel: a one-way multiprocessing Connection (service -> real-time). The real-time
 process checks it with `poll(0)` once per cycle; each command carries a sequence number that the
@@ -64,7 +68,6 @@ CYCLE_INDEX = {n: i for i, n in enumerate(CYCLE_NAMES)}
 EVENTS = 8
 NAME_BYTES = 64
 
-_SEQ = struct.Struct("<Q")
 _CYCLE = struct.Struct("<" + "".join(c for _, c in CYCLE_FIELDS))
 _EVENT = struct.Struct("<qqddq")  # kind, cycle, value, limit, index
 _NAME = struct.Struct(f"<{NAME_BYTES}s")
@@ -99,6 +102,7 @@ class StatusBlock:
                 resource_tracker.unregister(self.shm._name, "shared_memory")  # type: ignore[attr-defined]
         self.owner = create
         self.buf = self.shm.buf
+        self._seq_word = self.buf[:8].cast("Q")  # word 0: the seqlock counter, stored/loaded whole
         self.values: list[float | int] = [0] * len(CYCLE_FIELDS)  # the writer fills these, then publish()
         self._seq = 0
         self._events_written = 0
@@ -110,15 +114,16 @@ class StatusBlock:
     # --- writer (the real-time process; allocation-free apart from the packed ints) --------------
     def publish(self) -> None:
         seq = self._seq + 1
-        _SEQ.pack_into(self.buf, 0, seq)  # odd: write in progress
+        word = self._seq_word
+        word[0] = seq  # odd: write in progress
         _CYCLE.pack_into(self.buf, _OFF_CYCLE, *self.values)
         self._seq = seq + 1
-        _SEQ.pack_into(self.buf, 0, seq + 1)
+        word[0] = seq + 1
 
     def publish_events(self, events: list, name: bytes | None = None) -> None:
         """Write the newest EVENTS supervisor FaultEvents (call only when the list grew) and the name."""
         seq = self._seq + 1
-        _SEQ.pack_into(self.buf, 0, seq)
+        self._seq_word[0] = seq
         if name is not None:
             _NAME.pack_into(self.buf, _OFF_NAME, name[:NAME_BYTES])
         tail = events[-EVENTS:]
@@ -128,25 +133,26 @@ class StatusBlock:
             _EVENT.pack_into(self.buf, _OFF_EVENTS + i * _EVENT.size, 0, 0, 0.0, 0.0, -1)
         self._events_written = len(events)
         self._seq = seq + 1
-        _SEQ.pack_into(self.buf, 0, seq + 1)
+        self._seq_word[0] = seq + 1
 
     # --- reader -------------------------------------------------------------------------------
     def read(self, tries: int = 1000) -> Snapshot:
-        buf = self.buf
+        buf, word = self.buf, self._seq_word
         for _ in range(tries):
-            s1 = _SEQ.unpack_from(buf, 0)[0]
+            s1 = word[0]
             if s1 & 1:
                 continue
             vals = _CYCLE.unpack_from(buf, _OFF_CYCLE)
             raw_name = _NAME.unpack_from(buf, _OFF_NAME)[0]
             evs = [_EVENT.unpack_from(buf, _OFF_EVENTS + i * _EVENT.size) for i in range(EVENTS)]
-            if _SEQ.unpack_from(buf, 0)[0] == s1:
+            if word[0] == s1:
                 values = dict(zip(CYCLE_NAMES, vals, strict=True))
                 n = min(int(values["events_total"]), EVENTS)
                 return Snapshot(values, raw_name.rstrip(b"\0").decode("utf-8", "replace"), tuple(evs[:n]))
         raise TimeoutError("status block: the writer never left a consistent copy")
 
     def close(self) -> None:
+        self._seq_word.release()  # views first: the mapping cannot close under them
         self.buf = None  # type: ignore[assignment]
         self.shm.close()
         if self.owner:
