@@ -10,19 +10,37 @@ the cycle's p99/p50 beyond it is the cycle's own (I/O, branches, Newton iteratio
 
 from __future__ import annotations
 
+import contextlib
+import dataclasses
 import gc
 import statistics
+import tempfile
 import time
+from collections.abc import Iterator
 from pathlib import Path
 
+from rtcontrol.loop import ControlLoop
 from rtcontrol.run import CONFIG_DIR, Setup, SimSession
 from rtcontrol.supervisor import State
 
+# The cycle's parts, timed one by one in a second run (a wrapper per call adds ~0.3 us to each):
+# label -> (attribute path from the loop, method). The rest of the cycle is reported as "other".
+PARTS: dict[str, tuple[str, str]] = {
+    "sync": ("dev.drives", "send_sync"),
+    "tpdo_collect": ("dev.drives", "collect"),
+    "ft_read": ("dev.ft", "read"),
+    "estop_poll": ("dev.estop", "poll"),
+    "fk": ("law", "estimate_pose"),
+    "supervisor": ("sup", "check_motion"),
+    "law": ("law", "step"),
+    "rpdo_write": ("dev.drives", "write"),
+    "record": ("", "_record"),
+}
 
-def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]:
-    import dataclasses
-    import tempfile
 
+@contextlib.contextmanager
+def _running_loop(cycles: int, config_dir: Path) -> Iterator[ControlLoop]:
+    """The loop against the embedded simulator, Fig 9 started (approach, contact, force control)."""
     s = Setup.load(config_dir / "experiments" / "fig9-sponge-5N.yaml", config_dir)
     s.experiment = dataclasses.replace(s.experiment, duration_s=cycles * s.law.dt + 1.0)
     with tempfile.TemporaryDirectory() as tmp:
@@ -34,29 +52,40 @@ def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]
                 raise RuntimeError("bench: the loop did not reach HOLD")
             loop = session.loop
             assert loop is not None
-            loop.command("start", s.experiment)  # approach, contact and force control: the busy path
-            samples = [0.0] * cycles
-            ref = [0.0] * cycles
-            for _ in range(200):  # warm up, then size the reference workload to the cycle's median
-                loop.step()
-            warm = sorted(_cycle_us(loop) for _ in range(300))[150]
-            reps = _reference_reps(warm)
-            # as in the real-time process (rtcontrol.rt): the collector frozen and off while cycling
-            gc.collect()
-            gc.freeze()
-            gc.disable()
-            try:
-                for i in range(cycles):
-                    loop.step()
-                    samples[i] = loop.compute_us
-                    ref[i] = _reference_us(reps)
-            finally:
-                gc.enable()
-                gc.unfreeze()
+            loop.command("start", s.experiment)  # the busy path
+            yield loop
             if loop.sup.state is not State.RUNNING:
                 raise RuntimeError(f"bench: the run left RUNNING ({loop.sup.state.name})")
         finally:
             session.close()
+
+
+def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]:
+    out = _whole_cycle(cycles, config_dir)
+    out.update(_per_part(cycles, config_dir))
+    return out
+
+
+def _whole_cycle(cycles: int, config_dir: Path) -> dict[str, float]:
+    with _running_loop(cycles, config_dir) as loop:
+        samples = [0.0] * cycles
+        ref = [0.0] * cycles
+        for _ in range(200):  # warm up, then size the reference workload to the cycle's median
+            loop.step()
+        warm = sorted(_cycle_us(loop) for _ in range(300))[150]
+        reps = _reference_reps(warm)
+        # as in the real-time process (rtcontrol.rt): the collector frozen and off while cycling
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            for i in range(cycles):
+                loop.step()
+                samples[i] = loop.compute_us
+                ref[i] = _reference_us(reps)
+        finally:
+            gc.enable()
+            gc.unfreeze()
     samples.sort()
     ref.sort()
     n = len(samples)
@@ -71,6 +100,51 @@ def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]
         "host_reference_p99_over_p50": ref[p99] / statistics.median(ref),
         "cycle_p99_over_p50": samples[p99] / statistics.median(samples),
     }
+
+
+def _per_part(cycles: int, config_dir: Path) -> dict[str, float]:
+    """Per part of the cycle, p50/p99 in us over `cycles` (Fig 9 again, a run of its own)."""
+    times: dict[str, int] = {}
+    pc = time.perf_counter_ns
+
+    def timed(label: str, method):  # noqa: ANN001, ANN202
+        def call(*args, **kw):  # noqa: ANN002, ANN003, ANN202
+            t0 = pc()
+            r = method(*args, **kw)
+            times[label] = times.get(label, 0) + pc() - t0
+            return r
+        return call
+
+    rows: list[dict[str, int]] = []
+    with _running_loop(cycles, config_dir) as loop:
+        for label, (path, name) in PARTS.items():
+            obj = loop
+            for attr in filter(None, path.split(".")):
+                obj = getattr(obj, attr)
+            if obj is not None:
+                setattr(obj, name, timed(label, getattr(obj, name)))  # on the instance: gone with the session
+        for _ in range(200):
+            loop.step()
+        gc.collect()
+        gc.freeze()
+        gc.disable()
+        try:
+            for _ in range(cycles):
+                times.clear()
+                loop.step()
+                row = dict(times)
+                row["other"] = round(loop.compute_us * 1000) - sum(times.values())
+                rows.append(row)
+        finally:
+            gc.enable()
+            gc.unfreeze()
+    out: dict[str, float] = {}
+    n = len(rows)
+    for label in (*PARTS, "other"):
+        v = sorted(r.get(label, 0) / 1000.0 for r in rows)
+        out[f"cycle_part_{label}_us_p50"] = v[n // 2]
+        out[f"cycle_part_{label}_us_p99"] = v[min(n - 1, int(0.99 * n))]
+    return out
 
 
 def _cycle_us(loop) -> float:  # noqa: ANN001

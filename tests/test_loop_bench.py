@@ -13,6 +13,10 @@ def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
     assert f["cycle_compute_us_p99"] <= f["cycle_compute_us_max"]
     assert f["cycle_p99_over_p50"] == f["cycle_compute_us_p99"] / f["cycle_compute_us_p50"]
     assert f["host_reference_p99_over_p50"] >= 1.0
+    from rtcontrol.loop_bench import PARTS
+
+    for part in (*PARTS, "other"):  # every part of the cycle timed (the e-stop board is configured)
+        assert 0 < f[f"cycle_part_{part}_us_p50"] <= f[f"cycle_part_{part}_us_p99"], part
 
 
 def test_bench_run_merges_the_parts_and_states_the_hosts_speed(monkeypatch) -> None:  # noqa: ANN001
