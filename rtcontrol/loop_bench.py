@@ -60,6 +60,19 @@ def _running_loop(cycles: int, config_dir: Path) -> Iterator[ControlLoop]:
             session.close()
 
 
+@contextlib.contextmanager
+def _collector_off() -> Iterator[None]:
+    """As in the real-time process (rtcontrol.rt): the collector frozen and off while cycling."""
+    gc.collect()
+    gc.freeze()
+    gc.disable()
+    try:
+        yield
+    finally:
+        gc.enable()
+        gc.unfreeze()
+
+
 def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]:
     out = _whole_cycle(cycles, config_dir)
     out.update(_per_part(cycles, config_dir))
@@ -74,18 +87,11 @@ def _whole_cycle(cycles: int, config_dir: Path) -> dict[str, float]:
             loop.step()
         warm = sorted(_cycle_us(loop) for _ in range(300))[150]
         reps = _reference_reps(warm)
-        # as in the real-time process (rtcontrol.rt): the collector frozen and off while cycling
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        try:
+        with _collector_off():
             for i in range(cycles):
                 loop.step()
                 samples[i] = loop.compute_us
                 ref[i] = _reference_us(reps)
-        finally:
-            gc.enable()
-            gc.unfreeze()
     samples.sort()
     ref.sort()
     n = len(samples)
@@ -125,19 +131,13 @@ def _per_part(cycles: int, config_dir: Path) -> dict[str, float]:
                 setattr(obj, name, timed(label, getattr(obj, name)))  # on the instance: gone with the session
         for _ in range(200):
             loop.step()
-        gc.collect()
-        gc.freeze()
-        gc.disable()
-        try:
+        with _collector_off():
             for _ in range(cycles):
                 times.clear()
                 loop.step()
                 row = dict(times)
                 row["other"] = round(loop.compute_us * 1000) - sum(times.values())
                 rows.append(row)
-        finally:
-            gc.enable()
-            gc.unfreeze()
     out: dict[str, float] = {}
     n = len(rows)
     for label in (*PARTS, "other"):
