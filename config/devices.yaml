@@ -20,6 +20,8 @@ can:
   drive_heartbeat_ms: 10           # drives' 0x1017 producer time
   drive_heartbeat_timeout_ms: 50   # the driver reports a drive lost after this
   tpdo_deadline_fraction: 0.5      # collect() waits for TPDOs at most this fraction of the period
+  tpdo_wait: block                 # block: sleep in select() until the first TPDO, then poll for the rest;
+                                   # spin: poll throughout (an isolated core of a real-time kernel)
   tpdo_missing_limit: 3            # consecutive missing TPDOs before the supervisor is told
   quick_stop_option: 2             # 0x605A: stop, then Switch on disabled
   max_bus_load: 0.70

@@ -376,3 +376,50 @@ def test_start_up_names_a_drive_that_does_not_answer(cfg, platform):
     finally:
         emu.close()
         drives.close()
+
+
+@pytest.mark.parametrize("wait", ["block", "spin"])
+def test_wall_clock_collect_over_sockets_blocks_or_spins_as_configured(cfg, platform, wait):
+    """localcan has sockets: "block" sleeps in select() until the first TPDO, "spin" polls; both collect all."""
+    import dataclasses
+
+    lcfg = dataclasses.replace(cfg.with_interface("localcan", f"wait-{wait}-{time.monotonic_ns()}-"), tpdo_wait=wait)
+    plant = FirstOrderLegs.from_platform(platform)
+    emu = DriveEmulator.from_config(lcfg, plant, platform, 0.001)
+    drives = LegDrives.from_config(lcfg, platform, 0.001)
+    assert (drives._wait_fds is not None) is (wait == "block")
+    try:
+        emu.start_thread()
+        drives.start()
+        fresh = 0
+        for _ in range(50):
+            drives.send_sync()
+            fb = drives.collect(time.perf_counter_ns() + 500_000_000)  # generous: loaded CI machine
+            fresh += fb.all_fresh
+            drives.write([0.5] * 6)
+        assert fresh == 50 and fb.all_enabled
+        # Nobody answers (emulator stopped): collect returns at its deadline; blocking costs no CPU.
+        emu.stop_thread()
+        drives.send_sync()
+        wall0, cpu0 = time.perf_counter(), time.thread_time()
+        fb = drives.collect(time.perf_counter_ns() + 200_000_000)
+        wall, cpu = time.perf_counter() - wall0, time.thread_time() - cpu0
+        assert not fb.all_fresh and wall >= 0.2
+        if wait == "block":
+            assert cpu < 0.5 * wall, (cpu, wall)
+    finally:
+        emu.close()
+        drives.close()
+
+
+def test_collect_spins_on_a_bus_without_a_socket(cfg, platform):
+    """inproc has no file descriptor to wait on: "block" falls back to polling, and still collects."""
+    vcfg = cfg.with_interface("inproc", f"nofd-{time.monotonic_ns()}-")
+    drives = LegDrives.from_config(vcfg, platform, 0.001)
+    try:
+        assert vcfg.tpdo_wait == "block" and drives._wait_fds is None
+        drives.send_sync()
+        fb = drives.collect(time.perf_counter_ns() + 20_000_000)
+        assert not fb.all_fresh
+    finally:
+        drives.close()

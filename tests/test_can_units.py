@@ -161,6 +161,7 @@ def test_overloaded_bus_is_refused_naming_the_bus():
          "must be at least 3x controller_heartbeat_ms"),
         (lambda d: d.update(eds="nope.eds"), "file not found"),
         (lambda d: d.update(bitrat=5), "unknown key"),
+        (lambda d: d.update(tpdo_wait="hover"), r"tpdo_wait.*must be one of block, spin.*hover"),
     ],
 )
 def test_config_errors_name_key_and_value(mutate, match):

@@ -42,6 +42,7 @@ class CanConfig:
     drive_heartbeat_timeout_s: float = 0.050  # the driver declares a drive's heartbeat lost after this
     drive_consumer_timeout_s: float = 0.080  # drives' 0x1016: controller heartbeat lost -> fault (devices.yaml)
     tpdo_deadline_fraction: float = 0.5  # collect() waits at most this fraction of the period
+    tpdo_wait: str = "block"  # how collect() waits: "block" in select() on the buses' sockets, or "spin"
     tpdo_missing_limit: int = 3  # consecutive missing TPDOs before a TPDO_MISSING event
     quick_stop_option: int = 2  # 0x605A: 2 = stop, then Switch on disabled
     max_bus_load: float = CIA_MAX_LOAD
@@ -83,9 +84,10 @@ class CanConfig:
         return dataclasses.replace(self, buses=buses)
 
 
+TPDO_WAITS = ("block", "spin")
 _KEYS = {
     "bitrate", "controller_node_id", "controller_heartbeat_ms", "drive_heartbeat_ms",
-    "drive_heartbeat_timeout_ms", "drive_consumer_timeout_ms", "tpdo_deadline_fraction",
+    "drive_heartbeat_timeout_ms", "drive_consumer_timeout_ms", "tpdo_deadline_fraction", "tpdo_wait",
     "tpdo_missing_limit", "quick_stop_option", "eds", "max_bus_load", "buses", "drives",
 }  # fmt: skip
 
@@ -162,6 +164,7 @@ def parse_can_section(s: Section, base_dir: Path) -> CanConfig:
         drive_heartbeat_timeout_s=drive_to,
         drive_consumer_timeout_s=consumer,
         tpdo_deadline_fraction=s.number("tpdo_deadline_fraction", 0.5, gt=0, lt=1),
+        tpdo_wait=s.string("tpdo_wait", "block", choices=TPDO_WAITS),
         tpdo_missing_limit=s.integer("tpdo_missing_limit", 3, ge=1),
         quick_stop_option=s.integer("quick_stop_option", 2, ge=-32768, le=32767),
         max_bus_load=s.number("max_bus_load", CIA_MAX_LOAD, gt=0, le=1),

@@ -20,6 +20,7 @@ fault the supervisor must act on becomes a `DriveEvent` (see `drain_events`).
 
 from __future__ import annotations
 
+import select
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -61,6 +62,15 @@ _pack_rpdo = cc.RPDO1.pack_into
 _INT16_MAX, _INT16_MIN = cc.INT16_MAX, cc.INT16_MIN
 _TPDO_DLC, _HB_DLC, _EMCY_DLC = cc.TPDO1_DLC, cc.HEARTBEAT_DLC, cc.EMCY_DLC
 _BUS_ERRORS = (can.CanError, OSError)  # what a full transmit queue / ENOBUFS raises from bus.send
+
+
+def _fileno(bus: can.BusABC) -> int | None:
+    """The bus's socket to wait on, or None (python-can's BusABC.fileno raises when there is none)."""
+    try:
+        fd = bus.fileno()
+    except (NotImplementedError, AttributeError, OSError):
+        return None
+    return fd if isinstance(fd, int) and fd >= 0 else None
 
 
 class DriveStartError(DriverError):
@@ -190,6 +200,11 @@ class LegDrives:
             for d in cfg.drives
         ]
         self._zeros = [0.0] * n
+        # collect() sleeps in select() on the buses' sockets until the TPDOs or the deadline, when every
+        # bus has one (socketcan, localcan) and the config does not ask for spinning: a spinning CPU
+        # slows its neighbours on a VM (docs/timing.md) and burns the core the drives' answer waits on.
+        fds = [_fileno(b) for b in self.buses]
+        self._wait_fds = fds if cfg.tpdo_wait == "block" and None not in fds else None
         self.fb = LegFeedback(n, length_min)
         self.events: deque[DriveEvent] = deque(maxlen=1024)
         self.emcy_log: deque[EmcyRecord] = deque(maxlen=64)
@@ -377,7 +392,7 @@ class LegDrives:
         import select
 
         end = time.monotonic() + timeout_s
-        fds = [b.fileno() for b in self.buses if hasattr(b, "fileno")]
+        fds = [fd for fd in map(_fileno, self.buses) if fd is not None]
         self._drain(False)
         while self._pending:
             left = end - time.monotonic()
@@ -397,9 +412,19 @@ class LegDrives:
         """
         clock = self.clock_ns
         self._drain(False)
-        if deadline_ns is not None:
-            while self._pending and clock() < deadline_ns:
-                self._drain(False)
+        if deadline_ns is not None and self._pending:
+            fds = self._wait_fds
+            if fds is None:
+                while self._pending and clock() < deadline_ns:
+                    self._drain(False)
+            else:
+                # Sleep until the first answer frame, then spin for the rest: the drives answer one
+                # SYNC back to back, and every further wake-up would cost the host's latency again.
+                left = deadline_ns - clock()
+                if left > 0 and select.select(fds, (), (), left * 1e-9)[0]:
+                    self._drain(False)
+                    while self._pending and clock() < deadline_ns:
+                        self._drain(False)
         now = clock()
         fb = self.fb
         cycle = fb.cycle = self.cycle
