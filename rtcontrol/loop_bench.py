@@ -76,6 +76,7 @@ def _collector_off() -> Iterator[None]:
 def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]:
     out = _whole_cycle(cycles, config_dir)
     out.update(_per_part(cycles, config_dir))
+    out.update(_io_floor(cycles, config_dir))
     return out
 
 
@@ -145,6 +146,42 @@ def _per_part(cycles: int, config_dir: Path) -> dict[str, float]:
         out[f"cycle_part_{label}_us_p50"] = v[n // 2]
         out[f"cycle_part_{label}_us_p99"] = v[min(n - 1, int(0.99 * n))]
     return out
+
+
+# What the floor run makes free (instance attributes, gone with the session): the law, FK and the
+# supervisor's per-cycle checks. What is left is I/O: SYNC, TPDOs, the F/T datagram, the e-stop board,
+# RPDOs, the record and the loop's own bookkeeping, as the real cycle does them.
+FREE_IN_FLOOR: tuple[tuple[str, str], ...] = (
+    ("law", "step"), ("law", "estimate_pose"), ("sup", "check_motion"), ("sup", "check_tracking"),
+)
+
+
+def _io_floor(cycles: int, config_dir: Path) -> dict[str, float]:
+    """The cycle with the law, FK and the supervisor's checks made free (`cycle_io_floor_us_*`).
+
+    No law however fast (compiled, or none) brings the whole cycle below this: it is what the
+    drivers' I/O and codecs, the telemetry record and the loop cost against the embedded simulator
+    on this host. The law holds zero volts and FK keeps the last pose, so the platform sits still;
+    the run stays in RUNNING (checked on leaving), so the cycle takes the same path as the full one.
+    """
+    zeros = [0.0] * 6
+    with _running_loop(cycles, config_dir) as loop:
+        for _ in range(200):
+            loop.step()
+        law = loop.law
+        free = {"step": lambda *a, **k: zeros, "estimate_pose": lambda lengths: law.measured_pose}
+        for owner, name in FREE_IN_FLOOR:
+            setattr(getattr(loop, owner), name, free.get(name, lambda *a, **k: None))
+        samples = [0.0] * cycles
+        with _collector_off():
+            for i in range(cycles):
+                loop.step()
+                samples[i] = loop.compute_us
+    samples.sort()
+    return {
+        "cycle_io_floor_us_p50": statistics.median(samples),
+        "cycle_io_floor_us_p99": samples[min(cycles - 1, int(0.99 * cycles))],
+    }
 
 
 def _cycle_us(loop) -> float:  # noqa: ANN001

@@ -20,6 +20,9 @@ a virtual machine: there a busy neighbour CPU delays the loop's CPU (on this pro
 Firecracker VMs a spinning simulator took cyclictest's p99 from ~1-2 ms to ~13 ms), which is also
 why the simulator sleeps on its sockets unless `--busy-poll` is given (it then spins and answers a
 SYNC without a wake-up of its own, the better model of always-awake drives on a real-time host).
+For the same reason the loop sleeps in select() for the first TPDO (`can.tpdo_wait: block`, the
+default) instead of polling: here that took the share of cycles with every TPDO in time from
+42-63 % to 84-94 % (docs/timing.md).
 """
 
 from __future__ import annotations
@@ -183,6 +186,7 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
         "rt_applied": report.applied,
         "rt_warnings": report.warnings,
         "rate_hz": 1.0 / s.law.dt,
+        "tpdo_wait": s.devices.can.tpdo_wait,
         "state_ok": held and state in (State.RUNNING, State.HOLD, State.STOPPING),
     }
 
@@ -238,7 +242,9 @@ def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR, busy_poll
         if ours["startup_fault"]:
             print(f"the loop did not reach HOLD against the simulator: {ours['startup_fault']}")
         sim = ours["simulator"]
-        print(f"simulator: {sim['process']}, CAN over {sim['can']}; {'; '.join(sim['placement']) or 'not placed'}")
+        print(f"simulator: {sim['process']}, CAN over {sim['can']}; {'; '.join(sim['placement']) or 'not placed'}; "
+              f"the loop waits for TPDOs by {'polling' if ours['tpdo_wait'] == 'spin' else 'sleeping in select()'} "
+              "(can.tpdo_wait)")
         for warn in ours["rt_warnings"]:
             print(f"warning: {warn}")
         print(f"timing contract (wake-up p99 + compute p99 <= {contract:.0f} us, overruns <= 0.1 %): "

@@ -17,6 +17,32 @@ def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
 
     for part in (*PARTS, "other"):  # every part of the cycle timed (the e-stop board is configured)
         assert 0 < f[f"cycle_part_{part}_us_p50"] <= f[f"cycle_part_{part}_us_p99"], part
+    assert 0 < f["cycle_io_floor_us_p50"] <= f["cycle_io_floor_us_p99"]
+
+
+def test_io_floor_run_makes_the_law_free_and_still_cycles_the_io(monkeypatch) -> None:  # noqa: ANN001
+    """The floor run must not call the law, FK or the checks, and must still do every cycle's I/O."""
+    from drivers.canopen402.driver import LegDrives
+    from rtcontrol import loop_bench
+    from rtcontrol.control_law import ControlLaw
+
+    calls = {"law_at_sync": 0, "sync": 0}
+    law_step, send_sync = ControlLaw.step, LegDrives.send_sync
+
+    def counting_step(self, *a, **k):  # noqa: ANN001, ANN002, ANN003, ANN202
+        calls["law_at_sync"] = calls["sync"]  # the cycle of the last law call
+        return law_step(self, *a, **k)
+
+    def counting_sync(self):  # noqa: ANN001, ANN202
+        calls["sync"] += 1
+        return send_sync(self)
+
+    monkeypatch.setattr(ControlLaw, "step", counting_step)
+    monkeypatch.setattr(LegDrives, "send_sync", counting_sync)
+    loop_bench._io_floor(300, loop_bench.CONFIG_DIR)
+    # start-up and the 200 warm-up cycles run the law; the 300 measured ones only the I/O
+    assert calls["law_at_sync"] > 0 and calls["sync"] >= 500
+    assert calls["law_at_sync"] <= calls["sync"] - 300
 
 
 def test_bench_run_merges_the_parts_and_states_the_hosts_speed(monkeypatch) -> None:  # noqa: ANN001
