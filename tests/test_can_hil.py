@@ -341,6 +341,19 @@ def test_disable_turns_amplifiers_off(rig):
     assert rig.drives.drain_events() == []
 
 
+def _collect_free_running(emu, drives, cycles: int = 50) -> None:  # noqa: ANN001
+    """Start the drives against an emulator serving from its own thread; every cycle's TPDOs arrive."""
+    emu.start_thread()
+    drives.start()
+    fresh = 0
+    for _ in range(cycles):
+        drives.send_sync()
+        fb = drives.collect(time.perf_counter_ns() + 500_000_000)  # generous: loaded CI machine
+        fresh += fb.all_fresh
+        drives.write([0.5] * 6)
+    assert fresh == cycles and fb.all_enabled
+
+
 def test_free_running_emulator_with_a_collect_deadline(cfg, platform):
     """Wall-clock collect: the emulator answers from its own thread; nothing here is lockstep."""
     vcfg = cfg.with_interface("virtual", "free-")
@@ -348,15 +361,7 @@ def test_free_running_emulator_with_a_collect_deadline(cfg, platform):
     emu = DriveEmulator.from_config(vcfg, plant, platform, 0.001)
     drives = LegDrives.from_config(vcfg, platform, 0.001)
     try:
-        emu.start_thread()
-        drives.start()
-        fresh = 0
-        for _ in range(50):
-            drives.send_sync()
-            fb = drives.collect(time.perf_counter_ns() + 500_000_000)  # generous: loaded CI machine
-            fresh += fb.all_fresh
-            drives.write([0.5] * 6)
-        assert fresh == 50 and fb.all_enabled
+        _collect_free_running(emu, drives)
     finally:
         emu.close()
         drives.close()
@@ -389,15 +394,7 @@ def test_wall_clock_collect_over_sockets_blocks_or_spins_as_configured(cfg, plat
     drives = LegDrives.from_config(lcfg, platform, 0.001)
     assert (drives._wait_fds is not None) is (wait == "block")
     try:
-        emu.start_thread()
-        drives.start()
-        fresh = 0
-        for _ in range(50):
-            drives.send_sync()
-            fb = drives.collect(time.perf_counter_ns() + 500_000_000)  # generous: loaded CI machine
-            fresh += fb.all_fresh
-            drives.write([0.5] * 6)
-        assert fresh == 50 and fb.all_enabled
+        _collect_free_running(emu, drives)
         # Nobody answers (emulator stopped): collect returns at its deadline; blocking costs no CPU.
         emu.stop_thread()
         drives.send_sync()
