@@ -420,3 +420,39 @@ def test_collect_spins_on_a_bus_without_a_socket(cfg, platform):
         assert not fb.all_fresh
     finally:
         drives.close()
+
+
+def test_blocking_collect_sleeps_again_after_a_frame_that_is_not_a_tpdo(cfg, platform):
+    """A drive heartbeat wakes the wait first; the TPDOs come 100 ms later: still collected, no spinning."""
+    import threading
+
+    lcfg = cfg.with_interface("localcan", f"hbwake-{time.monotonic_ns()}-")
+    drives = LegDrives.from_config(lcfg, platform, 0.001)
+    peers = [can.Bus(interface="localcan", channel=b.channel) for b in lcfg.buses]
+    try:
+        for p in peers:
+            p.recv(0.0)  # take in the driver's HELLO: the peer now sends to it
+
+        def answer() -> None:
+            for d in lcfg.drives:
+                peer = peers[lcfg.bus_index(d.bus)]
+                peer.send(can.Message(arbitration_id=cc.COB_HEARTBEAT + d.node_id, data=[0x05], is_extended_id=False))
+            time.sleep(0.1)
+            for d in lcfg.drives:
+                data = cc.TPDO1.pack(0x0237, 1000, 0)  # Operation enabled
+                peer = peers[lcfg.bus_index(d.bus)]
+                peer.send(can.Message(arbitration_id=cc.COB_TPDO1 + d.node_id, data=data, is_extended_id=False))
+
+        drives.send_sync()
+        t = threading.Thread(target=answer)
+        wall0, cpu0 = time.perf_counter(), time.thread_time()
+        t.start()
+        fb = drives.collect(time.perf_counter_ns() + 2_000_000_000)
+        wall, cpu = time.perf_counter() - wall0, time.thread_time() - cpu0
+        t.join()
+        assert fb.all_fresh and fb.all_enabled and wall >= 0.1
+        assert cpu < 0.5 * wall, (cpu, wall)
+    finally:
+        for p in peers:
+            p.shutdown()
+        drives.close()

@@ -418,13 +418,18 @@ class LegDrives:
                 while self._pending and clock() < deadline_ns:
                     self._drain(False)
             else:
-                # Sleep until the first answer frame, then spin for the rest: the drives answer one
-                # SYNC back to back, and every further wake-up would cost the host's latency again.
-                left = deadline_ns - clock()
-                if left > 0 and select.select(fds, (), (), left * 1e-9)[0]:
+                # Sleep until the first TPDO, then spin for the rest: the drives answer one SYNC back
+                # to back, and every further wake-up would cost the host's latency again. A wake-up
+                # for another frame (a heartbeat) sleeps again.
+                while self._pending:
+                    left = deadline_ns - clock()
+                    if left <= 0 or not select.select(fds, (), (), left * 1e-9)[0]:
+                        break
+                    before = self._pending
                     self._drain(False)
-                    while self._pending and clock() < deadline_ns:
-                        self._drain(False)
+                    if self._pending < before:
+                        while self._pending and clock() < deadline_ns:
+                            self._drain(False)
         now = clock()
         fb = self.fb
         cycle = fb.cycle = self.cycle
