@@ -33,16 +33,17 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if not args.sim and not args.sim_info:
         print("rtcontrol run: without --sim the experiment goes to the daemon (`rtcontrol start`)", file=sys.stderr)
         return 2
-    return _run(Path(args.experiment), args.out, Path(args.config), args.json, args.sim_info)
+    return _run(Path(args.experiment), args.out, Path(args.config), args.json, args.sim_info, args.lockstep)
 
 
-def _run(experiment: Path, out: str, config: Path, as_json: bool, sim_info: str | None = None) -> int:
+def _run(experiment: Path, out: str, config: Path, as_json: bool, sim_info: str | None = None,
+         lockstep: bool = True) -> int:
     import json
 
     from rtcontrol.run import run_experiment
 
     info = json.loads(Path(sim_info).read_text()) if sim_info else None
-    result = run_experiment(experiment, out, config_dir=config, sim_info=info,
+    result = run_experiment(experiment, out, config_dir=config, sim_info=info, lockstep=lockstep,
                             progress=None if as_json else lambda m: print(f"  {m}", file=sys.stderr))
     s = result.summary
     if as_json:
@@ -57,7 +58,11 @@ def _run(experiment: Path, out: str, config: Path, as_json: bool, sim_info: str 
         print(f"  position steady-state error {_fmt(s['position']['steady_state_error_um'], 'um')}, "
               f"orientation {_fmt(s['orientation']['steady_state_error_udeg'], 'udeg')}")
         print(f"  compute p50/p99/max {t['compute_us']['p50']}/{t['compute_us']['p99']}/{t['compute_us']['max']} us, "
-              f"{t['cycles']} cycles")
+              f"{t['cycles']} cycles, {t['mode']}")
+        if t["mode"] != "lockstep":
+            w = t["wakeup_latency_us"]
+            print(f"  wake-up latency p50/p99/max {w['p50']}/{w['p99']}/{w['max']} us, "
+                  f"{t['deadline_misses']} missed period(s)")
         print(f"  folder {result.folder}")
         print(f"  plot   {result.folder / 'plot.png'}")
     ok = s["safety"]["completed"]
@@ -110,7 +115,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("run", help="run an experiment YAML and leave a run folder")
     p.add_argument("experiment", help="experiment YAML (see config/experiments/)")
     p.add_argument("--sim", action="store_true", help="start the HIL simulator alongside (lockstep unless told)")
-    p.add_argument("--lockstep", action="store_true", default=True, help="lockstep with the simulator (default)")
+    mode = p.add_mutually_exclusive_group()
+    mode.add_argument("--lockstep", dest="lockstep", action="store_true", default=True,
+                      help="lockstep with the simulator: deterministic, machine-speed independent (default)")
+    mode.add_argument("--wallclock", dest="lockstep", action="store_false",
+                      help="real time: absolute deadlines, controller.yaml timing: (SCHED_FIFO, mlockall, ...)")
     p.add_argument("--out", default="runs", help="runs folder (default runs/)")
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")

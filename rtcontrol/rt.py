@@ -69,6 +69,8 @@ class RtHost:
         self.settings = settings
         self.report = RtReport()
         self._dma_fd: int | None = None
+        self._affinity: set[int] | None = None
+        self._locked = False
 
     def apply(self) -> RtReport:
         s, r = self.settings, self.report
@@ -81,12 +83,14 @@ class RtHost:
                                   "grant CAP_SYS_NICE / LimitRTPRIO for real-time scheduling")
         if s.cpu is not None:
             try:
+                self._affinity = os.sched_getaffinity(0)
                 os.sched_setaffinity(0, {s.cpu})
                 r.applied.append(f"pinned to CPU {s.cpu}")
             except OSError as exc:
                 r.warnings.append(f"CPU affinity {s.cpu} failed ({exc.strerror})")
         if s.lock_memory:
             if _libc.mlockall(MCL_CURRENT | MCL_FUTURE) == 0:
+                self._locked = True
                 r.applied.append("mlockall")
             else:
                 err = ctypes.get_errno()
@@ -108,6 +112,14 @@ class RtHost:
         return r
 
     def release(self) -> None:
+        """Undo apply() for a process that goes on after the loop (qualify, `run --wallclock`, tests)."""
+        if self._affinity is not None:
+            with contextlib.suppress(OSError):
+                os.sched_setaffinity(0, self._affinity)
+            self._affinity = None
+        if self._locked:
+            _libc.munlockall()
+            self._locked = False
         if self._dma_fd is not None:
             os.close(self._dma_fd)
             self._dma_fd = None

@@ -1,4 +1,8 @@
-"""`rtcontrol run EXPERIMENT.yaml [--sim] [--lockstep] [--out DIR]`: one experiment, one run folder.
+"""`rtcontrol run EXPERIMENT.yaml [--sim] [--lockstep | --wallclock] [--out DIR]`: one experiment, one run folder.
+
+Lockstep (default) is deterministic; `--wallclock` runs the same sequence on absolute deadlines with
+controller.yaml's real-time settings (the embedded simulator steps inline in the cycle, so the host
+must hold the rate with it: the wall-clock drills use 500 Hz on the shared test machines).
 
 A run folder holds:
     config/                 the resolved experiment, platform, controller and device files
@@ -238,15 +242,24 @@ class SimSession:
             loop.command("reset")
             loop.run_lockstep(100)
         else:
-            loop.run_wallclock(int(rate * 0.5), until=lambda: not ft.biasing and loop.cycle > 20)  # type: ignore[attr-defined]
+            # the bias takes its samples (one per cycle), however low the rate: a count, as in lockstep
+            loop.run_wallclock(ft.config.software_bias_samples + int(rate * 0.5),  # type: ignore[attr-defined]
+                               until=lambda: not ft.biasing and loop.cycle > 20)  # type: ignore[attr-defined]
             loop.command("reset")
             loop.run_wallclock(int(rate * 0.5),
                                until=lambda: sup.state is State.DISABLED and not (estop and estop.pressed))
         if ft.biasing or sup.state is not State.DISABLED or (estop is not None and estop.pressed):  # type: ignore[attr-defined]
+            why = ("the F/T bias is not done" if ft.biasing else  # type: ignore[attr-defined]
+                   "the e-stop is still pressed" if estop is not None and estop.pressed else
+                   f"{sup.state.name}" + (f": {sup.active.describe()}" if sup.active else ""))
+            loop._notify(f"not armed: {why}")
             return False
         loop.command("arm")
         run = loop.run_lockstep if loop.lockstep else loop.run_wallclock
         run(int(rate * (s.limits.enable_timeout_s + 0.5)), until=lambda: sup.state is not State.ENABLING)
+        if sup.state is not State.HOLD:
+            cause = f": {sup.active.describe()}" if sup.active else ""
+            loop._notify(f"not holding after arm: {sup.state.name}{cause}")
         return sup.state is State.HOLD
 
     def close(self) -> None:
@@ -276,16 +289,25 @@ def run_experiment(
     progress=None,  # noqa: ANN001 - callable(str) or None
     sim_info: dict | None = None,
 ) -> RunResult:
-    """One experiment against the embedded simulator, or (sim_info) against `hil-sim serve`."""
+    """One experiment against the embedded simulator, or (sim_info) against `hil-sim serve`.
+
+    lockstep=False: wall clock, the real-time settings of controller.yaml `timing:` applied (warnings
+    in the progress output when not permitted); with the embedded simulator its step runs inline in
+    the cycle (one busy thread), so the host must hold the rate with the simulator's time in it.
+    """
     s = Setup.load(experiment_file, config_dir)
     if not sim and sim_info is None:
         raise RtControlError("runs on the real platform go through `rtcontrol daemon`; use --sim here")
-    if lockstep is False:
-        raise RtControlError("wall-clock runs against the embedded simulator: use `rtcontrol qualify`")
     folder = run_folder(Path(out), s.experiment.name)
     cycles = int(round(s.experiment.duration_s / s.law.dt))
-    session = SimSession(s, folder, progress=progress, remote_info=sim_info)
+    session = SimSession(s, folder, lockstep=lockstep, progress=progress, remote_info=sim_info)
+    host = None
     try:
+        if not lockstep:
+            host = rt.RtHost(s.timing)
+            for warning in host.apply().warnings:
+                if progress:
+                    progress(f"warning: {warning}")
         if session.prepare():
             if session.simulator is not None:
                 from hil_sim.faults import schedule_experiment_faults
@@ -294,6 +316,8 @@ def run_experiment(
                 schedule_experiment_faults(session.simulator, s.experiment.file)
             script(session.loop, s, cycles)  # type: ignore[arg-type]
     finally:
+        if host is not None:
+            host.release()
         session.close()
     loop = session.loop
     summary = summarize(folder, s, loop)
@@ -307,16 +331,17 @@ def run_experiment(
 
 
 def script(loop: ControlLoop, s: Setup, cycles: int) -> None:
-    """The operator's sequence once the loop holds: start, run, stop, hold, disarm (lockstep cycles)."""
+    """The operator's sequence once the loop holds: start, run, stop, hold, disarm (in the loop's mode)."""
     sup = loop.sup
     rate = 1.0 / s.law.dt
-    loop.run_lockstep(int(rate * 0.05))
+    run = loop.run_lockstep if loop.lockstep else loop.run_wallclock
+    run(int(rate * 0.05))
     loop.command("start", s.experiment)
-    loop.run_lockstep(cycles + 1, until=lambda: sup.state is not State.RUNNING)
-    loop.run_lockstep(int(rate * 1.0), until=lambda: sup.state is not State.STOPPING)
-    loop.run_lockstep(int(rate * 0.05))
+    run(cycles + 1, until=lambda: sup.state is not State.RUNNING)
+    run(int(rate * 1.0), until=lambda: sup.state is not State.STOPPING)
+    run(int(rate * 0.05))
     loop.command("disarm")
-    loop.run_lockstep(5)
+    run(5)
 
 
 def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
@@ -333,7 +358,7 @@ def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
         sel = cols
     summary = {"name": s.experiment.name, "experiment": str(s.experiment.file)}
     summary.update(metrics.summarize(sel, s.law.force_law.contact_threshold))
-    summary["timing"]["mode"] = "lockstep"
+    summary["timing"]["mode"] = "lockstep" if loop is None or loop.lockstep else "wall clock"
     sup = loop.sup if loop is not None else None
     summary["safety"] = {
         "final_state": sup.state.name if sup else "UNKNOWN",

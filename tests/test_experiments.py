@@ -48,6 +48,7 @@ def test_fig9_sponge_5N(runs) -> None:  # noqa: ANN001
     assert f["steady_state_error_N"] <= 0.05
     for name in ("telemetry.csv", "can.log", "plot.png", "summary.json", "config/experiment.yaml"):
         assert (folder / name).exists(), name
+    assert s["timing"]["mode"] == "lockstep" and s["timing"]["wakeup_latency_us"]["p50"] is None  # no deadlines
 
 
 @pytest.mark.parametrize("name", ["fig10-sponge-10N", "fig18-spring-2300", "fig19-spring-5000"])
