@@ -11,8 +11,10 @@ reads the status block and the telemetry ring, and sends commands down the comma
     sd_notify        READY=1 once the loop reports the devices up; STATUS= on every state change;
                      WATCHDOG=1 every WATCHDOG_USEC/2, only while the loop's heartbeat advances.
     run folders      one per `start`: config/, telemetry.csv (rows of that run, drained from the
-                     ring every tick and flushed), summary.json + plot.png when the run ends, on
-                     SIGTERM, or when the real-time process died (then from the rows it left).
+                     ring every tick and flushed), can.log (socketcan buses only: rtcontrol.canlog,
+                     threads of this process on sockets of their own), summary.json + plot.png when
+                     the run ends, on SIGTERM, or when the real-time process died (then from the rows
+                     it left).
 """
 
 from __future__ import annotations
@@ -38,7 +40,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from rtcontrol import ipc, logs
+from rtcontrol import canlog, ipc, logs
 from rtcontrol.config import load_yaml
 from rtcontrol.errors import ConfigError, RtControlError
 from rtcontrol.run import run_folder
@@ -212,6 +214,7 @@ class Pending:
     seq: int
     deadline: float
     judge: Callable[[ipc.Snapshot], dict | None]  # a reply once decided, None to keep waiting
+    abandon: Callable[[], None] | None = None  # called if it times out or the daemon exits with it pending
 
 
 @dataclass
@@ -224,12 +227,20 @@ class Client:
 
 
 class RunRecorder:
-    """One run folder: rows of the run appended to telemetry.csv as they are drained."""
+    """One run folder: rows of the run appended to telemetry.csv as they are drained; can.log beside it.
+
+    `can_log` (an rtcontrol.canlog.CanRecorder, already started, or None) records the CAN buses
+    until `finish_can_log()`; `can_log_reason` says why there is none (summary.json `can_log`).
+    """
 
     TAIL_S = 0.25  # rows kept after the run leaves RUNNING/STOPPING (the stop shows in the record)
 
     def __init__(self, folder: Path, experiment: Any, token: int, t0_cycle: int, finished_before: int,
-                 rate_hz: float) -> None:
+                 rate_hz: float, can_log: canlog.CanRecorder | None = None, can_log_reason: str | None = None,
+                 can_log_skipped: dict[str, str] | None = None) -> None:
+        self.can_log = can_log
+        self.can_log_reason = can_log_reason
+        self.can_log_skipped = dict(can_log_skipped or {})
         self.folder = folder
         self.experiment = experiment
         self.token = token
@@ -265,6 +276,15 @@ class RunRecorder:
             os.fsync(self.csv.fileno())
             self.csv.close()
 
+    def finish_can_log(self) -> dict[str, Any]:
+        """Stop the CAN recording (idempotent); summary.json's `can_log` entry."""
+        if self.can_log is None:
+            return {"file": None, "reason": self.can_log_reason or "not recorded"}
+        entry = self.can_log.stop()
+        if self.can_log_skipped:
+            entry["not_recorded"] = dict(self.can_log_skipped)
+        return entry
+
 
 def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: bool, plot: bool = True) -> dict:
     """summary.json (+ plot.png) from the run's telemetry.csv and the last status the loop left."""
@@ -275,6 +295,7 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
     from rtcontrol.run import _clean
 
     exp = rec.experiment
+    can_entry = rec.finish_can_log()  # first: the frames up to the end of the run, not the plot's time
     summary: dict[str, Any] = {"name": exp.name, "experiment": str(exp.file)}
     cols = load_csv(rec.folder / "telemetry.csv") if rec.rows else {}
     if rec.rows and cols and cols["t_s"].size:
@@ -296,6 +317,7 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
     }
     summary["reference"] = {"force_N": exp.force_N}
     summary["rows"] = rec.rows
+    summary["can_log"] = can_entry
     summary["cycles"] = [rec.t0, rec.last_cycle]
     (rec.folder / "summary.json").write_text(json.dumps(_clean(summary), indent=2, sort_keys=True))
     if plot and rec.rows > 1:
@@ -334,6 +356,7 @@ class Service:
         self.rt_died = False
         self.snap: ipc.Snapshot = ctx.status.read()
         self.started = time.time()
+        self.can_buses, self.can_skipped = can_log_plan(ctx.setup.devices.can.buses, ctx.sim)
 
     # --- socket ---------------------------------------------------------------------------------
     def bind(self) -> None:
@@ -460,11 +483,11 @@ class Service:
             self._reply(c, req, {"ok": False, "code": "config", "error": str(exc)})
 
     def _send(self, c: Client, req: dict, name: str, arg: object, wait_s: float,
-              judge: Callable[[ipc.Snapshot], dict | None]) -> None:
+              judge: Callable[[ipc.Snapshot], dict | None], abandon: Callable[[], None] | None = None) -> None:
         self.seq += 1
         self.ctx.conn.send((self.seq, name, arg))
         self.log.info("%s from uid %d (pid %d)", name, c.peer.uid, c.peer.pid)
-        self.pending.append(Pending(c, req, self.seq, time.monotonic() + wait_s, judge))
+        self.pending.append(Pending(c, req, self.seq, time.monotonic() + wait_s, judge, abandon))
 
     def _state(self) -> State:
         return State(int(self.snap["state"]))
@@ -559,10 +582,16 @@ class Service:
         with contextlib.suppress(Exception):
             _write_resolved_config(folder, dataclasses.replace(setup, experiment=exp), setup.devices)
         finished_before = int(self.snap["finished_runs"])
+        can_rec, can_reason = self._open_can_log(folder)
+
+        def drop_can_log() -> None:
+            if can_rec is not None:
+                can_rec.stop()
 
         def judge(s: ipc.Snapshot) -> dict | None:
             if int(s["run_token"]) == seq:
-                self.recorder = RunRecorder(folder, exp, seq, int(s["run_t0_cycle"]), finished_before, self.rate)
+                self.recorder = RunRecorder(folder, exp, seq, int(s["run_t0_cycle"]), finished_before, self.rate,
+                                            can_rec, can_reason, self.can_skipped)
                 self.recorder.feed([r for r in self.backlog if int(r[0]) >= self.recorder.t0])
                 self.last_run = folder
                 self.log.info("run %s started at cycle %d: %s", exp.name, self.recorder.t0, folder)
@@ -571,11 +600,26 @@ class Service:
                 if warning:
                     reply["warning"] = warning
                 return reply
+            drop_can_log()
             shutil.rmtree(folder, ignore_errors=True)
             return _fail(s, f"start refused by the loop (state {State(int(s['state'])).name})")
 
-        self._send(c, req, "start", exp, 2.0, judge)
+        try:
+            self._send(c, req, "start", exp, 2.0, judge, abandon=drop_can_log)
+        except BaseException:
+            drop_can_log()
+            raise
         seq = self.seq
+
+    def _open_can_log(self, folder: Path) -> tuple[canlog.CanRecorder | None, str | None]:
+        """A recorder of the run's CAN traffic into folder/can.log, started; or None and why not."""
+        if not self.can_buses:
+            return None, _skipped_reason(self.can_skipped)
+        try:
+            return canlog.CanRecorder.open(folder / "can.log", self.can_buses).start(), None
+        except Exception as exc:  # noqa: BLE001 - a run without can.log beats a refused start
+            self.log.warning("can.log: not recorded for %s: %s", folder.name, exc)
+            return None, f"could not open the buses: {exc}"
 
     def status_reply(self, peer: Peer | None = None) -> dict:
         s = self.snap
@@ -649,6 +693,8 @@ class Service:
             reply = p.judge(s) if int(s["cmd_ack"]) >= p.seq else None
             if reply is None and now > p.deadline:
                 reply = _fail(s, "the loop did not confirm the command in time", code="timeout")
+                if p.abandon is not None:
+                    p.abandon()
             if reply is not None:
                 self.pending.remove(p)
                 self._reply(p.client, p.req, reply)
@@ -701,6 +747,7 @@ class Service:
         self.bind()
         self.log.info("control socket %s (mode %04o), runs in %s", self.cfg.socket, self.cfg.socket_mode,
                       self.cfg.runs_dir)
+        self.log.info("%s", can_log_line(self.can_buses, self.can_skipped))
         while True:
             for key, _ in self.sel.select(_TICK_S):
                 if key.data is None:
@@ -718,6 +765,8 @@ class Service:
         for t in self.finishers:
             t.join(timeout=60)
         for p in self.pending:
+            if p.abandon is not None:
+                p.abandon()
             self._reply(p.client, p.req, _fail(self.snap, "the daemon is shutting down", code="failed"))
         for c in list(self.clients.values()):
             self._drop(c)
@@ -734,6 +783,33 @@ class Service:
             with contextlib.suppress(FileNotFoundError):
                 os.unlink(self.cfg.socket)
         self.notifier.close()
+
+
+def can_log_plan(buses: Any, sim: bool) -> tuple[list[Any], dict[str, str]]:  # noqa: ANN401
+    """The CAN buses (BusConfig) the service records to each run's can.log, and {name: why not} for the others."""
+    if sim:
+        why = ("--sim: the embedded simulator's CAN buses are inproc, inside the real-time process; no other "
+               "process can see them (`rtcontrol run --sim` writes can.log)")
+        return [], {b.name: why for b in buses}
+    skipped = {b.name: why for b in buses if (why := canlog.not_recordable(b.interface)) is not None}
+    return [b for b in buses if b.name not in skipped], skipped
+
+
+def _skipped_reason(skipped: dict[str, str]) -> str:
+    reasons = set(skipped.values())
+    if len(reasons) == 1:
+        return reasons.pop()
+    return "; ".join(f"{name}: {why}" for name, why in skipped.items()) or "no CAN bus configured"
+
+
+def can_log_line(buses: list[Any], skipped: dict[str, str]) -> str:
+    """The daemon's one log line about can.log."""
+    if not buses:
+        return f"can.log: not recorded in the run folders: {_skipped_reason(skipped)}"
+    line = "can.log: recording " + ", ".join(f"{b.name} ({b.interface} {b.channel})" for b in buses)
+    if skipped:
+        line += "; not " + ", ".join(skipped) + ": " + _skipped_reason(skipped)
+    return line
 
 
 def _kind_name(kind: int) -> str:

@@ -386,6 +386,10 @@ def test_sigterm_mid_run_completes_the_run_folder(base: Path) -> None:
         d.stop()
     summary = json.loads((run / "summary.json").read_text())
     assert summary["safety"]["final_state"] in ("HOLD", "DISABLED") and not summary["safety"]["daemon_died"]
+    # --sim: the buses are inproc, inside the loop's process: no can.log, and the summary and the log say why
+    assert summary["can_log"]["file"] is None and "inproc" in summary["can_log"]["reason"], summary["can_log"]
+    assert not (run / "can.log").exists()
+    assert "can.log: not recorded in the run folders: --sim" in (base / "daemon.log").read_text()
     assert (run / "plot.png").stat().st_size > 0
     rows = read_csv(run / "telemetry.csv")
     assert int(rows[-1]["state"]) in (2, 0)  # the stop reached HOLD (then the disarm) before the exit
@@ -413,6 +417,7 @@ def test_sigkill_leaves_a_readable_run_folder(base: Path) -> None:
     assert rows[-1]["t_s"] >= last["t_s"] - 0.2
     summary = json.loads((run / "summary.json").read_text())
     assert summary["safety"]["daemon_died"] is True and summary["safety"]["completed"] is False
+    assert summary["can_log"]["file"] is None
 
 
 def _alive(pid: int) -> bool:

@@ -15,7 +15,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-VCAN_TESTS = 4  # tests in tests/vcan: cross-process CAN x3, Fig 9 across processes (tests/vcan_extra: by hand)
+VCAN_TESTS = 5  # tests in tests/vcan: cross-process CAN x3, Fig 9 across processes, can.log (tests/vcan_extra: by hand)
 
 
 @pytest.mark.vcan_vm

@@ -1,0 +1,178 @@
+"""rtcontrol.canlog (a run's can.log) on python-can's `virtual` interface in one process, and the service's use of it.
+
+The virtual bus hands a sent frame to the other buses' queues before send() returns, and stop()
+drains what is queued before it writes, so every count below is exact without waiting on a clock.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+import uuid
+from pathlib import Path
+
+import can
+import pytest
+
+from drivers.canopen402.config import BusConfig
+from rtcontrol import canlog, ipc, service
+from rtcontrol.experiment import Experiment
+from rtcontrol.run import CONFIG_DIR, Setup
+
+EXPERIMENT = CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml"
+
+
+def _channels(n: int) -> list[str]:
+    tag = uuid.uuid4().hex[:8]  # virtual channels are process-wide: none shared with another test
+    return [f"canlog-{tag}-{i}" for i in range(n)]
+
+
+@pytest.fixture
+def virtual_pair():
+    """(listening buses named can0/can1, sending buses on the same channels)."""
+    chans = _channels(2)
+    rx = [can.Bus(interface="virtual", channel=c) for c in chans]
+    tx = [can.Bus(interface="virtual", channel=c) for c in chans]
+    yield [("can0", rx[0]), ("can1", rx[1])], tx
+    for b in rx + tx:
+        b.shutdown()
+
+
+def _frames(n: int, bus: int) -> list[can.Message]:
+    return [can.Message(arbitration_id=0x180 + bus * 0x10 + (i % 6), data=bytes([bus, i & 0xFF, i >> 8, 0xA5]),
+                        is_extended_id=False) for i in range(n)]
+
+
+def test_frames_from_other_buses_are_in_the_file_with_ids_data_and_bus_names(tmp_path: Path, virtual_pair) -> None:
+    listeners, tx = virtual_pair
+    path = tmp_path / "can.log"
+    rec = canlog.CanRecorder(path, listeners).start()
+    sent = {0: _frames(300, 0), 1: _frames(200, 1)}
+    for i in range(300):  # interleaved over the two buses
+        for b in (0, 1):
+            if i < len(sent[b]):
+                tx[b].send(sent[b][i])
+    ext = can.Message(arbitration_id=0x1ABCDE, data=b"\x01\x02", is_extended_id=True)
+    tx[1].send(ext)
+    entry = rec.stop()
+    assert entry == {"file": "can.log", "frames": 501, "dropped": 0, "buses": ["can0", "can1"]}
+    assert rec.frames == 501 and rec.dropped == 0
+
+    got = list(can.LogReader(str(path)))
+    assert len(got) == 501
+    by_bus = {name: [m for m in got if m.channel == name] for name in ("can0", "can1")}
+    assert len(by_bus["can0"]) == 300 and len(by_bus["can1"]) == 201
+    for b, name in ((0, "can0"), (1, "can1")):  # per bus: every frame, in the order sent
+        assert [(m.arbitration_id, bytes(m.data)) for m in by_bus[name][:len(sent[b])]] == \
+            [(m.arbitration_id, bytes(m.data)) for m in sent[b]]
+    last = by_bus["can1"][-1]
+    assert last.is_extended_id and last.arbitration_id == 0x1ABCDE and bytes(last.data) == b"\x01\x02"
+    stamps = [m.timestamp for m in got]
+    assert stamps == sorted(stamps)  # one time order across the buses
+    assert abs(stamps[-1] - time.time()) < 3600  # wall clock (the bus's timestamps), not a monotonic count
+
+
+def test_stop_is_idempotent_and_flushes(tmp_path: Path, virtual_pair) -> None:
+    listeners, tx = virtual_pair
+    path = tmp_path / "can.log"
+    rec = canlog.CanRecorder(path, listeners, hold_s=0.0, flush_s=0.01).start()
+    for m in _frames(20, 0):
+        tx[0].send(m)
+    deadline = time.monotonic() + 30  # the writer flushes while the run goes on (a crash loses little)
+    while len(path.read_text().splitlines()) < 20:
+        assert time.monotonic() < deadline, "frames not flushed to the file while recording"
+        time.sleep(0.01)
+    for m in _frames(5, 1):
+        tx[1].send(m)
+    first = rec.stop()
+    text = path.read_text()
+    assert first["frames"] == 25 and len(text.splitlines()) == 25
+    tx[0].send(_frames(1, 0)[0])  # after the stop: not recorded
+    assert rec.stop() == first
+    assert path.read_text() == text
+    with pytest.raises(RuntimeError):
+        rec.start()
+
+
+def test_stop_without_start_writes_nothing_and_open_shuts_its_own_buses(tmp_path: Path) -> None:
+    chans = _channels(2)
+    configs = [BusConfig("can0", "virtual", chans[0], 1_000_000), BusConfig("can1", "virtual", chans[1], 1_000_000)]
+    rec = canlog.CanRecorder.open(tmp_path / "can.log", configs)
+    assert rec.names == ["can0", "can1"] and rec.own_buses
+    assert rec.stop()["frames"] == 0 and not (tmp_path / "can.log").exists()
+
+    rec = canlog.CanRecorder.open(tmp_path / "can.log", configs).start()
+    with can.Bus(interface="virtual", channel=chans[1]) as tx:
+        tx.send(can.Message(arbitration_id=0x77F, data=b"\x05", is_extended_id=False))
+    rec.stop()
+    assert [(m.channel, m.arbitration_id) for m in can.LogReader(str(tmp_path / "can.log"))] == [("can1", 0x77F)]
+    with pytest.raises(can.CanOperationError):
+        rec.buses[0][1].recv(0)  # shut down by the recorder that opened it
+
+
+def test_only_socketcan_is_recorded_and_the_daemon_says_why() -> None:
+    assert canlog.not_recordable("socketcan") is None
+    for interface in ("localcan", "inproc", "virtual", "pcan"):
+        assert canlog.not_recordable(interface)
+    assert "sendto" in canlog.not_recordable("localcan")
+
+    buses = [BusConfig("can0", "socketcan", "can0", 1_000_000), BusConfig("can1", "localcan", "rt-can1", 1_000_000)]
+    rec, skipped = service.can_log_plan(buses, sim=False)
+    assert [b.name for b in rec] == ["can0"] and list(skipped) == ["can1"]
+    assert service.can_log_line(rec, skipped).startswith("can.log: recording can0 (socketcan can0); not can1")
+    rec, skipped = service.can_log_plan(buses, sim=True)  # the embedded simulator's buses are inproc
+    assert rec == [] and set(skipped) == {"can0", "can1"} and "--sim" in skipped["can0"]
+    assert "not recorded" in service.can_log_line(rec, skipped)
+
+
+def _snap() -> ipc.Snapshot:
+    return ipc.Snapshot(values={"state": 2, "finished_runs": 1}, experiment="fig9", events=())
+
+
+def test_the_service_run_folder_summary_has_the_can_log_entry(tmp_path: Path) -> None:
+    setup = Setup.load(EXPERIMENT, CONFIG_DIR)
+    exp = Experiment.from_yaml(EXPERIMENT)
+    localcan = [BusConfig(n, "localcan", f"rt-{n}", 1_000_000) for n in ("can0", "can1", "can2")]
+
+    # a non-socketcan config: nothing recorded, and summary.json says why
+    buses, skipped = service.can_log_plan(localcan, sim=False)
+    assert buses == []
+    (tmp_path / "a").mkdir()
+    rec = service.RunRecorder(tmp_path / "a", exp, 1, 0, 0, 250.0, None, service._skipped_reason(skipped), skipped)
+    rec.close()
+    summary = service.write_summary(rec, setup, _snap(), False, plot=False)
+    assert summary["can_log"]["file"] is None and "localcan" in summary["can_log"]["reason"]
+    assert json.loads((tmp_path / "a" / "summary.json").read_text())["can_log"] == summary["can_log"]
+    assert not (tmp_path / "a" / "can.log").exists()
+
+    # a recorded one: the recorder is stopped when the summary is written, its counts in the entry
+    chan = _channels(1)[0]
+    (tmp_path / "b").mkdir()
+    can_rec = canlog.CanRecorder.open(tmp_path / "b" / "can.log", [BusConfig("can2", "virtual", chan, 1_000_000)])
+    rec = service.RunRecorder(tmp_path / "b", exp, 1, 0, 0, 250.0, can_rec.start())
+    with can.Bus(interface="virtual", channel=chan) as tx:
+        for m in _frames(7, 2):
+            tx.send(m)
+    rec.close()
+    summary = service.write_summary(rec, setup, _snap(), False, plot=False)
+    assert summary["can_log"] == {"file": "can.log", "frames": 7, "dropped": 0, "buses": ["can2"]}
+    assert len(list(can.LogReader(str(tmp_path / "b" / "can.log")))) == 7
+    assert rec.finish_can_log() == summary["can_log"]  # idempotent
+
+
+def test_the_service_opens_a_started_recorder_or_says_why_not(tmp_path: Path) -> None:
+    import logging
+
+    svc = service.Service.__new__(service.Service)  # only what _open_can_log uses
+    svc.log = logging.getLogger("test_canlog")
+    svc.can_skipped = {}
+    chan = _channels(1)[0]
+    svc.can_buses = [BusConfig("can0", "virtual", chan, 1_000_000)]
+    rec, reason = svc._open_can_log(tmp_path)
+    assert rec is not None and reason is None
+    with can.Bus(interface="virtual", channel=chan) as tx:
+        tx.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))  # a SYNC
+    assert rec.stop()["frames"] == 1
+    svc.can_buses = [BusConfig("can0", "socketcan", "nosuchcan9", 1_000_000)]  # no such interface anywhere
+    rec, reason = svc._open_can_log(tmp_path)
+    assert rec is None and reason.startswith("could not open the buses") and "can0" in reason
