@@ -7,8 +7,9 @@ the reason, unless RTCONTROL_VCAN=1 (set by the launcher), which turns a missing
 Lockstep across processes: the child (`python -m hil_sim.can_sim_main --lockstep`) keeps its drives'
 time as SYNC count x period; this process keeps the driver's time with a manual clock advanced one
 period per cycle, so heartbeats and timeouts are the same on both sides however slowly the VM runs.
-collect() gets a real-clock deadline (`CycleClock`): it waits, blocking in select(), until the six
-TPDOs of this SYNC are in or a generous wall-clock time has passed.
+Each cycle waits as the loop's lockstep against a simulator process does (`wait_for_feedback`:
+blocking in select() until the six TPDOs of this SYNC are in or a generous wall-clock time has
+passed), then collects without a deadline.
 """
 
 from __future__ import annotations
@@ -106,49 +107,34 @@ class Sim:
         return json.loads(line.removeprefix("stats "))
 
 
-class CycleClock:
-    """The driver's clock: manual (one period per cycle), except that inside `collect` it waits for frames.
+class ManualClock:
+    """The driver's clock: one period per cycle, however long the VM takes to answer."""
 
-    collect(deadline) loops while TPDOs are pending and clock() < deadline; with deadline = now + 1 ns,
-    this clock blocks in select() on the bus sockets until a frame arrives and reports the deadline
-    passed only once `wait_s` of real time is over. So collect returns as soon as all TPDOs are in.
-    """
-
-    def __init__(self, buses, period_s: float) -> None:  # noqa: ANN001
+    def __init__(self, period_s: float) -> None:
         self.t_ns = 1_000_000_000
         self.period_ns = round(period_s * 1e9)
-        self.fds = [b.fileno() for b in buses]
-        self.until: float | None = None
 
     def ns(self) -> int:
-        if self.until is None:
-            return self.t_ns
-        remaining = self.until - time.monotonic()
-        if remaining <= 0:
-            return self.t_ns + 1
-        select.select(self.fds, [], [], min(remaining, 0.002))
         return self.t_ns
 
 
 class Controller:
-    """LegDrives on socketcan with the CycleClock; `step` is one lockstep control cycle."""
+    """LegDrives on socketcan with a manual clock; `step` is one lockstep control cycle."""
 
     def __init__(self, cfg, platform) -> None:  # noqa: ANN001
         from drivers.canopen402.bus import open_buses
 
         buses = open_buses(cfg)
-        self.clock = CycleClock(buses, PERIOD)
+        self.clock = ManualClock(PERIOD)
         self.drives = LegDrives.from_config(cfg, platform, PERIOD, buses=buses, clock_ns=self.clock.ns)
 
     def step(self, volts=None, wait_s: float = CYCLE_WAIT_S):  # noqa: ANN001, ANN201 - LegFeedback
+        """As the loop's lockstep against a simulator process: wait (real time) for this SYNC's TPDOs, collect."""
         c, d = self.clock, self.drives
         c.t_ns += c.period_ns
         d.send_sync()
-        c.until = time.monotonic() + wait_s
-        try:
-            fb = d.collect(c.t_ns + 1)
-        finally:
-            c.until = None
+        d.wait_for_feedback(wait_s)  # blocks in select() on the bus sockets; False (then collect reports it) if late
+        fb = d.collect(None)
         d.write(volts if volts is not None else d._zeros)
         return fb
 
