@@ -19,6 +19,7 @@ import time
 from collections.abc import Iterator
 from pathlib import Path
 
+from rtcontrol import rt
 from rtcontrol.loop import ControlLoop
 from rtcontrol.run import CONFIG_DIR, Setup, SimSession
 from rtcontrol.supervisor import State
@@ -53,11 +54,22 @@ def _running_loop(cycles: int, config_dir: Path) -> Iterator[ControlLoop]:
             loop = session.loop
             assert loop is not None
             loop.command("start", s.experiment)  # the busy path
-            yield loop
+            # as the real-time process runs: controller.yaml timing (SCHED_FIFO, CPU, mlockall) where
+            # permitted; the collector is handled by _collector_off around the measured cycles
+            host = rt.RtHost(dataclasses.replace(s.timing, freeze_gc=False))
+            report = host.apply()
+            _applied[:] = report.applied or ["none (not permitted: " + "; ".join(report.warnings) + ")"]
+            try:
+                yield loop
+            finally:
+                host.release()
             if loop.sup.state is not State.RUNNING:
                 raise RuntimeError(f"bench: the run left RUNNING ({loop.sup.state.name})")
         finally:
             session.close()
+
+
+_applied: list[str] = []  # what the last _running_loop applied (reported beside the figures)
 
 
 @contextlib.contextmanager
@@ -74,10 +86,12 @@ def _collector_off() -> Iterator[None]:
 
 
 def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]:
-    out = _whole_cycle(cycles, config_dir)
+    out: dict[str, float | str] = dict(_whole_cycle(cycles, config_dir))
+    applied = ", ".join(_applied)
     out.update(_per_part(cycles, config_dir))
     out.update(_io_floor(cycles, config_dir))
-    return out
+    out["cycle_realtime_settings"] = applied
+    return out  # type: ignore[return-value]
 
 
 def _whole_cycle(cycles: int, config_dir: Path) -> dict[str, float]:

@@ -18,6 +18,12 @@ def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
     for part in (*PARTS, "other"):  # every part of the cycle timed (the e-stop board is configured)
         assert 0 < f[f"cycle_part_{part}_us_p50"] <= f[f"cycle_part_{part}_us_p99"], part
     assert 0 < f["cycle_io_floor_us_p50"] <= f["cycle_io_floor_us_p99"]
+    # measured as the real-time process runs: what controller.yaml's timing applied here is stated
+    import os
+
+    if os.geteuid() == 0:
+        assert "SCHED_FIFO priority" in f["cycle_realtime_settings"], f["cycle_realtime_settings"]
+    assert os.sched_getscheduler(0) == os.SCHED_OTHER  # and given back afterwards
 
 
 def test_io_floor_run_makes_the_law_free_and_still_cycles_the_io(monkeypatch) -> None:  # noqa: ANN001
