@@ -30,13 +30,18 @@ class SimulatorChild:
     """`hil-sim serve` in a child process (lockstep or wall clock)."""
 
     def __init__(self, config_dir: Path, experiment: Path | None = None, *, lockstep: bool = True,
-                 start_timeout_s: float = 300.0, settle_s: float = 0.3, busy_poll: bool = False) -> None:
+                 start_timeout_s: float = 300.0, settle_s: float = 0.3, busy_poll: bool = False,
+                 fifo_priority: int = 0) -> None:
+        """`fifo_priority` > 0: the child runs SCHED_FIFO at that priority when permitted (`self.fifo` says if),
+        above a controller that polls for its answers, as the drives' own hardware would (wall clock)."""
         self.config_dir = Path(config_dir)
         self.experiment = experiment
         self.lockstep = lockstep
         self.start_timeout_s = start_timeout_s
         self.settle_s = settle_s
         self.busy_poll = busy_poll
+        self.fifo_priority = fifo_priority
+        self.fifo = False
         self.proc: subprocess.Popen | None = None
         self.info: dict = {}
         self._dir = tempfile.TemporaryDirectory(prefix="hil-sim-")
@@ -51,7 +56,9 @@ class SimulatorChild:
             args.append("--busy-poll")
         if self.experiment is not None:
             args += ["--experiment", str(self.experiment)]
-        self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True)
+        self.fifo = fifo_permitted(self.fifo_priority)
+        self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True,
+                                     preexec_fn=_fifo_preexec(self.fifo_priority) if self.fifo else None)
         self._err = err
         deadline = time.monotonic() + self.start_timeout_s
         while not info.exists():
@@ -92,6 +99,26 @@ class SimulatorChild:
 
     def __exit__(self, *exc: object) -> None:
         self.stop()
+
+
+def fifo_permitted(priority: int) -> bool:
+    """Whether this process may start a child at SCHED_FIFO `priority` (probed here: a failing preexec_fn
+    would fail the child's start)."""
+    if priority <= 0:
+        return False
+    try:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
+def _fifo_preexec(priority: int):  # noqa: ANN202 - a preexec_fn
+    def preexec() -> None:
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
+
+    return preexec
 
 
 def local_config(base: Path, folder: Path, tag: str | None = None) -> Path:

@@ -35,7 +35,7 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
     from rtcontrol import daemon
 
     return daemon.main(args.config, sim=args.sim, environment=args.sim_environment, socket_path=args.socket,
-                       runs_dir=args.runs)
+                       runs_dir=args.runs, sim_info=args.sim_info)
 
 
 def _client(args: argparse.Namespace) -> int:
@@ -104,10 +104,15 @@ def format_status(r: dict[str, Any]) -> str:
 def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("daemon", help="the control daemon (systemd service): control socket, sd_notify")
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder (platform, controller, devices, service)")
-    p.add_argument("--sim", action="store_true", help="run against the embedded HIL simulator")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--sim", action="store_true", help="run against the embedded HIL simulator")
+    where.add_argument("--sim-info", default=None, metavar="FILE",
+                       help="run against a simulator process as against the platform: devices.yaml re-addressed "
+                            "to the addresses `hil-sim serve --info FILE` wrote")
     p.add_argument("--sim-environment", default=None, metavar="EXPERIMENT.yaml",
                    help="experiment whose environment (objects) the simulator builds "
-                        "(default config/experiments/fig9-sponge-5N.yaml)")
+                        "(default config/experiments/fig9-sponge-5N.yaml; with --sim-info the simulator process "
+                        "builds its own)")
     p.add_argument("--socket", default=None, help="control socket path (default: service.yaml's)")
     p.add_argument("--runs", default=None, help="runs folder (default: service.yaml's runs_dir)")
     p.set_defaults(func=_cmd_daemon)

@@ -1,7 +1,8 @@
 """`rtcontrol daemon`: the real-time process. One busy thread runs the control loop forever.
 
 Start-up, in this order (the fork must come before any thread exists):
-    load and validate the configuration (rtcontrol.run.Setup)
+    load and validate the configuration (rtcontrol.run.Setup); with --sim-info, the devices re-addressed
+        to a simulator process (`hil-sim serve --info FILE`: DeviceConfig.with_addresses)
     create the status block, the telemetry ring, the command and event channels (rtcontrol.ipc)
     fork the service process (rtcontrol.service: control socket, sd_notify, run folders)
     bring the devices up (drives configured but disabled, F/T streaming, e-stop board)
@@ -19,6 +20,7 @@ If the service process dies, the daemon stops and disarms the same way and exits
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import multiprocessing
 import os
@@ -46,6 +48,25 @@ class DaemonOptions:
     environment: Path  # the experiment whose environment the simulator builds (and the Setup loads)
     socket_path: str | None  # None: service.yaml's
     runs_dir: str | None
+    sim_info: Path | None = None  # `hil-sim serve --info` JSON: the hardware path against a simulator process
+
+
+def load_sim_info(path: Path) -> dict:
+    """The addresses `hil-sim serve --info FILE` wrote (CAN channels, F/T host/port, ptys), checked."""
+    import json
+
+    from rtcontrol.errors import ConfigError
+
+    try:
+        info = json.loads(Path(path).read_text())
+    except OSError as exc:
+        raise ConfigError(str(path), "--sim-info", f"cannot read it ({exc.strerror})") from None
+    except ValueError as exc:
+        raise ConfigError(str(path), "--sim-info", f"not JSON: {exc}") from None
+    if not isinstance(info, dict) or not isinstance(info.get("can", []), list) or not (
+            info.get("can") or info.get("ft_sensor")):
+        raise ConfigError(str(path), "--sim-info", "not a `hil-sim serve --info` file (no can / ft_sensor)")
+    return info
 
 
 def default_environment(config_dir: Path) -> Path:
@@ -229,6 +250,18 @@ def run(opts: DaemonOptions) -> int:
 
     log = logs.setup("rtcontrol.rt")
     setup = Setup.load(opts.environment, opts.config_dir)
+    if opts.sim_info is not None:  # the real platform's path, at the simulator process's addresses
+        info = load_sim_info(opts.sim_info)
+        served = {b.get("name") for b in info.get("can", [])}
+        unserved = [b.name for b in setup.devices.can.buses if b.name not in served]
+        if unserved:
+            from rtcontrol.errors import ConfigError
+
+            raise ConfigError(str(opts.sim_info), "can", f"the simulator process serves no bus named "
+                              f"{', '.join(unserved)} of {setup.devices.file}", sorted(n for n in served if n))
+        setup = dataclasses.replace(setup, devices=setup.devices.with_addresses(info))
+        log.info("devices at the simulator process's addresses (%s): %s", opts.sim_info, ", ".join(
+            f"{b.name} {b.interface} {b.channel}" for b in setup.devices.can.buses))
     svc_cfg = service.ServiceConfig.load(opts.config_dir)
     svc_cfg = svc_cfg.override(opts.socket_path, opts.runs_dir)
     svc_cfg.check_runtime()
@@ -337,8 +370,13 @@ def _wait_child(pid: int, timeout_s: float) -> None:
 
 
 def main(config_dir: str | Path = CONFIG_DIR, sim: bool = False, environment: str | None = None,
-         socket_path: str | None = None, runs_dir: str | None = None) -> int:
+         socket_path: str | None = None, runs_dir: str | None = None, sim_info: str | None = None) -> int:
+    if sim and sim_info:
+        from rtcontrol.errors import RtControlError
+
+        raise RtControlError("daemon: --sim (the embedded simulator) and --sim-info (a simulator process) "
+                             "exclude each other")
     cdir = Path(config_dir)
     env = Path(environment) if environment else default_environment(cdir)
-    return run(DaemonOptions(cdir, sim, env, socket_path, runs_dir))
+    return run(DaemonOptions(cdir, sim, env, socket_path, runs_dir, Path(sim_info) if sim_info else None))
 
