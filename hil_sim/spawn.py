@@ -58,7 +58,7 @@ class SimulatorChild:
             args += ["--experiment", str(self.experiment)]
         self.fifo = fifo_permitted(self.fifo_priority)
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True,
-                                     preexec_fn=_fifo_preexec(self.fifo_priority) if self.fifo else None)
+                                     preexec_fn=fifo_preexec(self.fifo_priority) if self.fifo else None)
         self._err = err
         deadline = time.monotonic() + self.start_timeout_s
         while not info.exists():
@@ -114,7 +114,7 @@ def fifo_permitted(priority: int) -> bool:
     return True
 
 
-def _fifo_preexec(priority: int):  # noqa: ANN202 - a preexec_fn
+def fifo_preexec(priority: int):  # noqa: ANN202 - a preexec_fn
     def preexec() -> None:
         os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(priority))
 

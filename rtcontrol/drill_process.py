@@ -1,7 +1,7 @@
 """The real daemon-SIGKILL drill: `hil-sim serve` and `rtcontrol daemon` as two processes, the daemon killed.
 
     hil-sim serve --config CFG --experiment EXP --info sim.json        (wall clock: the drives keep real time)
-    rtcontrol daemon --config CFG-daemon --socket S --runs R            (devices.yaml pointed at sim.json)
+    rtcontrol daemon --config CFG --sim-info sim.json --socket S --runs R  (the devices at sim.json's addresses)
     reset, arm, start a free-space move (through the control socket, as an operator would)
     ... RUNNING, the legs moving: os.kill(daemon, SIGKILL)
 
@@ -238,32 +238,6 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
     return cfg
 
 
-def point_at_simulator(cfg: Path, dst: Path, info: dict) -> Path:
-    """A copy of `cfg` whose devices.yaml names the simulator process's addresses (`hil-sim serve --info`)."""
-    out = dst / "config-daemon"
-    if out.exists():
-        shutil.rmtree(out)
-    shutil.copytree(cfg, out)
-    dev_file = out / "devices.yaml"
-    dev = yaml.safe_load(dev_file.read_text())
-    by_name = {b["name"]: b for b in info.get("can", [])}
-    for name, bus in dev["can"]["buses"].items():
-        if name in by_name:
-            bus["interface"], bus["channel"] = by_name[name]["interface"], by_name[name]["channel"]
-    ft = info["ft_sensor"]
-    dev["ft_sensor"]["host"] = ft["host"]
-    dev["ft_sensor"]["port"] = int(ft["port"])
-    if ft.get("url"):
-        dev["ft_sensor"]["url"] = ft["url"]
-    if "estop" in dev and info.get("estop"):
-        dev["estop"]["port"] = info["estop"]
-    if "haptic" in dev and info.get("haptic"):
-        dev["haptic"]["port"] = info["haptic"]
-    dev_file.write_text("# drill copy pointed at hil-sim serve (rtcontrol/drill_process.py)\n"
-                        + yaml.safe_dump(dev, sort_keys=False))
-    return out
-
-
 # --- the independent listener ----------------------------------------------------------------------
 @dataclass
 class Frame:
@@ -364,24 +338,15 @@ def _enlarge_receive_buffer(bus: Any) -> None:  # noqa: ANN401 - a python-can bu
 # --- processes -------------------------------------------------------------------------------------
 class _Proc:
     def __init__(self, name: str, cmd: list[str], log: Path, fifo_priority: int = 0) -> None:
+        from hil_sim.spawn import fifo_permitted, fifo_preexec
+
         self.name = name
         self.log_path = log
         self._log = log.open("w")
-        self.fifo = False
-        if fifo_priority > 0:
-            try:  # probe in this process: the child must not fail in preexec_fn
-                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
-                os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
-                self.fifo = True
-            except (OSError, AttributeError):
-                pass
-
-        def preexec() -> None:
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(fifo_priority))
-
+        self.fifo = fifo_permitted(fifo_priority)
         self.proc = subprocess.Popen(cmd, cwd=REPO, stdout=self._log, stderr=subprocess.STDOUT,
                                      env={**os.environ, "PYTHONUNBUFFERED": "1"},
-                                     preexec_fn=preexec if self.fifo else None)
+                                     preexec_fn=fifo_preexec(fifo_priority) if self.fifo else None)
 
     @property
     def pid(self) -> int:
@@ -619,13 +584,10 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
         row["sim_sched_fifo"] = sim.fifo
         say("sigkill: starting hil-sim serve")
         _wait("hil-sim serve's addresses", info_file.exists, startup_s, procs)
-        time.sleep(0.2)
-        import json
-
-        info = json.loads(info_file.read_text())
+        time.sleep(0.2)  # written in one go; the serving loop is entered right after
         if controller == "daemon":
-            daemon, service_pid = _daemon_at_the_kill_point(cfg, folder, info, exp, can_cfg, row, procs, listeners,
-                                                            startup_s, say)
+            daemon, service_pid = _daemon_at_the_kill_point(cfg, folder, info_file, exp, can_cfg, row, procs,
+                                                            listeners, startup_s, say)
         else:
             daemon = _hold_at_the_kill_point(cfg, folder, info_file, can_cfg, row, procs, listeners, startup_s,
                                              hold_volts)
@@ -714,17 +676,17 @@ def _check_enabled(listener: WireListener, can_cfg: CanConfig) -> None:
                               + (f" (EMCY {', '.join(w.emcy_before_kill)})" if w.emcy_before_kill else ""))
 
 
-def _daemon_at_the_kill_point(cfg: Path, folder: Path, info: dict, exp: Path, can_cfg: CanConfig,
+def _daemon_at_the_kill_point(cfg: Path, folder: Path, info_file: Path, exp: Path, can_cfg: CanConfig,
                               row: dict[str, Any], procs: list[_Proc], listeners: list[WireListener],
                               startup_s: float, say: Callable[[str], None]) -> tuple[_Proc, int | None]:
-    """`rtcontrol daemon` against the simulator: reset, arm, start the move; returns once it has run
+    """`rtcontrol daemon --sim-info` against the simulator: reset, arm, start the move; returns once it has run
     KILL_AT_RUN_S, with the listener open since LISTEN_BEFORE_S before."""
     from rtcontrol import client
 
     sock = str(folder / "control.sock")
-    dcfg = point_at_simulator(cfg, folder, info)
-    daemon = _Proc("rtcontrol daemon", [sys.executable, "-m", "rtcontrol.cli", "daemon", "--config", str(dcfg),
-                                        "--socket", sock, "--runs", str(folder / "runs")], folder / "daemon.log")
+    daemon = _Proc("rtcontrol daemon", [sys.executable, "-m", "rtcontrol.cli", "daemon", "--config", str(cfg),
+                                        "--sim-info", str(info_file), "--socket", sock, "--runs",
+                                        str(folder / "runs")], folder / "daemon.log")
     procs.append(daemon)
     say("sigkill: starting the daemon")
 

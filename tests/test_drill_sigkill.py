@@ -20,6 +20,7 @@ from drivers.canopen402.config import load_can_config
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import TIMER_MARGIN_S, LockstepRig
 from rtcontrol import drill_process as dp
+from rtcontrol.devices import DeviceConfig
 from rtcontrol.drill import FREE, DrillReport, drills_for, format_table, run_drill
 from rtcontrol.run import CONFIG_DIR, Setup
 
@@ -94,10 +95,10 @@ def test_config_copies(tmp_path: Path) -> None:
     info = {"can": [{"name": b.name, "interface": b.interface, "channel": b.channel} for b in can.buses],
             "ft_sensor": {"host": "127.0.0.1", "port": 40001, "url": "http://127.0.0.1:40002/netftapi2.xml"},
             "estop": "/dev/pts/97", "haptic": "/dev/pts/98"}
-    d = dp.point_at_simulator(cfg, tmp_path, info)
-    dev = yaml.safe_load((d / "devices.yaml").read_text())
-    assert dev["ft_sensor"]["port"] == 40001 and dev["estop"]["port"] == "/dev/pts/97"
-    assert load_can_config(d / "devices.yaml").buses == can.buses  # the options (ports) survive
+    # the drill's daemon runs `--sim-info`: the copy re-addressed by DeviceConfig.with_addresses
+    d = DeviceConfig.from_yaml(cfg / "devices.yaml").with_addresses(info)
+    assert d.ft.port == 40001 and d.estop.port == "/dev/pts/97"
+    assert d.can.buses == can.buses  # the options (ports) survive
     vcan = load_can_config(dp.make_configs(CONFIG_DIR, tmp_path / "v", 250.0, "socketcan") / "devices.yaml")
     assert [(b.interface, b.channel) for b in vcan.buses] == [("socketcan", c) for c in dp.VCAN_CHANNELS]
 
