@@ -121,6 +121,23 @@ def fifo_preexec(priority: int):  # noqa: ANN202 - a preexec_fn
     return preexec
 
 
+VCAN_CHANNELS = ("vcan0", "vcan1", "vcan2")  # the `can:` buses of config/devices.yaml
+
+
+def vcan_missing(channels: tuple[str, ...] | list[str] = VCAN_CHANNELS) -> str | None:
+    """None if SocketCAN works here and every channel exists, else why not (with what to do)."""
+    import socket
+
+    try:
+        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
+    except (OSError, AttributeError) as exc:
+        return f"no SocketCAN (AF_CAN) in this kernel: {exc}; run `python tests/vcan/vm.py`"
+    missing = [c for c in channels if not Path(f"/sys/class/net/{c}").exists()]
+    if missing:
+        return f"no {', '.join(missing)} (ip link add dev vcan0 type vcan); run `python tests/vcan/vm.py`"
+    return None
+
+
 def local_config(base: Path, folder: Path, tag: str | None = None) -> Path:
     """Copy config folder `base` into `folder` with every SocketCAN bus moved to `localcan`.
 

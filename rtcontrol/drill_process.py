@@ -69,9 +69,9 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import CanConfig, load_can_config
 from drivers.canopen402.statemachine import State402, decode_state
+from hil_sim.spawn import VCAN_CHANNELS, fifo_permitted, fifo_preexec, vcan_missing
 
 REPO = Path(__file__).resolve().parents[1]
-VCAN_CHANNELS = ("vcan0", "vcan1", "vcan2")
 SIM_POLL_MS = 5.0  # hil-sim serve's longest select() timeout (wall clock: shorter, to the drives' next timer)
 LATE_LIMIT_MS = 50.0  # a simulator process further behind the wire than this makes the drill meaningless: fail
 REACTION_SLACK_MS = 10.0  # the drive's reaction beyond its consumer timeout (the emulated one: wake-up + scheduling;
@@ -110,11 +110,7 @@ HOLD_LISTEN_S = 0.5  # with the bare controller: listen at least this long befor
 
 # --- the cross-process channel ---------------------------------------------------------------------
 def vcan_available() -> bool:
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-    except (OSError, AttributeError):
-        return False
-    return all(Path(f"/sys/class/net/{c}").exists() for c in VCAN_CHANNELS)
+    return vcan_missing(VCAN_CHANNELS) is None
 
 
 def udp_multicast_available() -> bool:
@@ -338,8 +334,6 @@ def _enlarge_receive_buffer(bus: Any) -> None:  # noqa: ANN401 - a python-can bu
 # --- processes -------------------------------------------------------------------------------------
 class _Proc:
     def __init__(self, name: str, cmd: list[str], log: Path, fifo_priority: int = 0) -> None:
-        from hil_sim.spawn import fifo_permitted, fifo_preexec
-
         self.name = name
         self.log_path = log
         self._log = log.open("w")

@@ -77,23 +77,13 @@ def cyclictest(seconds: float, period_us: int, priority: int, cpu: int | None) -
     return {"p50": pct(0.5), "p99": pct(0.99), "max": float(max_us), "samples": total}
 
 
-def _vcan_ready(channels: list[str]) -> bool:
-    import socket
-
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-    except (OSError, AttributeError):
-        return False
-    return all(Path(f"/sys/class/net/{c}").exists() for c in channels)
-
-
 def simulator_config(config_dir: Path, work: Path) -> tuple[Path, str]:
     """The config the two processes use, and the CAN transport: as configured, or localcan."""
-    from hil_sim.spawn import local_config
+    from hil_sim.spawn import local_config, vcan_missing
     from rtcontrol.devices import DeviceConfig
 
     buses = DeviceConfig.from_yaml(config_dir / "devices.yaml").can.buses
-    if all(b.interface == "socketcan" for b in buses) and not _vcan_ready([b.channel for b in buses]):
+    if all(b.interface == "socketcan" for b in buses) and vcan_missing([b.channel for b in buses]) is not None:
         return local_config(config_dir, work / "config"), "localcan (no SocketCAN here)"
     return config_dir, buses[0].interface
 

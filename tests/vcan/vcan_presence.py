@@ -9,24 +9,10 @@ failure: in CI the harness (tests/test_vcan_harness.py) runs them there and neve
 from __future__ import annotations
 
 import os
-import socket
-from pathlib import Path
 
 import pytest
 
-CHANNELS = ("vcan0", "vcan1", "vcan2")  # the `can:` buses of config/devices.yaml
-
-
-def vcan_missing(channels: tuple[str, ...] = CHANNELS) -> str | None:
-    """None if SocketCAN works and every channel exists, else why not (with what to do)."""
-    try:
-        socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
-    except (OSError, AttributeError) as exc:
-        return f"no SocketCAN (AF_CAN) in this kernel: {exc}; run `python tests/vcan/vm.py`"
-    missing = [c for c in channels if not Path(f"/sys/class/net/{c}").exists()]
-    if missing:
-        return f"no {', '.join(missing)} (ip link add dev vcan0 type vcan); run `python tests/vcan/vm.py`"
-    return None
+from hil_sim.spawn import vcan_missing  # the one check, shared with qualify and the drills
 
 
 @pytest.fixture(scope="module", autouse=True)
