@@ -72,18 +72,23 @@ MOTION_GID_NAME = "users"
 
 
 class Daemon:
-    def __init__(self, base: Path, env: dict[str, str] | None = None) -> None:
+    """`rtcontrol daemon` in a subprocess: `--sim` on _make_config's config unless told `cfg` and `devices`
+    (e.g. ["--sim-info", FILE]); returns once it is ready (devices up) or fails with its log."""
+
+    def __init__(self, base: Path, env: dict[str, str] | None = None, *, cfg: Path | None = None,
+                 devices: list[str] | None = None, ready_s: float = 90) -> None:
         self.base = base
-        self.cfg = _make_config(base)
+        self.cfg = cfg if cfg is not None else _make_config(base)
         self.sock = str(base / "control.sock")
         self.runs = base / "runs"
         self.log = (base / "daemon.log").open("w")
         self.proc = subprocess.Popen(
-            [sys.executable, "-m", "rtcontrol.cli", "daemon", "--sim", "--config", str(self.cfg), "--socket",
-             self.sock, "--runs", str(self.runs)],
+            [sys.executable, "-m", "rtcontrol.cli", "daemon", *(devices or ["--sim"]), "--config", str(self.cfg),
+             "--socket", self.sock, "--runs", str(self.runs)],
             stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}, cwd=ROOT)
         try:
-            wait_for(lambda: os.path.exists(self.sock) and self.try_status().get("ready"), 90, "daemon ready", self)
+            wait_for(lambda: os.path.exists(self.sock) and self.try_status().get("ready"), ready_s, "daemon ready",
+                     self)
         except BaseException:
             self.stop()
             raise

@@ -13,64 +13,21 @@ from __future__ import annotations
 import json
 import os
 import re
-import shutil
-import signal
 import subprocess
 import sys
-import tempfile
-from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
-from test_daemon import RATE, _make_config, read_csv, wait_for
+import test_daemon
+from test_daemon import RATE, Daemon, _make_config, read_csv, wait_for
 
 from hil_sim.spawn import SimulatorChild, local_config
-from rtcontrol import client
 
 ROOT = Path(__file__).resolve().parents[1]
 RUNNING, HOLD = 3, 2
 
+base = test_daemon.base  # the fixture: a temporary folder the unprivileged client can reach
 pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the daemon test config names a motion group (as root)")
-
-
-class SimInfoDaemon:
-    """`rtcontrol daemon --sim-info FILE` in a subprocess (the same shape as test_daemon.Daemon)."""
-
-    def __init__(self, base: Path, cfg: Path, info_file: Path) -> None:
-        self.base = base
-        self.cfg = cfg
-        self.sock = str(base / "control.sock")
-        self.runs = base / "runs"
-        self.log = (base / "daemon.log").open("w")
-        self.proc = subprocess.Popen(
-            [sys.executable, "-m", "rtcontrol.cli", "daemon", "--sim-info", str(info_file), "--config", str(cfg),
-             "--socket", self.sock, "--runs", str(self.runs)],
-            stdout=self.log, stderr=subprocess.STDOUT, cwd=ROOT)
-
-    def req(self, **kw: object) -> dict:
-        return client.request(self.sock, kw, timeout_s=30)
-
-    def try_status(self) -> dict:
-        if self.proc.poll() is not None:
-            raise AssertionError(f"daemon exited {self.proc.returncode}:\n{self.logtext()}")
-        try:
-            return self.req(cmd="status")
-        except client.Unreachable:
-            return {}
-
-    def logtext(self) -> str:
-        self.log.flush()
-        return (self.base / "daemon.log").read_text()
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait()
-        self.log.close()
 
 
 STALL_PERIODS = 50  # 200 ms at 250 Hz
@@ -105,14 +62,6 @@ def _make_two_process_config(base: Path) -> Path:
     return cfg
 
 
-@pytest.fixture
-def base() -> Iterator[Path]:
-    path = Path(tempfile.mkdtemp(prefix="rtcd-siminfo-"))
-    path.chmod(0o755)
-    yield path
-    shutil.rmtree(path, ignore_errors=True)
-
-
 @pytest.mark.timeout(600)
 def test_daemon_runs_fig9_against_a_simulator_process(base: Path) -> None:
     cfg = _make_two_process_config(base)
@@ -121,9 +70,8 @@ def test_daemon_runs_fig9_against_a_simulator_process(base: Path) -> None:
         info_file = base / "sim.json"
         info_file.write_text(json.dumps(sim.info))
         assert {b["interface"] for b in sim.info["can"]} == {"localcan"}
-        d = SimInfoDaemon(base, cfg, info_file)
+        d = Daemon(base, cfg=cfg, devices=["--sim-info", str(info_file)], ready_s=120)
         try:
-            wait_for(lambda: os.path.exists(d.sock) and d.try_status().get("ready"), 120, "daemon ready")
             st = d.req(cmd="status")
             # the hardware path: no embedded simulator; the e-stop board (the simulator's pty) starts latched
             assert st["sim"] is False and st["rate_hz"] == RATE, st
