@@ -31,8 +31,9 @@ def _cmd_demo(args: argparse.Namespace) -> int:
 
 def _cmd_run(args: argparse.Namespace) -> int:
     if not args.sim and not args.sim_info:
-        print("rtcontrol run: without --sim the experiment goes to the daemon (`rtcontrol start`)", file=sys.stderr)
-        return 2
+        from rtcontrol.run_on_daemon import run_on_daemon
+
+        return run_on_daemon(Path(args.experiment), args.socket, args.json, args.timeout)
     return _run(Path(args.experiment), args.out, Path(args.config), args.json, args.sim_info, args.lockstep)
 
 
@@ -45,7 +46,14 @@ def _run(experiment: Path, out: str, config: Path, as_json: bool, sim_info: str 
     info = json.loads(Path(sim_info).read_text()) if sim_info else None
     result = run_experiment(experiment, out, config_dir=config, sim_info=info, lockstep=lockstep,
                             progress=None if as_json else lambda m: print(f"  {m}", file=sys.stderr))
-    s = result.summary
+    print_summary(result.summary, result.folder, as_json)
+    return 0 if result.summary["safety"]["completed"] else 1
+
+
+def print_summary(s: dict, folder: Path, as_json: bool) -> None:
+    """A run's summary.json, as JSON or the few lines an operator reads."""
+    import json
+
     if as_json:
         print(json.dumps(s, sort_keys=True, default=str))
     else:
@@ -58,15 +66,13 @@ def _run(experiment: Path, out: str, config: Path, as_json: bool, sim_info: str 
         print(f"  position steady-state error {_fmt(s['position']['steady_state_error_um'], 'um')}, "
               f"orientation {_fmt(s['orientation']['steady_state_error_udeg'], 'udeg')}")
         print(f"  compute p50/p99/max {t['compute_us']['p50']}/{t['compute_us']['p99']}/{t['compute_us']['max']} us, "
-              f"{t['cycles']} cycles, {t['mode']}")
-        if t["mode"] != "lockstep":
+              f"{t['cycles']} cycles, {t.get('mode', '?')}")
+        if t.get("mode") != "lockstep":
             w = t["wakeup_latency_us"]
             print(f"  wake-up latency p50/p99/max {w['p50']}/{w['p99']}/{w['max']} us, "
                   f"{t['deadline_misses']} missed period(s)")
-        print(f"  folder {result.folder}")
-        print(f"  plot   {result.folder / 'plot.png'}")
-    ok = s["safety"]["completed"]
-    return 0 if ok else 1
+        print(f"  folder {folder}")
+        print(f"  plot   {folder / 'plot.png'}")
 
 
 def _fmt(v: object, unit: str) -> str:
@@ -124,6 +130,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
     p.add_argument("--sim-info", help="run against a simulator process: the JSON `hil-sim serve --info` wrote")
+    p.add_argument("--socket", default=None,
+                   help="without --sim/--sim-info: the daemon's control socket (default $RTCONTROL_SOCKET or "
+                        "service.yaml's); the daemon runs it on its devices, this waits and prints the summary")
+    p.add_argument("--timeout", type=float, default=None,
+                   help="without --sim: give up waiting after this many seconds (default: duration + 60 s)")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("qualify", help="cyclictest beside the real loop in wall-clock mode: is this host fit?")

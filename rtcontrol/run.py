@@ -1,4 +1,6 @@
-"""`rtcontrol run EXPERIMENT.yaml [--sim] [--lockstep | --wallclock] [--out DIR]`: one experiment, one run folder.
+"""`rtcontrol run EXPERIMENT.yaml --sim [--lockstep | --wallclock] [--out DIR]`: one experiment, one run folder.
+
+(Without --sim the experiment goes to the daemon, which runs it on the platform: rtcontrol.run_on_daemon.)
 
 Lockstep (default) is deterministic; `--wallclock` runs the same sequence on absolute deadlines with
 controller.yaml's real-time settings (the embedded simulator steps inline in the cycle, so the host
@@ -358,7 +360,7 @@ def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
         sel = cols
     summary = {"name": s.experiment.name, "experiment": str(s.experiment.file)}
     summary.update(metrics.summarize(sel, s.law.force_law.contact_threshold))
-    summary["timing"]["mode"] = "lockstep" if loop is None or loop.lockstep else "wall clock"
+    summary["timing"]["mode"] = "lockstep" if loop is None or loop.lockstep else "wallclock"  # as the daemon says
     sup = loop.sup if loop is not None else None
     summary["safety"] = {
         "final_state": sup.state.name if sup else "UNKNOWN",

@@ -45,7 +45,7 @@ def test_wallclock_run_measures_wakeups_and_leaves_the_run_folder(tmp_path: Path
     assert proc.returncode in (0, 1), proc.stderr[-2000:]
     summary = json.loads(proc.stdout)
     t = summary["timing"]
-    assert t["mode"] == "wall clock"
+    assert t["mode"] == "wallclock"
     assert t["wakeup_latency_us"]["p50"] is not None  # measured against absolute deadlines (lockstep has none)
     assert summary["safety"]["completed"], summary["safety"]
     assert t["cycles"] >= int(1.5 * 500)  # the RUNNING cycles: the whole experiment
