@@ -389,8 +389,6 @@ class LegDrives:
         For lockstep against a simulator in another process, where the answer takes real time but
         the cycle's own clock is simulated. Not for the real-time cycle (collect's deadline is).
         """
-        import select
-
         end = time.monotonic() + timeout_s
         fds = [fd for fd in map(_fileno, self.buses) if fd is not None]
         self._drain(False)
