@@ -40,8 +40,11 @@ PARTS: dict[str, tuple[str, str]] = {
 
 
 @contextlib.contextmanager
-def _running_loop(cycles: int, config_dir: Path) -> Iterator[ControlLoop]:
-    """The loop against the embedded simulator, Fig 9 started (approach, contact, force control)."""
+def _running_loop(cycles: int, config_dir: Path, applied: list[str] | None = None) -> Iterator[ControlLoop]:
+    """The loop against the embedded simulator, Fig 9 started (approach, contact, force control).
+
+    `applied`, when given, receives what the real-time settings applied (or why none were).
+    """
     s = Setup.load(config_dir / "experiments" / "fig9-sponge-5N.yaml", config_dir)
     s.experiment = dataclasses.replace(s.experiment, duration_s=cycles * s.law.dt + 1.0)
     with tempfile.TemporaryDirectory() as tmp:
@@ -58,7 +61,8 @@ def _running_loop(cycles: int, config_dir: Path) -> Iterator[ControlLoop]:
             # permitted; the collector is handled by _collector_off around the measured cycles
             host = rt.RtHost(dataclasses.replace(s.timing, freeze_gc=False))
             report = host.apply()
-            _applied[:] = report.applied or ["none (not permitted: " + "; ".join(report.warnings) + ")"]
+            if applied is not None:
+                applied[:] = report.applied or ["none (not permitted: " + "; ".join(report.warnings) + ")"]
             try:
                 yield loop
             finally:
@@ -67,9 +71,6 @@ def _running_loop(cycles: int, config_dir: Path) -> Iterator[ControlLoop]:
                 raise RuntimeError(f"bench: the run left RUNNING ({loop.sup.state.name})")
         finally:
             session.close()
-
-
-_applied: list[str] = []  # what the last _running_loop applied (reported beside the figures)
 
 
 @contextlib.contextmanager
@@ -86,16 +87,16 @@ def _collector_off() -> Iterator[None]:
 
 
 def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]:
-    out: dict[str, float | str] = dict(_whole_cycle(cycles, config_dir))
-    applied = ", ".join(_applied)
+    applied: list[str] = []
+    out: dict[str, float | str] = dict(_whole_cycle(cycles, config_dir, applied))
     out.update(_per_part(cycles, config_dir))
     out.update(_io_floor(cycles, config_dir))
-    out["cycle_realtime_settings"] = applied
+    out["cycle_realtime_settings"] = ", ".join(applied)
     return out  # type: ignore[return-value]
 
 
-def _whole_cycle(cycles: int, config_dir: Path) -> dict[str, float]:
-    with _running_loop(cycles, config_dir) as loop:
+def _whole_cycle(cycles: int, config_dir: Path, applied: list[str] | None = None) -> dict[str, float]:
+    with _running_loop(cycles, config_dir, applied) as loop:
         samples = [0.0] * cycles
         ref = [0.0] * cycles
         for _ in range(200):  # warm up, then size the reference workload to the cycle's median
