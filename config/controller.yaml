@@ -63,7 +63,7 @@ servo:
   ki_per_s: 2.0
 
 fuzzy:
-  # Mamdani max-min, centroid (rtcontrol/fuzzy.py). Each set is a trapezoid [a, b, c, d] (a triangle when
+  # Mamdani max-min, centroid (rtcontrol/control/fuzzy.py). Each set is a trapezoid [a, b, c, d] (a triangle when
   # b == c; a == b at the universe start or c == d at its end is a shoulder). Inputs outside a universe are
   # clipped to it. Neighbouring sets cross at 0.5 and every set ends at its neighbour's peak, so the
   # memberships of each input sum to 1 everywhere: no gaps, so some rule always fires.

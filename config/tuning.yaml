@@ -1,4 +1,4 @@
-# `rtcontrol tune` and `rtcontrol sweep` (rtcontrol/tune.py, docs/tuning.md). Units in key names.
+# `rtcontrol tune` and `rtcontrol sweep` (rtcontrol/lab/tune.py, docs/tuning.md). Units in key names.
 
 pso:
   swarm: 10                    # the paper's swarm size
@@ -23,7 +23,7 @@ force_gains:
   force_law.k_int_per_s: [20.0, 600.0]
 
 # Free-space scenarios for the leg servo (the paper's step and trajectory inputs). Each is an
-# experiment mapping (rtcontrol/experiment.py schema); `shaping` replaces controller.yaml's for
+# experiment mapping (rtcontrol/control/experiment.py schema); `shaping` replaces controller.yaml's for
 # that scenario only (the step is a true step: no rate limit).
 scenarios:
   - name: step-z-1mm

@@ -22,7 +22,7 @@ from pathlib import Path
 
 from drivers.serial_port import PortClosed, SerialPort
 from drivers.serialframe import FrameEncoder, FrameParser
-from rtcontrol.config import Section, load_yaml
+from rtcontrol.core.config import Section, load_yaml
 
 MSG_STATUS = 0x01
 MSG_CONTROL = 0x81

@@ -20,7 +20,7 @@ from pathlib import Path
 from drivers.haptic_mapping import HapticMapping, HapticMappingParams
 from drivers.serial_port import PortClosed, SerialPort
 from drivers.serialframe import FrameEncoder, FrameParser
-from rtcontrol.config import Section, load_yaml
+from rtcontrol.core.config import Section, load_yaml
 
 MSG_POSE = 0x10
 MSG_FORCE = 0x90

@@ -2,7 +2,7 @@
 
 Reference (offset from the platform's home, platform base frame): ``[x_mm, y_mm, z_mm, roll_deg,
 pitch_deg, yaw_deg]``, orientation as roll-pitch-yaw about the fixed axes (R = Rz Ry Rx, the
-convention of rtcontrol.platform).
+convention of rtcontrol.model.platform).
 
 Clutching: when the dead-man button goes down, the stylus pose and the current reference are
 stored; while it is held the target is
@@ -25,7 +25,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from rtcontrol.config import Section
+from rtcontrol.core.config import Section
 
 AXES = ("x_mm", "y_mm", "z_mm", "roll_deg", "pitch_deg", "yaw_deg")
 _AXIS_NAMES = {"x": 1, "y": 2, "z": 3}

@@ -16,7 +16,7 @@ from typing import Any
 
 import serial
 
-from rtcontrol.errors import DriverError
+from rtcontrol.core.errors import DriverError
 
 _HANGUP = select.POLLHUP | select.POLLERR | select.POLLNVAL
 

@@ -94,8 +94,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from drivers.canopen402.bus import CanBusOpenError
     from drivers.canopen402.config import load_can_config
     from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
-    from rtcontrol.errors import ConfigError
-    from rtcontrol.platform import Platform
+    from rtcontrol.core.errors import ConfigError
+    from rtcontrol.model.platform import Platform
 
     try:
         cfg = load_can_config(args.config)

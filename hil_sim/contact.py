@@ -22,7 +22,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from rtcontrol.config import Section
+from rtcontrol.core.config import Section
 
 _OBJECT_KEYS = frozenset({"z_mm", "stiffness_N_per_m", "damping_N_s_per_m", "x_mm", "y_mm"})
 

@@ -42,7 +42,7 @@ import can
 from drivers.canopen402 import codecs as cc
 from hil_sim.contact import ContactObject, ContactSet
 from hil_sim.netft_emulator import INJECT_KINDS
-from rtcontrol.config import Section, load_yaml
+from rtcontrol.core.config import Section, load_yaml
 
 FRAME_CLASSES = ("tpdo", "heartbeat", "emcy", "all")
 

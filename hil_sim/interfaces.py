@@ -5,7 +5,7 @@ it through these protocols, so a drive emulator can run on a simple first-order 
 its own tests and on the full Stewart dynamics in the HIL simulator.
 
 Conventions shared by every emulator:
-* Leg ``i`` (0..5) is the paper's leg i+1 (rtcontrol.platform ordering).
+* Leg ``i`` (0..5) is the paper's leg i+1 (rtcontrol.model.platform ordering).
 * Encoder position counts are zero at the retracted end stop: ``counts = round((l - length_min) /
   (pitch / counts_per_rev))`` (hil_sim.sensors implements the quantisation).
 * Lockstep timing per SYNC k: (1) the plant advances one control period with the voltages applied

@@ -37,10 +37,10 @@ from pathlib import Path
 
 from hil_sim.contact import ContactObject, ContactSet
 from hil_sim.sensors import FtMountModel, FtSampler
-from rtcontrol.config import Section, load_yaml
-from rtcontrol.errors import ConfigError
-from rtcontrol.linalg import lu_factor6, lu_solve6, rotation_rpy, rpy_from_rotation
-from rtcontrol.platform import Platform
+from rtcontrol.core.config import Section, load_yaml
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.core.linalg import lu_factor6, lu_solve6, rotation_rpy, rpy_from_rotation
+from rtcontrol.model.platform import Platform
 
 TWO_PI = 2.0 * math.pi
 

@@ -18,9 +18,9 @@ import math
 import random
 from collections.abc import Sequence
 
-from rtcontrol.config import Section
-from rtcontrol.linalg import rotation_rpy
-from rtcontrol.platform_params import Actuator, FtMount, LegLimits
+from rtcontrol.core.config import Section
+from rtcontrol.core.linalg import rotation_rpy
+from rtcontrol.model.platform_params import Actuator, FtMount, LegLimits
 
 
 class Encoder:

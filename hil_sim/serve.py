@@ -21,9 +21,9 @@ import time
 from pathlib import Path
 from typing import Any
 
+from drivers.wiring import DeviceConfig
 from hil_sim.simulator import SimClock, Simulator, WallClock
-from rtcontrol.config import load_yaml
-from rtcontrol.devices import DeviceConfig
+from rtcontrol.core.config import load_yaml
 
 
 class SimulatorProcess:

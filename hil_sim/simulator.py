@@ -27,7 +27,7 @@ from hil_sim.estop_emulator import EStopEmulator
 from hil_sim.haptic_emulator import HapticEmulator
 from hil_sim.netft_emulator import NetFTEmulator
 from hil_sim.plant import StewartPlant, load_simulation
-from rtcontrol.config import Section
+from rtcontrol.core.config import Section
 
 _run_ids = itertools.count()
 
@@ -90,7 +90,7 @@ class Simulator:
     def __init__(
         self,
         platform_yaml: str | Path,
-        device_config: Any,  # rtcontrol.devices.DeviceConfig (typed loosely: hil_sim does not import rtcontrol's loop)
+        device_config: Any,  # drivers.wiring.DeviceConfig (typed loosely: hil_sim does not import rtcontrol's loop)
         environment: Mapping[str, Any] | None,
         period_s: float,
         *,
@@ -148,7 +148,7 @@ class Simulator:
         return dataclasses.replace(base, can=self.can_config, ft=ft, estop=estop, haptic=haptic)
 
     def addresses(self) -> dict:
-        """Where the controller's drivers find this simulator (JSON-able; see rtcontrol.devices)."""
+        """Where the controller's drivers find this simulator (JSON-able; see drivers.wiring)."""
         host, port = self.ft.address
         http = self.ft.http_address
         return {

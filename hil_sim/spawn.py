@@ -23,7 +23,7 @@ import tempfile
 import time
 from pathlib import Path
 
-from rtcontrol.errors import RtControlError
+from rtcontrol.core.errors import RtControlError
 
 
 class SimulatorChild:

@@ -18,7 +18,7 @@ from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import DriveStartError, FaultKind, LegDrives
 from drivers.canopen402.statemachine import State402, Target
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs, LockstepRig
-from rtcontrol.platform import Platform
+from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 OE = State402.OPERATION_ENABLED

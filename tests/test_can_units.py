@@ -20,8 +20,8 @@ from drivers.canopen402.statemachine import (
     decode_state,
     next_state,
 )
-from rtcontrol.config import Section, load_yaml
-from rtcontrol.errors import ConfigError
+from rtcontrol.core.config import Section, load_yaml
+from rtcontrol.core.errors import ConfigError
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 

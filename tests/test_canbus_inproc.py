@@ -19,7 +19,7 @@ from drivers.canopen402.config import BusConfig, load_can_config
 from drivers.canopen402.driver import FaultKind, LegDrives
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
-from rtcontrol.platform import Platform
+from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 _ids = itertools.count()

@@ -1,4 +1,4 @@
-"""rtcontrol.canlog (a run's can.log) on python-can's `virtual` interface in one process, and the service's use of it.
+"""rtcontrol.service.canlog (a run's can.log) on python-can's `virtual` interface in one process, and its use.
 
 The virtual bus hands a sent frame to the other buses' queues before send() returns, and stop()
 drains what is queued before it writes, so every count below is exact without waiting on a clock.
@@ -15,9 +15,10 @@ import can
 import pytest
 
 from drivers.canopen402.config import BusConfig
-from rtcontrol import canlog, ipc, service
-from rtcontrol.experiment import Experiment
-from rtcontrol.run import CONFIG_DIR, Setup
+from rtcontrol.control.experiment import Experiment
+from rtcontrol.runs.run import CONFIG_DIR, Setup
+from rtcontrol.runtime import ipc
+from rtcontrol.service import canlog, service
 
 EXPERIMENT = CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml"
 

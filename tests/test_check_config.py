@@ -3,7 +3,7 @@
 import shutil
 from pathlib import Path
 
-from rtcontrol.cli import main
+from rtcontrol.cli.main import main
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 

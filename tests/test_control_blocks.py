@@ -7,10 +7,10 @@ import pytest
 import scipy.linalg
 import scipy.signal
 
-from rtcontrol.discretize import expm
-from rtcontrol.force_law import ForceLaw
-from rtcontrol.impedance import ImpedanceFilter, stability_margin
-from rtcontrol.servo import LegServo
+from rtcontrol.control.discretize import expm
+from rtcontrol.control.force_law import ForceLaw
+from rtcontrol.control.impedance import ImpedanceFilter, stability_margin
+from rtcontrol.control.servo import LegServo
 
 DT = 1e-3
 

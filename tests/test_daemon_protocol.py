@@ -7,9 +7,9 @@ import types
 
 import pytest
 
-from rtcontrol import ipc
-from rtcontrol.errors import ConfigError
-from rtcontrol.service import Peer, RequestError, ServiceConfig, may_command, parse_request
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.runtime import ipc
+from rtcontrol.service.service import Peer, RequestError, ServiceConfig, may_command, parse_request
 
 
 def test_valid_requests() -> None:

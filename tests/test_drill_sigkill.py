@@ -18,11 +18,11 @@ import yaml
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
 from drivers.canopen402.statemachine import State402
+from drivers.wiring import DeviceConfig
 from hil_sim.drive_emulator import TIMER_MARGIN_S, LockstepRig
-from rtcontrol import drill_process as dp
-from rtcontrol.devices import DeviceConfig
-from rtcontrol.drill import FREE, DrillReport, drills_for, format_table, run_drill
-from rtcontrol.run import CONFIG_DIR, Setup
+from rtcontrol.lab import drill_process as dp
+from rtcontrol.lab.drill import FREE, DrillReport, drills_for, format_table, run_drill
+from rtcontrol.runs.run import CONFIG_DIR, Setup
 
 EXPERIMENTS = CONFIG_DIR / "experiments"
 SETUP = Setup.load(EXPERIMENTS / FREE, CONFIG_DIR)
@@ -232,7 +232,7 @@ def test_the_emulated_drives_wake_for_their_consumer_timeout_not_a_coarse_tick()
 
 
 def test_telemetry_gaps(tmp_path: Path) -> None:
-    from rtcontrol.telemetry import FIELDS
+    from rtcontrol.runtime.telemetry import FIELDS
 
     path = tmp_path / "telemetry.csv"
     ci = FIELDS.index("cycle")

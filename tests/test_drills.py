@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from rtcontrol import cli
-from rtcontrol import drill as drill_module
-from rtcontrol.config import load_yaml
-from rtcontrol.drill import (
+from rtcontrol.cli.main import main as cli
+from rtcontrol.core.config import load_yaml
+from rtcontrol.lab import drill as drill_module
+from rtcontrol.lab.drill import (
     FREE,
     DrillReport,
     check_telemetry,
@@ -17,8 +17,8 @@ from rtcontrol.drill import (
     drills_for,
     run_drill,
 )
-from rtcontrol.run import CONFIG_DIR, Setup
-from rtcontrol.telemetry import FIELDS
+from rtcontrol.runs.run import CONFIG_DIR, Setup
+from rtcontrol.runtime.telemetry import FIELDS
 
 EXPERIMENTS = CONFIG_DIR / "experiments"
 DRILLS = {d.name: d for d in drills_for(Setup.load(EXPERIMENTS / FREE, CONFIG_DIR))}

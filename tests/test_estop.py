@@ -24,7 +24,7 @@ from drivers.estop import (
 )
 from drivers.serialframe import encode_frame
 from hil_sim.estop_emulator import EStopEmulator
-from rtcontrol.errors import ConfigError
+from rtcontrol.core.errors import ConfigError
 
 MS = 1_000_000
 REPO = Path(__file__).resolve().parents[1]

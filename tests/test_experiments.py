@@ -10,8 +10,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtcontrol.plot import load_csv
-from rtcontrol.run import run_experiment
+from rtcontrol.runs.plot import load_csv
+from rtcontrol.runs.run import run_experiment
 
 EXPERIMENTS = Path(__file__).resolve().parents[1] / "config" / "experiments"
 
@@ -84,7 +84,7 @@ def test_free_space_precision(runs) -> None:  # noqa: ANN001
 
 
 def test_haptic_teleoperation_moves_the_platform_and_feeds_force_back(tmp_path: Path) -> None:
-    from rtcontrol.run import CONFIG_DIR, Setup, SimSession
+    from rtcontrol.runs.run import CONFIG_DIR, Setup, SimSession
 
     s = Setup.load(EXPERIMENTS / "haptic-teleoperation.yaml", CONFIG_DIR)
     (tmp_path / "config").mkdir()

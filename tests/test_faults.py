@@ -22,9 +22,9 @@ from hil_sim.faults import (
     schedule_experiment_faults,
 )
 from hil_sim.plant import StewartPlant
-from rtcontrol.errors import ConfigError
-from rtcontrol.experiment import Experiment
-from rtcontrol.platform import Platform
+from rtcontrol.control.experiment import Experiment
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 
@@ -216,8 +216,8 @@ def test_fault_names_are_readable() -> None:
 
 def test_schedule_in_a_session_delays_tpdos_and_spikes_the_force(tmp_path: Path) -> None:
     """Against the real loop: delayed TPDOs arrive late without a fault; a force spike reaches the F/T reading."""
-    from rtcontrol.run import Setup, SimSession
-    from rtcontrol.supervisor import State
+    from rtcontrol.control.supervisor import State
+    from rtcontrol.runs.run import Setup, SimSession
 
     setup = Setup.load(CONFIG / "experiments" / "free-space-precision.yaml", CONFIG)
     (tmp_path / "config").mkdir()

@@ -9,10 +9,10 @@ import numpy as np
 import pytest
 import yaml
 
-from rtcontrol.config import load_yaml
-from rtcontrol.errors import ConfigError
-from rtcontrol.fuzzy import LABELS, FuzzyController
-from rtcontrol.fuzzy_bench import DEFAULT_CONFIG, bench, load_fuzzy_mapping
+from rtcontrol.control.fuzzy import LABELS, FuzzyController
+from rtcontrol.core.config import load_yaml
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.lab.fuzzy_bench import DEFAULT_CONFIG, bench, load_fuzzy_mapping
 
 PAPER_TABLE = """
     z  ns nm nl nl nl nl

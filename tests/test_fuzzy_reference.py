@@ -13,7 +13,7 @@ import pytest
 # (skfuzzy.control needs networkx, which scikit-fuzzy 0.5.0 does not declare.)
 import skfuzzy.control  # noqa: F401
 
-from rtcontrol.fuzzy import (
+from rtcontrol.control.fuzzy import (
     LABELS,
     FuzzyController,
     clipped_centroid,
@@ -21,7 +21,7 @@ from rtcontrol.fuzzy import (
     sliced_moments,
     trapezoid_params,
 )
-from rtcontrol.fuzzy_bench import (
+from rtcontrol.lab.fuzzy_bench import (
     DEFAULT_CONFIG,
     build_skfuzzy,
     load_fuzzy_mapping,

@@ -11,8 +11,8 @@ from hypothesis import strategies as st
 
 from drivers.haptic import HapticConfig
 from drivers.haptic_mapping import HapticMapping, HapticMappingParams, matrix_to_rpy, quat_from_rpy, quat_to_matrix
-from rtcontrol.config import Section
-from rtcontrol.errors import ConfigError
+from rtcontrol.core.config import Section
+from rtcontrol.core.errors import ConfigError
 
 REPO = Path(__file__).resolve().parents[1]
 ID = (1.0, 0.0, 0.0, 0.0)

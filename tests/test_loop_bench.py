@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from rtcontrol.loop_bench import bench
+from rtcontrol.lab.loop_bench import bench
 
 
 def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
@@ -13,7 +13,7 @@ def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
     assert f["cycle_compute_us_p99"] <= f["cycle_compute_us_max"]
     assert f["cycle_p99_over_p50"] == f["cycle_compute_us_p99"] / f["cycle_compute_us_p50"]
     assert f["host_reference_p99_over_p50"] >= 1.0
-    from rtcontrol.loop_bench import PARTS
+    from rtcontrol.lab.loop_bench import PARTS
 
     for part in (*PARTS, "other"):  # every part of the cycle timed (the e-stop board is configured)
         assert 0 < f[f"cycle_part_{part}_us_p50"] <= f[f"cycle_part_{part}_us_p99"], part
@@ -29,8 +29,8 @@ def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
 def test_io_floor_run_makes_the_law_free_and_still_cycles_the_io(monkeypatch) -> None:  # noqa: ANN001
     """The floor run must not call the law, FK or the checks, and must still do every cycle's I/O."""
     from drivers.canopen402.driver import LegDrives
-    from rtcontrol import loop_bench
-    from rtcontrol.control_law import ControlLaw
+    from rtcontrol.control.control_law import ControlLaw
+    from rtcontrol.lab import loop_bench
 
     calls = {"law_at_sync": 0, "sync": 0}
     law_step, send_sync = ControlLaw.step, LegDrives.send_sync
@@ -55,7 +55,7 @@ def test_bench_run_merges_the_parts_and_states_the_hosts_speed(monkeypatch) -> N
     import sys
     import types
 
-    from rtcontrol import bench as bench_cli
+    from rtcontrol.lab import bench as bench_cli
 
     part = types.ModuleType("fake_part")
     part.bench = lambda: {"a_us": 1.23456, "n": 3}

@@ -7,11 +7,11 @@ from pathlib import Path
 import pytest
 
 from drivers.canopen402.statemachine import CW_QUICK_STOP
-from rtcontrol import loop as loop_module
-from rtcontrol.control_law import Phase
-from rtcontrol.errors import KinematicsError
-from rtcontrol.run import CONFIG_DIR, Setup, SimSession
-from rtcontrol.supervisor import FaultKind, State
+from rtcontrol.control.control_law import Phase
+from rtcontrol.control.supervisor import FaultKind, State
+from rtcontrol.core.errors import KinematicsError
+from rtcontrol.runs.run import CONFIG_DIR, Setup, SimSession
+from rtcontrol.runtime import loop as loop_module
 
 FIG9 = CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml"
 

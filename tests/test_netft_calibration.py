@@ -8,7 +8,7 @@ import pytest
 
 from drivers.netft.calibration import CalibrationError, fetch_calibration, parse_netftapi2
 from hil_sim.netft_emulator import NetFTEmulator
-from rtcontrol.errors import DeviceTimeout, DriverError
+from rtcontrol.core.errors import DeviceTimeout, DriverError
 
 
 def doc(**fields: str) -> str:

@@ -8,8 +8,8 @@ import pytest
 import yaml
 
 from drivers.netft.config import NetFTConfig
-from rtcontrol.config import Section
-from rtcontrol.errors import ConfigError
+from rtcontrol.core.config import Section
+from rtcontrol.core.errors import ConfigError
 
 BASE = {"host": "192.168.1.1", "counts_per_force": 1000000, "counts_per_torque": "auto"}
 

@@ -15,7 +15,7 @@ from drivers.netft import rdt
 from drivers.netft.config import FilterConfig, NetFTConfig
 from drivers.netft.driver import FtFault, NetFTSensor
 from hil_sim.netft_emulator import NetFTEmulator
-from rtcontrol.platform_params import FtMount
+from rtcontrol.model.platform_params import FtMount
 
 WAIT = 5.0  # generous: a loaded CI machine
 

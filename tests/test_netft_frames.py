@@ -14,7 +14,7 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from drivers.netft.frames import WrenchFrames
-from rtcontrol.platform_params import FtMount
+from rtcontrol.model.platform_params import FtMount
 
 G = 9.81
 angle = st.floats(-1.2, 1.2)

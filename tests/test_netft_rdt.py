@@ -9,7 +9,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from drivers.netft import rdt
-from rtcontrol.errors import ProtocolError
+from rtcontrol.core.errors import ProtocolError
 
 u32 = st.integers(0, 2**32 - 1)
 i32 = st.integers(-(2**31), 2**31 - 1)

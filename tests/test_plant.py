@@ -11,8 +11,8 @@ import pytest
 
 from hil_sim.contact import ContactObject
 from hil_sim.plant import SimulationParams, StewartPlant, load_simulation
-from rtcontrol.linalg import rotation_rpy, rpy_from_rotation
-from rtcontrol.platform import Platform
+from rtcontrol.core.linalg import rotation_rpy, rpy_from_rotation
+from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "platform.yaml"
 PERIOD = 0.001

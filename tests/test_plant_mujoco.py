@@ -20,7 +20,7 @@ import numpy as np
 import pytest
 
 from hil_sim.plant import StewartPlant, load_simulation
-from rtcontrol.linalg import rpy_from_rotation
+from rtcontrol.core.linalg import rpy_from_rotation
 
 mujoco = pytest.importorskip("mujoco")
 

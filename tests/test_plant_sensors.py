@@ -14,9 +14,9 @@ from hil_sim.plant import SimulationParams, StewartPlant, load_simulation
 from hil_sim.plant_bench import bench
 from hil_sim.realtime import RealtimeStepper
 from hil_sim.sensors import Encoder, FtMountModel, FtSampler
-from rtcontrol.config import Section
-from rtcontrol.errors import ConfigError
-from rtcontrol.platform_params import FtMount
+from rtcontrol.core.config import Section
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.model.platform_params import FtMount
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "platform.yaml"
 

@@ -6,8 +6,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtcontrol.errors import ConfigError, KinematicsError
-from rtcontrol.platform import Platform, joint_angles
+from rtcontrol.core.errors import ConfigError, KinematicsError
+from rtcontrol.model.platform import Platform, joint_angles
 
 CONFIG = Path(__file__).resolve().parents[1] / "config" / "platform.yaml"
 
@@ -151,13 +151,13 @@ def test_config_errors_name_file_key_and_value(tmp_path: Path) -> None:
 
 
 def _rot(rpy: np.ndarray) -> np.ndarray:
-    from rtcontrol.linalg import rotation_rpy
+    from rtcontrol.core.linalg import rotation_rpy
 
     return np.array(rotation_rpy(*rpy)).reshape(3, 3)
 
 
 def _rot_vec(w: np.ndarray) -> np.ndarray:
-    from rtcontrol.discretize import expm
+    from rtcontrol.control.discretize import expm
 
     wx = np.array([[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]])
     return expm(wx)
@@ -169,8 +169,8 @@ def _ik(platform: Platform, p: np.ndarray, rot: np.ndarray) -> np.ndarray:
 
 
 def test_forward_tracker_follows_a_trajectory_to_tolerance(platform: Platform) -> None:
-    from rtcontrol.model_bench import trajectory
-    from rtcontrol.platform import ForwardTracker
+    from rtcontrol.lab.model_bench import trajectory
+    from rtcontrol.model.platform import ForwardTracker
 
     poses = trajectory(platform, 2000)
     tracker = ForwardTracker(platform, poses[0])

@@ -1,4 +1,4 @@
-"""rtcontrol.rt.RtHost: what apply() sets is reported, and release() gives the process back as it was."""
+"""rtcontrol.runtime.rt.RtHost: what apply() sets is reported, and release() gives the process back as it was."""
 
 from __future__ import annotations
 
@@ -9,7 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from rtcontrol.rt import RtHost, RtSettings
+from rtcontrol.runtime.rt import RtHost, RtSettings
 
 
 def _locked_kb() -> int:

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from rtcontrol import cli
+from rtcontrol.cli.main import main as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 

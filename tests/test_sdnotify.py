@@ -7,7 +7,7 @@ import socket
 
 import pytest
 
-from rtcontrol.sdnotify import Notifier, WatchdogGate, watchdog_usec
+from rtcontrol.service.sdnotify import Notifier, WatchdogGate, watchdog_usec
 
 
 @pytest.fixture(params=["path", "abstract"])

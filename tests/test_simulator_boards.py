@@ -9,7 +9,7 @@ import threading
 
 from drivers.canopen402.driver import LegDrives
 from hil_sim.simulator import Simulator, WallClock
-from rtcontrol.run import CONFIG_DIR, Setup
+from rtcontrol.runs.run import CONFIG_DIR, Setup
 
 FREE = CONFIG_DIR / "experiments" / "free-space-precision.yaml"
 

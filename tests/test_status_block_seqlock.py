@@ -7,7 +7,7 @@ from __future__ import annotations
 import multiprocessing
 import time
 
-from rtcontrol.ipc import CYCLE_FIELDS, StatusBlock
+from rtcontrol.runtime.ipc import CYCLE_FIELDS, StatusBlock
 
 WRITES = 10_000
 

@@ -1,4 +1,4 @@
-"""rtcontrol.sweep: grids, cells, the Fig 9 flags, and a small grid on the lockstep simulator."""
+"""rtcontrol.lab.sweep: grids, cells, the Fig 9 flags, and a small grid on the lockstep simulator."""
 
 from __future__ import annotations
 
@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-from rtcontrol import sweep, tune
-from rtcontrol.config import load_yaml
-from rtcontrol.errors import ConfigError
+from rtcontrol.core.config import load_yaml
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.lab import sweep, tune
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 FIG9 = CONFIG / "experiments" / "fig9-sponge-5N.yaml"

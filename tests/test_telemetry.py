@@ -9,7 +9,7 @@ import textwrap
 import time
 from pathlib import Path
 
-from rtcontrol.telemetry import FIELDS, TelemetryRing, drain_to_csv
+from rtcontrol.runtime.telemetry import FIELDS, TelemetryRing, drain_to_csv
 
 
 def rows(path: Path) -> list[dict]:
@@ -63,7 +63,7 @@ def test_sigkill_of_the_realtime_process_loses_nothing_already_recorded(tmp_path
     marker = tmp_path / "count"
     child = textwrap.dedent(f"""
         import multiprocessing, os, time
-        from rtcontrol.telemetry import TelemetryRing, drain_to_csv
+        from rtcontrol.runtime.telemetry import TelemetryRing, drain_to_csv
         ring = TelemetryRing(capacity=1 << 15)
         multiprocessing.get_context("fork").Process(target=drain_to_csv, args=(ring.name, {str(out)!r})).start()
         k = 0

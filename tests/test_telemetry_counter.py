@@ -10,7 +10,7 @@ from __future__ import annotations
 import multiprocessing
 import struct
 
-from rtcontrol.telemetry import TelemetryRing
+from rtcontrol.runtime.telemetry import TelemetryRing
 
 
 def test_a_count_below_what_was_read_adds_no_rows_and_does_not_move_the_drainer_back() -> None:

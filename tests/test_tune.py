@@ -1,4 +1,4 @@
-"""rtcontrol.tune: the PSO, the gains file it writes, and scoring candidates on the lockstep simulator."""
+"""rtcontrol.lab.tune: the PSO, the gains file it writes, and scoring candidates on the lockstep simulator."""
 
 from __future__ import annotations
 
@@ -10,11 +10,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from rtcontrol import tune
-from rtcontrol.config import Section, load_yaml
-from rtcontrol.control_law import ControlLaw
-from rtcontrol.errors import ConfigError
-from rtcontrol.platform import Platform
+from rtcontrol.control.control_law import ControlLaw
+from rtcontrol.core.config import Section, load_yaml
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.lab import tune
+from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 CONTROLLER = CONFIG / "controller.yaml"

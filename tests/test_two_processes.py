@@ -11,7 +11,7 @@ import pytest
 from two_process_support import compare_runs, short_fig9
 
 from hil_sim.spawn import local_config
-from rtcontrol.run import CONFIG_DIR
+from rtcontrol.runs.run import CONFIG_DIR
 
 
 @pytest.mark.timeout(300)
@@ -34,8 +34,8 @@ def test_a_lockstep_cycle_never_goes_on_without_the_simulator_processes_answer(t
     import signal
 
     from hil_sim.spawn import SimulatorChild
-    from rtcontrol import run
-    from rtcontrol.errors import RtControlError
+    from rtcontrol.core.errors import RtControlError
+    from rtcontrol.runs import run
 
     config = local_config(CONFIG_DIR, tmp_path / "config")
     exp = short_fig9(config, tmp_path, 0.6)

@@ -7,7 +7,7 @@ import csv
 from pathlib import Path
 
 from hil_sim.spawn import SimulatorChild
-from rtcontrol.run import run_experiment
+from rtcontrol.runs.run import run_experiment
 
 # Real time differs between the runs; everything else in a record must be equal.
 TIMING_COLUMNS = {"wakeup_latency_us", "compute_us"}

@@ -28,7 +28,7 @@ def rig_on(interface: str, cfg=None, platform=None, period_s: float = 0.001):  #
     from drivers.canopen402.config import load_can_config
     from drivers.canopen402.driver import LegDrives
     from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs, LockstepRig, ManualClock
-    from rtcontrol.platform import Platform
+    from rtcontrol.model.platform import Platform
 
     cfg = cfg if cfg is not None else load_can_config(CONFIG / "devices.yaml")
     platform = platform if platform is not None else Platform.from_yaml(CONFIG / "platform.yaml")

@@ -5,7 +5,7 @@ from __future__ import annotations
 import can
 
 from drivers.canopen402.config import BusConfig, CanConfig
-from rtcontrol.errors import DriverError
+from rtcontrol.core.errors import DriverError
 
 
 class CanBusOpenError(DriverError):

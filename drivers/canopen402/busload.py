@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from drivers.canopen402.codecs import HEARTBEAT_DLC, RPDO1_DLC, TPDO1_DLC
-from rtcontrol.errors import ConfigError
+from rtcontrol.core.errors import ConfigError
 
 CIA_MAX_LOAD = 0.70  # CiA's recommended maximum bus load
 

@@ -8,7 +8,7 @@ from pathlib import Path
 from typing import Any
 
 from drivers.canopen402.busload import CIA_MAX_LOAD, BusLoad, check_loads, cyclic_load
-from rtcontrol.config import Section, load_yaml
+from rtcontrol.core.config import Section, load_yaml
 
 N_LEGS = 6
 # drives' 0x1016 consumer timeout >= this many controller heartbeat periods (CiA 301 practice: ~3x)

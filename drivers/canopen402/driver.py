@@ -41,7 +41,7 @@ from drivers.canopen402.statemachine import (
     controlword_towards,
     decode_state,
 )
-from rtcontrol.errors import DriverError
+from rtcontrol.core.errors import DriverError
 
 SdoError = (SdoAbortedError, SdoCommunicationError)
 _TPDO, _EMCY, _HB, _SDO = 1, 2, 3, 4
@@ -215,7 +215,7 @@ class LegDrives:
     def from_config(
         cls, cfg: CanConfig, platform, period_s: float, buses: Sequence[can.BusABC] | None = None, **kw  # noqa: ANN001
     ) -> LegDrives:
-        """Driver for a CanConfig and a rtcontrol.platform.Platform; opens the buses unless given."""
+        """Driver for a CanConfig and a rtcontrol.model.platform.Platform; opens the buses unless given."""
         from drivers.canopen402.bus import open_buses
 
         return cls(

@@ -13,7 +13,7 @@ import math
 import statistics
 import time
 
-from rtcontrol.platform_params import FtMount
+from rtcontrol.model.platform_params import FtMount
 
 from . import rdt
 from .config import FilterConfig, NetFTConfig

@@ -14,7 +14,7 @@ import urllib.request
 import xml.etree.ElementTree as ET
 from dataclasses import dataclass
 
-from rtcontrol.errors import DeviceTimeout, DriverError, ProtocolError
+from rtcontrol.core.errors import DeviceTimeout, DriverError, ProtocolError
 
 # Unit strings as the box spells them (several firmware spellings) -> SI factor.
 FORCE_UNITS_TO_N = {

@@ -5,7 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from pathlib import Path
 
-from rtcontrol.config import Section, load_yaml
+from rtcontrol.core.config import Section, load_yaml
 
 from .rdt import RDT_PORT
 

@@ -28,9 +28,9 @@ import socket
 from collections.abc import Sequence
 from pathlib import Path
 
-from rtcontrol.config import load_yaml
-from rtcontrol.errors import DriverError
-from rtcontrol.platform_params import FtMount
+from rtcontrol.core.config import load_yaml
+from rtcontrol.core.errors import DriverError
+from rtcontrol.model.platform_params import FtMount
 
 from . import rdt
 from .calibration import Calibration, fetch_calibration

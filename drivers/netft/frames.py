@@ -6,7 +6,7 @@ Conventions (pure computation, plain floats, nothing allocated per call but the 
 * The sensor frame sits on the top plate at `mount.offset` (m, plate frame) rotated by `mount.rpy`
   (R_m = Rz(yaw) Ry(pitch) Rx(roll), rad): v_plate = R_m v_sensor. Plate-frame torques are about
   the plate origin: T_p = R_m T_s + offset x F_p.
-* The platform pose's orientation R_p (same roll-pitch-yaw convention, rtcontrol.linalg.rotation_rpy)
+* The platform pose's orientation R_p (same roll-pitch-yaw convention, rtcontrol.core.linalg.rotation_rpy)
   maps plate to base; gravity is -g along base z.
 * Gravity compensation subtracts the tool's weight (tool_mass at tool_com in the sensor frame) and its
   moment. After a tare (hardware 0x0042 or software bias) the sensor already reads zero with the tool
@@ -20,8 +20,8 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from rtcontrol.linalg import rotation_rpy
-from rtcontrol.platform_params import FtMount
+from rtcontrol.core.linalg import rotation_rpy
+from rtcontrol.model.platform_params import FtMount
 
 
 class WrenchFrames:

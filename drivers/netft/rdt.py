@@ -11,7 +11,7 @@ from __future__ import annotations
 import struct
 from typing import NamedTuple
 
-from rtcontrol.errors import ProtocolError
+from rtcontrol.core.errors import ProtocolError
 
 RDT_PORT = 49152
 COMMAND_HEADER = 0x1234

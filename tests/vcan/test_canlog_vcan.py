@@ -1,4 +1,4 @@
-"""The daemon's can.log recorder (rtcontrol.canlog) on real SocketCAN vcan: it hears what another socket sends.
+"""The daemon's can.log recorder (rtcontrol.service.canlog) on real SocketCAN vcan: it hears what another socket sends.
 
 Runs where vcan0..2 exist (the VM of tests/vcan/vm.py); one test, a few hundred frames: the VM is slow.
 """
@@ -12,7 +12,7 @@ from pathlib import Path
 import can
 
 from drivers.canopen402.config import BusConfig
-from rtcontrol import canlog
+from rtcontrol.service import canlog
 
 
 def test_the_recorder_on_vcan_records_what_another_socket_sends(tmp_path: Path) -> None:

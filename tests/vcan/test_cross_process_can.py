@@ -30,7 +30,7 @@ from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import FaultKind, LegDrives
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import FirstOrderLegs
-from rtcontrol.platform import Platform
+from rtcontrol.model.platform import Platform
 
 REPO = Path(__file__).resolve().parents[2]
 CONFIG = REPO / "config"

@@ -6,7 +6,7 @@ the reason, unless RTCONTROL_VCAN=1 (set by the launcher), which turns a missing
 
 The emulated VM runs Python ~15x slower: `rtcontrol daemon`'s loop cannot hold the >= 200 Hz the
 shipped gains need there (its wall-clock cycles, TPDO deadline and overrun policy are the host's),
-so the controller killed here is the drill's bare controller (`python -m rtcontrol.drill_process
+so the controller killed here is the drill's bare controller (`python -m rtcontrol.lab.drill_process
 hold`: the same LegDrives driver, e-stop chain reset, drives enabled, SYNC + RPDO + heartbeat at a
 low rate). What is measured is on the drives' side and the same either way: the consumer timeout
 (0x1016) as configured, in the simulator's wall clock. On the host, tests/test_drill_sigkill.py kills
@@ -21,9 +21,9 @@ from pathlib import Path
 
 import pytest
 
-from rtcontrol import drill_process as dp
-from rtcontrol.drill import FREE, drills_for
-from rtcontrol.run import CONFIG_DIR, Setup
+from rtcontrol.lab import drill_process as dp
+from rtcontrol.lab.drill import FREE, drills_for
+from rtcontrol.runs.run import CONFIG_DIR, Setup
 
 RATE_HZ = 50.0  # the bare controller's rate in the VM (heartbeat every cycle: 20 ms; configured 10, consumer 80)
 # The plant sub-steps at platform.yaml's 5 kHz: ~0.6x real time in the VM, so a wall-clock simulator falls

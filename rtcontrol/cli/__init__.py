@@ -1,0 +1,1 @@
+"""The command line (`rtcontrol ...`). Imported by nothing; each command imports only what it needs."""

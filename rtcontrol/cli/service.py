@@ -1,0 +1,137 @@
+"""The service's subcommands: `daemon`, and the socket clients `status arm start stop estop reset disarm`.
+
+Human output by default, `--json` prints the daemon's reply as one JSON object. Exit codes are
+rtcontrol.service.client's: 0 ok, 1 refused/failed, 2 usage/config error, 3 daemon not reachable.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import sys
+from pathlib import Path
+from typing import Any
+
+from rtcontrol.runs.run import CONFIG_DIR
+from rtcontrol.service import client
+
+
+def _socket_default() -> str:
+    return os.environ.get("RTCONTROL_SOCKET") or _configured_socket()
+
+
+def _configured_socket() -> str:
+    from rtcontrol.service.service import DEFAULT_SOCKET, ServiceConfig
+
+    try:
+        return ServiceConfig.load(CONFIG_DIR).socket
+    except Exception:  # noqa: BLE001 - a broken service.yaml must not break `rtcontrol status`
+        return DEFAULT_SOCKET
+
+
+def _cmd_daemon(args: argparse.Namespace) -> int:
+    from rtcontrol.service import daemon
+
+    return daemon.main(args.config, sim=args.sim, environment=args.sim_environment, socket_path=args.socket,
+                       runs_dir=args.runs, sim_info=args.sim_info)
+
+
+def _client(args: argparse.Namespace) -> int:
+    req: dict[str, Any] = {"cmd": args.command}
+    if args.command == "start":
+        path = Path(args.experiment)
+        if not path.is_file():
+            print(f"rtcontrol start: {path}: no such file", file=sys.stderr)
+            return client.EXIT_USAGE
+        req["experiment"] = str(path.resolve())
+    sock = args.socket or _socket_default()
+    try:
+        reply = client.request(sock, req, timeout_s=args.timeout)
+    except client.Unreachable as exc:
+        if args.json:
+            print(json.dumps({"ok": False, "code": "unreachable", "error": str(exc)}))
+        else:
+            print(f"rtcontrol {args.command}: {exc}", file=sys.stderr)
+        return client.EXIT_UNREACHABLE
+    if args.json:
+        print(json.dumps(reply, sort_keys=True))
+    elif args.command == "status":
+        print(format_status(reply))
+    elif reply.get("ok"):
+        extra = "".join(f", {k} {reply[k]}" for k in ("run", "warning", "note") if reply.get(k))
+        print(f"{args.command}: ok, state {reply.get('state')}{extra}")
+    else:
+        print(f"rtcontrol {args.command}: {reply.get('error')} [{reply.get('code')}]", file=sys.stderr)
+    return client.exit_code(reply)
+
+
+def _num(v: object, fmt: str = ".1f") -> str:
+    return "n/a" if not isinstance(v, int | float) or (isinstance(v, float) and not math.isfinite(v)) else \
+        format(v, fmt)
+
+
+def format_status(r: dict[str, Any]) -> str:
+    if not r.get("ok"):
+        return f"error: {r.get('error')}"
+    exp, t, d = r["experiment"], r["timing"], r["devices"]
+    lines = [f"state      {r['state']}{'' if r['ready'] else ' (devices coming up)'}"
+             f"{' (shutting down)' if r['exiting'] else ''}",
+             f"loop       cycle {r['cycle']} at {r['rate_hz']:.0f} Hz, pid {r['pid']}{' [sim]' if r['sim'] else ''}"]
+    if exp["running"]:
+        lines.append(f"experiment {exp['name']} t = {_num(exp['run_time_s'], '.2f')} s -> {exp['run']}")
+    else:
+        lines.append(f"experiment none running ({exp['finished_runs']} finished"
+                     f"{', last ' + exp['run'] if exp['run'] else ''})")
+    if r["fault"]:
+        f = r["fault"]
+        lines.append(f"fault      {f['kind']} at cycle {f['cycle']}: {_num(f['value'], '.6g')} vs "
+                     f"{_num(f['limit'], '.6g')}")
+    if r["faults"]:
+        lines.append("last faults " + ", ".join(f"{e['kind']}@{e['cycle']}" for e in r["faults"]))
+    lines.append(f"timing     wake-up {_num(t['wakeup_latency_us'])} us (max {_num(t['wakeup_max_us'])}), compute "
+                 f"{_num(t['compute_us'])} us (max {_num(t['compute_max_us'])}), missed {t['missed_total']}")
+    lines.append(f"devices    drives missing {d['drive_missing']}, F/T age {d['ft_age_periods']} periods, e-stop "
+                 f"{'OPEN' if d['estop_pressed'] else 'closed'} (reason {d['estop_reason']})")
+    lines.append(f"pose       z {r['pose'][2] * 1000:.3f} mm, force {r['force_N']:.3f} N")
+    if "you" in r:
+        may = "may" if r["you"]["may_command"] else "may not"
+        lines.append(f"you        uid {r['you']['uid']}, {may} command motion")
+    return "\n".join(lines)
+
+
+def add_subcommands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("daemon", help="the control daemon (systemd service): control socket, sd_notify")
+    p.add_argument("--config", default=str(CONFIG_DIR), help="config folder (platform, controller, devices, service)")
+    where = p.add_mutually_exclusive_group()
+    where.add_argument("--sim", action="store_true", help="run against the embedded HIL simulator")
+    where.add_argument("--sim-info", default=None, metavar="FILE",
+                       help="run against a simulator process as against the platform: devices.yaml re-addressed "
+                            "to the addresses `hil-sim serve --info FILE` wrote")
+    p.add_argument("--sim-environment", default=None, metavar="EXPERIMENT.yaml",
+                   help="experiment whose environment (objects) the simulator builds "
+                        "(default config/experiments/fig9-sponge-5N.yaml; with --sim-info the simulator process "
+                        "builds its own)")
+    p.add_argument("--socket", default=None, help="control socket path (default: service.yaml's)")
+    p.add_argument("--runs", default=None, help="runs folder (default: service.yaml's runs_dir)")
+    p.set_defaults(func=_cmd_daemon)
+
+    helps = {
+        "status": "state, experiment, faults, timing, device health",
+        "arm": "enable the drives and hold the measured pose (from DISABLED)",
+        "start": "start an experiment (from HOLD)",
+        "stop": "controlled stop of the running experiment (back to HOLD)",
+        "estop": "software e-stop: quick stop, latched (same path as the board's); never refused",
+        "reset": "clear a latched fault/e-stop once its cause is gone (to DISABLED; never moves)",
+        "disarm": "disable the drives (from HOLD)",
+    }
+    for name, text in helps.items():
+        p = sub.add_parser(name, help=text, description=text + ". Exit codes: 0 ok, 1 refused/failed, "
+                           "2 usage/config error, 3 daemon not reachable.")
+        if name == "start":
+            p.add_argument("experiment", help="experiment YAML")
+        p.add_argument("--socket", default=None, help="control socket (default $RTCONTROL_SOCKET or service.yaml's)")
+        p.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
+        p.add_argument("--timeout", type=float, default=client.DEFAULT_TIMEOUT_S, help="seconds to wait for a reply")
+        p.set_defaults(func=_client)

@@ -1,0 +1,110 @@
+"""`rtcontrol tune` and `rtcontrol sweep` (registered by rtcontrol.cli.main through add_subcommands)."""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import time
+from pathlib import Path
+
+from rtcontrol.core.paths import CONFIG_DIR
+
+
+def _executor(args: argparse.Namespace):  # noqa: ANN202 - rtcontrol.lab.tune.Executor
+    from rtcontrol.lab.tune import Executor
+
+    return Executor(args.executor, args.workers, args.executor_address)
+
+
+def _paths(args: argparse.Namespace):  # noqa: ANN202 - rtcontrol.lab.tune.Paths
+    from rtcontrol.lab.tune import Paths
+
+    controller = args.controller or str(Path(args.config) / "controller.yaml")
+    return Paths(str(Path(controller).resolve()), str(Path(args.config).resolve()))
+
+
+def _cmd_tune(args: argparse.Namespace) -> int:
+    from rtcontrol.lab import tune
+
+    cfg = tune.TuningConfig.from_yaml(args.tuning or Path(args.config) / "tuning.yaml")
+    paths = _paths(args)
+    if args.score:
+        with _executor(args) as ex:
+            cost, details = tune.score(paths, cfg, force_gains=args.force_gains, executor=ex)
+        print(f"cost {cost:.6g} um for {paths.controller}")
+        for d in details:
+            print(f"  {d}")
+        return 0
+    if not args.out:
+        print("rtcontrol tune: --out GAINS.yaml is required (or --score)", file=sys.stderr)
+        return 2
+    swarm, iterations = args.swarm or cfg.swarm, args.iterations or cfg.iterations
+    with _executor(args) as ex:
+        result = tune.tune(paths, cfg, force_gains=args.force_gains, swarm=swarm, iterations=iterations,
+                           seed=args.seed, executor=ex, progress=not args.quiet)
+    rec = tune.record(result, seed=args.seed, swarm=swarm, iterations=iterations, workers=args.workers,
+                      executor=args.executor, controller=paths.controller, tuning_file=cfg.file,
+                      force_gains=args.force_gains)
+    out = tune.write_gains(args.out, paths.controller, result, rec)
+    print(f"tuned in {result.wall_s:.1f} s ({result.evaluations} simulator runs, {args.workers} worker(s))")
+    print(f"  start cost {result.start_cost:.6g} um  {result.start_gains}")
+    print(f"  best  cost {result.cost:.6g} um  {result.gains}")
+    print(f"  wrote {out} (a controller config) and {out.name}.meta.yaml")
+    return 0
+
+
+def _cmd_sweep(args: argparse.Namespace) -> int:
+    from rtcontrol.lab import sweep, tune
+
+    cfg = tune.TuningConfig.from_yaml(args.tuning or Path(args.config) / "tuning.yaml")
+    paths = _paths(args)
+    stiffness = sweep.parse_grid(args.stiffness, "--stiffness")
+    forces = sweep.parse_grid(args.force, "--force")
+    name = Path(args.experiment).stem
+    folder = Path(args.out) / f"{name}-sweep-{time.strftime('%Y%m%d-%H%M%S')}"
+    folder.mkdir(parents=True, exist_ok=False)
+    with _executor(args) as ex:
+        result = sweep.run_sweep(args.experiment, stiffness, forces, paths, cfg, executor=ex, progress=not args.quiet)
+    table = sweep.write_csv(result, folder / "sweep.csv")
+    plots = sweep.plot_heatmaps(result, folder, name, cfg)
+    fails = result.failing
+    print(f"sweep {name}: {len(result.rows)} cells, {len(fails)} outside the Fig 9 bounds")
+    for r in fails:
+        print(f"  K {r['stiffness_N_per_m']:g} N/m, F {r['force_N']:g} N: {r['reasons']}")
+    print(f"  table {table}")
+    for p in plots:
+        print(f"  plot  {p}")
+    return 0
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", default=str(CONFIG_DIR), help="config folder (platform, devices, tuning)")
+    p.add_argument("--controller", help="controller YAML (default: <config>/controller.yaml)")
+    p.add_argument("--tuning", help="tuning YAML: ranges, scenarios, bounds (default: <config>/tuning.yaml)")
+    p.add_argument("--workers", type=int, default=os.cpu_count() or 1,
+                   help="parallel evaluations (default: the CPU count; 1 runs in this process)")
+    p.add_argument("--executor", choices=("process", "ray", "dask"), default="process",
+                   help="process: a local process pool (default); ray / dask: an existing cluster (docs/tuning.md)")
+    p.add_argument("--executor-address", help="ray / dask scheduler address (default: start a local one)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def add_subcommands(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("tune", help="PSO tuning of the leg servo (and force law) gains on the lockstep simulator")
+    _common(p)
+    p.add_argument("--swarm", type=int, help="particles (default: tuning.yaml pso.swarm, 10)")
+    p.add_argument("--iterations", type=int, help="swarm evaluations incl. the first (default: tuning.yaml)")
+    p.add_argument("--seed", type=int, default=0, help="PSO random seed (same seed, same result)")
+    p.add_argument("--force-gains", action="store_true", help="also tune force_law.k_f and k_int_per_s")
+    p.add_argument("--out", help="output controller YAML with the tuned gains")
+    p.add_argument("--score", action="store_true", help="only print the cost of the controller's own gains")
+    p.set_defaults(func=_cmd_tune)
+
+    p = sub.add_parser("sweep", help="an experiment over a stiffness x force grid: CSV, heat maps, Fig 9 flags")
+    p.add_argument("experiment", help="experiment YAML with one environment.object")
+    _common(p)
+    p.add_argument("--stiffness", default="1000:20000:10", help="object stiffness N/m, lo:hi:n or a,b,c")
+    p.add_argument("--force", default="1:50:8", help="force reference N, lo:hi:n or a,b,c")
+    p.add_argument("--out", default="sweeps", help="folder for the sweep's folder (default sweeps/)")
+    p.set_defaults(func=_cmd_sweep)

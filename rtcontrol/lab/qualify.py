@@ -1,0 +1,242 @@
+"""`rtcontrol qualify [--seconds N] [--json] [--busy-poll]`: is this host fit to run the loop in real time?
+
+Runs cyclictest (rt-tests: the latency yardstick, SCHED_FIFO, mlockall, absolute clock_nanosleep)
+for N seconds at the control period on the loop's CPU, then the real control loop for the same
+duration in wall-clock mode against the simulator (Fig 9: approach, contact, force hold), and
+reports both wake-up latency distributions, the ratio of their p99s (ours / cyclictest's: what
+Python and our cycle add on top of the host), the loop's compute p99 and overruns, and whether the
+host meets the timing contract: p99(wake-up) + p99(compute) <= 80 % of the period and at most
+0.1 % of cycles overrun.
+
+The simulator runs as its own process (`hil-sim serve`, wall clock), as the hardware would be: on
+the other CPUs than the loop's, over SocketCAN vcan when the kernel has it, else over `localcan`
+(drivers.canbus_local). The control process then holds one busy thread, as in production; compute
+includes the SYNC -> TPDO round trip to the simulator, as it includes the drives' answer on the
+platform.
+
+cyclictest runs twice: on the idle host (the host's own figure), then with the simulator process
+up, so that the ratio compares the loop with cyclictest under the same conditions. That matters on
+a virtual machine: there a busy neighbour CPU delays the loop's CPU (on this project's 2-vCPU
+Firecracker VMs a spinning simulator took cyclictest's p99 from ~1-2 ms to ~13 ms), which is also
+why the simulator sleeps on its sockets unless `--busy-poll` is given (it then spins and answers a
+SYNC without a wake-up of its own, the better model of always-awake drives on a real-time host).
+For the same reason the loop sleeps in select() for the first TPDO (`can.tpdo_wait: block`, the
+default) instead of polling: here that took the share of cycles with every TPDO in time from
+42-63 % to 84-94 % (docs/timing.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from rtcontrol.control.supervisor import State
+from rtcontrol.core.errors import RtControlError
+from rtcontrol.runs.run import CONFIG_DIR, Setup, SimSession
+from rtcontrol.runtime import rt
+
+
+def cyclictest(seconds: float, period_us: int, priority: int, cpu: int | None) -> dict:
+    exe = shutil.which("cyclictest")
+    if exe is None:
+        raise RtControlError("cyclictest not found: install rt-tests (apt-get install rt-tests)")
+    args = [exe, "-m", "-p", str(max(1, priority)), "-i", str(period_us), "-D", f"{max(1, int(seconds))}",
+            "-q", "-h", "20000", "-t", "1"]
+    if cpu is not None:
+        args += ["-a", str(cpu)]
+    out = subprocess.run(args, capture_output=True, text=True, timeout=seconds + 30, check=False).stdout
+    bins, counts = [], []
+    for line in out.splitlines():
+        if line.startswith("#") or not line.strip():
+            continue
+        parts = line.split()
+        if len(parts) >= 2 and parts[0].isdigit():
+            bins.append(int(parts[0]))
+            counts.append(int(parts[1]))
+    overflow = 0
+    for line in out.splitlines():
+        if line.startswith("# Histogram Overflows:"):
+            overflow = int(line.split(":")[1].split()[0])
+        if line.startswith("# Max Latencies:"):
+            max_us = int(line.split(":")[1].split()[0])
+    total = sum(counts) + overflow
+    if total == 0:
+        raise RtControlError(f"cyclictest produced no samples: {out[-500:]}")
+    cum = np.cumsum(counts)
+
+    def pct(q: float) -> float:
+        k = int(np.searchsorted(cum, q * total))
+        return float(bins[k]) if k < len(bins) else float(max_us)
+
+    return {"p50": pct(0.5), "p99": pct(0.99), "max": float(max_us), "samples": total}
+
+
+def simulator_config(config_dir: Path, work: Path) -> tuple[Path, str]:
+    """The config the two processes use, and the CAN transport: as configured, or localcan."""
+    from drivers.wiring import DeviceConfig
+    from hil_sim.spawn import local_config, vcan_missing
+
+    buses = DeviceConfig.from_yaml(config_dir / "devices.yaml").can.buses
+    if all(b.interface == "socketcan" for b in buses) and vcan_missing([b.channel for b in buses]) is not None:
+        return local_config(config_dir, work / "config"), "localcan (no SocketCAN here)"
+    return config_dir, buses[0].interface
+
+
+def _place_simulator(pid: int, settings: rt.RtSettings, busy_poll: bool) -> list[str]:
+    """Keep every thread of the simulator off the loop's CPU (best effort; what was done)."""
+    import os
+
+    done = []
+    cpus = os.sched_getaffinity(0)
+    if settings.cpu is not None and len(cpus) > 1:
+        others = cpus - {settings.cpu}
+        try:
+            for tid in os.listdir(f"/proc/{pid}/task"):  # the service threads too, not the main thread only
+                os.sched_setaffinity(int(tid), others)
+            done.append(f"simulator on CPU {','.join(map(str, sorted(others)))}")
+        except OSError as exc:
+            done.append(f"simulator affinity not set: {exc}")
+    if busy_poll:
+        done.append("simulator busy-polling (SCHED_OTHER: its CPU's kernel workers still run)")
+    return done
+
+
+def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll: bool = False) -> tuple[dict, dict]:
+    """(cyclictest with the simulator process up, the loop against it), the same process placement for both."""
+    import tempfile
+
+    from hil_sim.spawn import SimulatorChild
+
+    with tempfile.TemporaryDirectory(prefix="rtcontrol-qualify-") as tmp:
+        cfg, transport = simulator_config(config_dir, Path(tmp))
+        exp = cfg / "experiments" / "fig9-sponge-5N.yaml"
+        s = Setup.load(exp, cfg)
+        s.experiment = dataclasses.replace(s.experiment, duration_s=seconds + 5.0)
+        with SimulatorChild(cfg, exp, lockstep=False, busy_poll=busy_poll) as sim:
+            placed = _place_simulator(sim.proc.pid, s.timing, busy_poll)  # type: ignore[union-attr]
+            print(f"qualify: cyclictest for {seconds:g} s beside the simulator process ...", file=sys.stderr)
+            ct = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
+            print(f"qualify: the control loop for {seconds:g} s against the simulator ...", file=sys.stderr)
+            result = _run_loop(s, seconds, sim.info)
+        mode = "wall clock, busy-polling" if busy_poll else "wall clock"
+        result["simulator"] = {"process": f"hil-sim serve ({mode})", "can": transport, "placement": placed}
+        return ct, result
+
+
+def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
+    session = SimSession(s, None, lockstep=False, telemetry=False, remote_info=sim_info)
+    host = rt.RtHost(s.timing)
+    report = host.apply()
+    try:
+        held = session.prepare()
+        loop = session.loop
+        assert loop is not None
+        startup_fault = None
+        if held:
+            loop.command("start", s.experiment)
+        else:  # a host that cannot hold the loop: still measured (the loop cycles on in FAULT), not met
+            startup_fault = loop.sup.active.describe() if loop.sup.active is not None else loop.sup.state.name
+        cycles = int(seconds / s.law.dt)
+        late = np.zeros(cycles)
+        compute = np.zeros(cycles)
+        fresh = 0
+        k = 0
+
+        def sample() -> bool:
+            nonlocal k, fresh
+            late[k] = loop.wakeup_latency_us
+            compute[k] = loop.compute_us
+            fresh += loop.dev.drives.fb.all_fresh  # type: ignore[attr-defined]
+            k += 1
+            return k >= cycles
+
+        missed0 = loop.missed_total
+        loop.run_wallclock(cycles, until=sample)
+        state = loop.sup.state
+        active = loop.sup.active
+    finally:
+        host.release()
+        session.close()
+    late, compute = late[:k], compute[:k]
+    return {
+        "wakeup_latency_us": _pct(late),
+        "compute_us": _pct(compute),
+        "overruns": int(loop.missed_total - missed0),
+        "cycles": k,
+        "feedback_in_time_fraction": round(fresh / max(1, k), 4),
+        "final_state": state.name,
+        "fault": active.describe() if active is not None else None,
+        "startup_fault": startup_fault,
+        "rt_applied": report.applied,
+        "rt_warnings": report.warnings,
+        "rate_hz": 1.0 / s.law.dt,
+        "tpdo_wait": s.devices.can.tpdo_wait,
+        "state_ok": held and state in (State.RUNNING, State.HOLD, State.STOPPING),
+    }
+
+
+def _pct(a: np.ndarray) -> dict:
+    return {"p50": round(float(np.percentile(a, 50)), 1), "p99": round(float(np.percentile(a, 99)), 1),
+            "max": round(float(np.max(a)), 1)}
+
+
+def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR, busy_poll: bool = False) -> int:
+    s = Setup.load(config_dir / "experiments" / "fig9-sponge-5N.yaml", config_dir)
+    period_us = int(round(s.law.dt * 1e6))
+    print(f"qualify: cyclictest for {seconds:g} s at {period_us} us on the idle host ...", file=sys.stderr)
+    idle = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
+    ct, ours = beside_simulator(seconds, config_dir, period_us, busy_poll)
+    ratio = ours["wakeup_latency_us"]["p99"] / ct["p99"] if ct["p99"] > 0 else float("inf")
+    ratio_idle = ours["wakeup_latency_us"]["p99"] / idle["p99"] if idle["p99"] > 0 else float("inf")
+    budget = ours["wakeup_latency_us"]["p99"] + ours["compute_us"]["p99"]
+    contract = 0.8 * period_us
+    overrun_fraction = ours["overruns"] / max(1, ours["cycles"])
+    meets = budget <= contract and overrun_fraction <= 0.001 and ours["state_ok"]
+    result = {
+        "seconds": seconds,
+        "period_us": period_us,
+        "cyclictest_wakeup_latency_us": ct,  # beside the simulator process: the conditions of the loop
+        "cyclictest_idle_host_wakeup_latency_us": idle,
+        "rtcontrol": ours,
+        "p99_ratio": round(ratio, 3),
+        "p99_ratio_to_idle_host": round(ratio_idle, 3),
+        "timing_contract": {
+            "wakeup_p99_plus_compute_p99_us": round(budget, 1),
+            "limit_us": contract,
+            "overrun_fraction": overrun_fraction,
+            "overrun_fraction_limit": 0.001,
+            "met": meets,
+        },
+    }
+    if as_json:
+        print(json.dumps(result, sort_keys=True))
+    else:
+        w, c = ours["wakeup_latency_us"], ours["compute_us"]
+        print(f"cyclictest   wake-up latency p50 {idle['p50']:8.1f}  p99 {idle['p99']:8.1f}  max {idle['max']:8.1f} us"
+              "  (idle host)")
+        print(f"cyclictest   wake-up latency p50 {ct['p50']:8.1f}  p99 {ct['p99']:8.1f}  max {ct['max']:8.1f} us"
+              "  (beside the simulator)")
+        print(f"rtcontrol    wake-up latency p50 {w['p50']:8.1f}  p99 {w['p99']:8.1f}  max {w['max']:8.1f} us")
+        print(f"rtcontrol    compute         p50 {c['p50']:8.1f}  p99 {c['p99']:8.1f}  max {c['max']:8.1f} us")
+        print(f"p99 ratio (rtcontrol / cyclictest beside the simulator): {ratio:.2f}"
+              f"  (to the idle host's: {ratio_idle:.2f})")
+        print(f"overruns: {ours['overruns']} of {ours['cycles']} cycles; all TPDOs in time in "
+              f"{100 * ours['feedback_in_time_fraction']:.1f} % of cycles; final state {ours['final_state']}"
+              + (f" ({ours['fault']})" if ours["fault"] else ""))
+        if ours["startup_fault"]:
+            print(f"the loop did not reach HOLD against the simulator: {ours['startup_fault']}")
+        sim = ours["simulator"]
+        print(f"simulator: {sim['process']}, CAN over {sim['can']}; {'; '.join(sim['placement']) or 'not placed'}; "
+              f"the loop waits for TPDOs by {'polling' if ours['tpdo_wait'] == 'spin' else 'sleeping in select()'} "
+              "(can.tpdo_wait)")
+        for warn in ours["rt_warnings"]:
+            print(f"warning: {warn}")
+        print(f"timing contract (wake-up p99 + compute p99 <= {contract:.0f} us, overruns <= 0.1 %): "
+              f"{'MET' if meets else 'NOT MET'} ({budget:.0f} us)")
+    return 0 if meets else 1

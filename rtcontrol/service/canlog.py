@@ -1,0 +1,233 @@
+"""Record a set of CAN buses to one python-can log file from threads of their own (the daemon's can.log).
+
+The daemon's service process runs this beside a run (rtcontrol/service/service.py); it never runs in the
+real-time process. On SocketCAN the kernel hands every frame on an interface to every raw socket
+bound to it, the frames the controller's own socket sent included (CAN_RAW_LOOPBACK is on by
+default), so a listener opened on its own socket sees the whole bus and costs the sender no system
+call. Other interfaces are not recorded from another process (`not_recordable`).
+
+    rec = CanRecorder.open(folder / "can.log", bus_configs).start()
+    ...
+    entry = rec.stop()  # idempotent; everything received until then is in the file, flushed
+
+One thread per bus blocks in `recv()`; the frames go through a short hold-back queue ordered by
+their timestamp (`hold_s`) and a writer thread writes them with python-can's Logger (`.log`:
+candump -L lines), so the file is in time order across buses with the kernel's timestamps (wall
+clock, SO_TIMESTAMPNS) untouched. The channel written is the config's bus name (can0, can1, ...),
+as the simulator's log of `rtcontrol run --sim` does. `dropped` counts the frames the kernel could
+not queue on the recorder's sockets (their receive buffer was full: SO_MEMINFO's drop counter);
+0 where the bus has no socket (python-can's `virtual`, whose queue does not drop).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import heapq
+import itertools
+import socket
+import struct
+import threading
+import time
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import can
+
+_SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)  # Linux >= 4.6: u32 sk_meminfo[], [8] = drops
+_SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
+_MEMINFO_DROPS = 8
+RCVBUF_BYTES = 4 << 20  # per socket: room for ~1 s of a full 1 Mbit/s bus if the service process stalls
+
+WHY_NOT = {
+    "localcan": "localcan delivers by one sendto() per member from the sender: a listener would add a system "
+                "call per frame to the real-time process",
+    "inproc": "inproc buses live inside the real-time process: no other process can see them",
+    "virtual": "python-can virtual buses live inside the real-time process: no other process can see them",
+}
+
+
+def not_recordable(interface: str) -> str | None:
+    """None if a bus on this interface can be recorded from another process at no cost to the sender, else why."""
+    if interface == "socketcan":
+        return None
+    return WHY_NOT.get(interface, f"only socketcan buses are recorded from the service process (this one is "
+                                  f"{interface})")
+
+
+class CanRecorder:
+    """Records `buses` ((name written in the log, open python-can bus) pairs) to `path`."""
+
+    def __init__(self, path: str | Path, buses: Sequence[tuple[str, can.BusABC]], *, own_buses: bool = False,
+                 hold_s: float = 0.2, flush_s: float = 0.1, poll_s: float = 0.01) -> None:
+        self.path = Path(path)
+        self.buses = list(buses)
+        self.own_buses = own_buses
+        self.hold_s = hold_s
+        self.flush_s = flush_s
+        self.poll_s = poll_s
+        self.frames = 0  # written to the file
+        self.errors: list[str] = []
+        self._heap: list[tuple[float, int, float, can.Message]] = []
+        self._seq = itertools.count()
+        self._lock = threading.Lock()
+        self._stopping = threading.Event()
+        self._threads: list[threading.Thread] = []
+        self._writer: Any = None
+        self._drops0 = [_kernel_drops(b) for _, b in self.buses]
+        self._dropped_final: int | None = None
+        self._stopped = False
+        for _, bus in self.buses:
+            _grow_rcvbuf(bus)
+
+    @classmethod
+    def open(cls, path: str | Path, configs: Sequence[Any], **kwargs: Any) -> CanRecorder:  # noqa: ANN401
+        """A recorder on its own bus per BusConfig (drivers.canopen402.bus.open_bus); closes them if one fails."""
+        from drivers.canopen402.bus import open_bus
+
+        opened: list[tuple[str, can.BusABC]] = []
+        try:
+            for cfg in configs:
+                opened.append((cfg.name, open_bus(cfg)))
+        except Exception:
+            for _, bus in opened:
+                with contextlib.suppress(Exception):
+                    bus.shutdown()
+            raise
+        return cls(path, opened, own_buses=True, **kwargs)
+
+    @property
+    def names(self) -> list[str]:
+        return [name for name, _ in self.buses]
+
+    @property
+    def dropped(self) -> int:
+        if self._dropped_final is not None:
+            return self._dropped_final
+        return sum(max(0, d - d0) for d0, d in zip(self._drops0, (_kernel_drops(b) for _, b in self.buses),
+                                                    strict=True))
+
+    def start(self) -> CanRecorder:
+        if self._writer is not None or self._stopped:
+            raise RuntimeError("a CanRecorder starts once")
+        self._writer = can.Logger(str(self.path))
+        for name, bus in self.buses:
+            t = threading.Thread(target=self._read, args=(name, bus), name=f"canlog-{name}", daemon=True)
+            t.start()
+            self._threads.append(t)
+        w = threading.Thread(target=self._write_loop, name="canlog-writer", daemon=True)
+        w.start()
+        self._threads.append(w)
+        return self
+
+    def stop(self) -> dict[str, Any]:
+        """Stop reading, write and flush everything received so far, close the file (and the buses it opened).
+
+        Idempotent: a second call returns the same entry and does nothing else.
+        """
+        if self._stopped:
+            return self.entry()
+        self._stopped = True
+        self._stopping.set()
+        for t in self._threads:
+            t.join(timeout=10)
+        if self._writer is not None:
+            for name, bus in self.buses:  # what the kernel queued before the stop
+                with contextlib.suppress(can.CanError, OSError, ValueError):
+                    while (msg := bus.recv(0.0)) is not None:
+                        self._push(name, [msg])
+            self._dropped_final = self.dropped
+            self._write(until=None)
+            self._writer.stop()  # flushes and closes
+        else:
+            self._dropped_final = self.dropped
+        if self.own_buses:
+            for _, bus in self.buses:
+                with contextlib.suppress(Exception):
+                    bus.shutdown()
+        return self.entry()
+
+    def entry(self) -> dict[str, Any]:
+        """What summary.json says about the recording."""
+        out: dict[str, Any] = {"file": self.path.name, "frames": self.frames, "dropped": self.dropped,
+                               "buses": self.names}
+        if self.errors:
+            out["errors"] = list(self.errors)
+        return out
+
+    # --- threads ----------------------------------------------------------------------------
+    def _push(self, name: str, msgs: list[can.Message]) -> None:
+        now = time.monotonic()
+        with self._lock:
+            for msg in msgs:
+                msg.channel = name
+                heapq.heappush(self._heap, (msg.timestamp, next(self._seq), now, msg))
+
+    def _read(self, name: str, bus: can.BusABC) -> None:
+        # Polls every poll_s and takes everything queued: a wake-up per poll, not per frame (blocking in recv(),
+        # woken per frame, cost 20 us of CPU per frame here against 14 polling); the socket buffers meanwhile.
+        while not self._stopping.wait(self.poll_s):
+            batch: list[can.Message] = []
+            try:
+                while (msg := bus.recv(0.0)) is not None:
+                    batch.append(msg)
+                    if len(batch) >= 1024:
+                        self._push(name, batch)
+                        batch = []
+            except (can.CanError, OSError, ValueError) as exc:
+                if not self._stopping.is_set():
+                    self.errors.append(f"{name}: {exc}")
+                return
+            finally:
+                if batch:
+                    self._push(name, batch)
+
+    def _write_loop(self) -> None:
+        while not self._stopping.wait(self.flush_s):
+            self._write(until=time.monotonic() - self.hold_s)
+
+    def _write(self, until: float | None) -> None:
+        """Write (timestamp order) the frames held since before `until` (monotonic; None: all), then flush."""
+        out = []
+        with self._lock:
+            heap = self._heap
+            while heap and (until is None or heap[0][2] <= until):
+                out.append(heapq.heappop(heap)[3])
+        if not out:
+            return
+        w = self._writer
+        for msg in out:
+            w.on_message_received(msg)
+        w.file.flush()
+        self.frames += len(out)
+
+
+def _bus_socket(bus: can.BusABC) -> socket.socket | None:
+    sock = getattr(bus, "socket", None)
+    return sock if isinstance(sock, socket.socket) else None
+
+
+def _kernel_drops(bus: can.BusABC) -> int:
+    sock = _bus_socket(bus)
+    if sock is None:
+        return 0
+    try:
+        raw = sock.getsockopt(socket.SOL_SOCKET, _SO_MEMINFO, 4 * (_MEMINFO_DROPS + 1))
+    except OSError:
+        return 0
+    if len(raw) < 4 * (_MEMINFO_DROPS + 1):
+        return 0
+    return struct.unpack_from("I", raw, 4 * _MEMINFO_DROPS)[0]
+
+
+def _grow_rcvbuf(bus: can.BusABC) -> None:
+    """A bigger receive buffer (past rmem_max when allowed): a stalled service process drops nothing for longer."""
+    sock = _bus_socket(bus)
+    if sock is None:
+        return
+    for opt in (_SO_RCVBUFFORCE, socket.SO_RCVBUF):
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, opt, RCVBUF_BYTES)
+            return
+        except OSError:
+            continue
