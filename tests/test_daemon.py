@@ -364,7 +364,7 @@ def test_bad_requests_change_nothing(base: Path) -> None:
         assert [r["code"] for r in res] == ["unauthorized"] * 4
         assert d.status()["state"] == "DISABLED"
         # the CLI's exit codes for that user (in-process: the venv's interpreter is root's)
-        from rtcontrol.cli.main import main as cli
+        from rtcontrol.cli import main as cli
 
         cli.build_parser()  # import everything first: the child may not read root's venv
         codes = as_user(NOBODY, NOBODY, lambda: [cli.main([c, "--socket", d.sock, "--json"])

@@ -6,7 +6,7 @@ from pathlib import Path
 
 import pytest
 
-from rtcontrol.cli.main import main as cli
+from rtcontrol.cli import main as cli
 from rtcontrol.core.config import load_yaml
 from rtcontrol.lab import drill as drill_module
 from rtcontrol.lab.drill import (

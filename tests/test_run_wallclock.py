@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pytest
 
-from rtcontrol.cli.main import main as cli
+from rtcontrol.cli import main as cli
 
 ROOT = Path(__file__).resolve().parents[1]
 
