@@ -16,7 +16,8 @@ import pytest
 
 from drivers.canopen402.config import BusConfig
 from rtcontrol.control.experiment import Experiment
-from rtcontrol.runs.run import CONFIG_DIR, Setup
+from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import ipc
 from rtcontrol.service import canlog, service
 

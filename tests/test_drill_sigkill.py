@@ -20,9 +20,10 @@ from drivers.canopen402.config import load_can_config
 from drivers.canopen402.statemachine import State402
 from drivers.wiring import DeviceConfig
 from hil_sim.drive_emulator import TIMER_MARGIN_S, LockstepRig
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab import drill_process as dp
 from rtcontrol.lab.drill import FREE, DrillReport, drills_for, format_table, run_drill
-from rtcontrol.runs.run import CONFIG_DIR, Setup
+from rtcontrol.runs.setup import Setup
 
 EXPERIMENTS = CONFIG_DIR / "experiments"
 SETUP = Setup.load(EXPERIMENTS / FREE, CONFIG_DIR)

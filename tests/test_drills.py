@@ -8,6 +8,7 @@ import pytest
 
 from rtcontrol.cli import main as cli
 from rtcontrol.core.config import load_yaml
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab import drill as drill_module
 from rtcontrol.lab.drill import (
     FREE,
@@ -17,7 +18,7 @@ from rtcontrol.lab.drill import (
     drills_for,
     run_drill,
 )
-from rtcontrol.runs.run import CONFIG_DIR, Setup
+from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime.telemetry import FIELDS
 
 EXPERIMENTS = CONFIG_DIR / "experiments"

@@ -84,7 +84,9 @@ def test_free_space_precision(runs) -> None:  # noqa: ANN001
 
 
 def test_haptic_teleoperation_moves_the_platform_and_feeds_force_back(tmp_path: Path) -> None:
-    from rtcontrol.runs.run import CONFIG_DIR, Setup, SimSession
+    from rtcontrol.core.paths import CONFIG_DIR
+    from rtcontrol.runs.setup import Setup
+    from rtcontrol.runs.sim.session import SimSession
 
     s = Setup.load(EXPERIMENTS / "haptic-teleoperation.yaml", CONFIG_DIR)
     (tmp_path / "config").mkdir()

@@ -10,7 +10,9 @@ from drivers.canopen402.statemachine import CW_QUICK_STOP
 from rtcontrol.control.control_law import Phase
 from rtcontrol.control.supervisor import FaultKind, State
 from rtcontrol.core.errors import KinematicsError
-from rtcontrol.runs.run import CONFIG_DIR, Setup, SimSession
+from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.setup import Setup
+from rtcontrol.runs.sim.session import SimSession
 from rtcontrol.runtime import loop as loop_module
 
 FIG9 = CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml"

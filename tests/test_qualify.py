@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from rtcontrol.core.errors import RtControlError
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab import qualify
-from rtcontrol.runs.run import CONFIG_DIR
 
 HISTOGRAM = "# /dev/cpu_dma_latency set to 0us\n# Histogram\n" + "".join(
     f"{us:06d} {n:06d}\n" for us, n in [(0, 0), (5, 10), (6, 40), (7, 30), (8, 15), (9, 0), (50, 4), (400, 1)]

@@ -9,7 +9,8 @@ import threading
 
 from drivers.canopen402.driver import LegDrives
 from hil_sim.simulator import Simulator, WallClock
-from rtcontrol.runs.run import CONFIG_DIR, Setup
+from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.setup import Setup
 
 FREE = CONFIG_DIR / "experiments" / "free-space-precision.yaml"
 

@@ -11,7 +11,7 @@ import pytest
 from two_process_support import compare_runs, short_fig9
 
 from hil_sim.spawn import local_config
-from rtcontrol.runs.run import CONFIG_DIR
+from rtcontrol.core.paths import CONFIG_DIR
 
 
 @pytest.mark.timeout(300)
@@ -36,10 +36,11 @@ def test_a_lockstep_cycle_never_goes_on_without_the_simulator_processes_answer(t
     from hil_sim.spawn import SimulatorChild
     from rtcontrol.core.errors import RtControlError
     from rtcontrol.runs import run
+    from rtcontrol.runs.sim import session
 
     config = local_config(CONFIG_DIR, tmp_path / "config")
     exp = short_fig9(config, tmp_path, 0.6)
-    monkeypatch.setattr(run, "REMOTE_ANSWER_S", 0.5)
+    monkeypatch.setattr(session, "REMOTE_ANSWER_S", 0.5)
     with SimulatorChild(config, exp, lockstep=True) as sim:
         pid = sim.proc.pid
 

@@ -11,7 +11,7 @@ import json
 import sys
 from pathlib import Path
 
-from rtcontrol.runs.run import CONFIG_DIR
+from rtcontrol.core.paths import CONFIG_DIR
 
 
 def _cmd_estop(args: argparse.Namespace) -> int:

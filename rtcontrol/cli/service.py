@@ -14,7 +14,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from rtcontrol.runs.run import CONFIG_DIR
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.service import client
 
 

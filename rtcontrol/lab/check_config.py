@@ -58,7 +58,7 @@ def main(config_dir: Path, experiments: Sequence[str] = ()) -> int:
         except RtControlError as exc:
             failures += 1
             print(f"FAIL  {name}: {exc}", file=sys.stdout)
-    from rtcontrol.runs.run import Setup
+    from rtcontrol.runs.setup import Setup
 
     paths = list(experiments) or sorted(str(p) for p in (config_dir / "experiments").glob("*.yaml"))
     for path in paths:

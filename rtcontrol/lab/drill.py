@@ -58,12 +58,14 @@ from typing import Any
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.statemachine import CW_QUICK_STOP
-from hil_sim.faults import Fault, FaultInjector, Fired
 from rtcontrol.control.control_law import Phase
 from rtcontrol.control.supervisor import FaultKind, State
 from rtcontrol.core.config import load_yaml
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab.drill_process import PROCESS_RATE_HZ, TARGET_MS, run_process_drill
-from rtcontrol.runs.run import CONFIG_DIR, Setup, SimSession
+from rtcontrol.runs.setup import Setup
+from rtcontrol.runs.sim.faults import Fault, FaultInjector, Fired
+from rtcontrol.runs.sim.session import SimSession
 from rtcontrol.runtime import rt
 from rtcontrol.runtime.telemetry import FIELDS
 

@@ -69,8 +69,8 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import CanConfig, load_can_config
 from drivers.canopen402.statemachine import State402, decode_state
-from hil_sim.spawn import VCAN_CHANNELS, fifo_permitted, fifo_preexec, vcan_missing
 from rtcontrol.core.paths import ROOT
+from rtcontrol.runs.sim.process import VCAN_CHANNELS, fifo_permitted, fifo_preexec, vcan_missing
 
 REPO = ROOT
 SIM_POLL_MS = 5.0  # hil-sim serve's longest select() timeout (wall clock: shorter, to the drives' next timer)
@@ -533,7 +533,7 @@ def run_process_drill(drill: Any, config_dir: Path, folder: Path, *, rate_hz: fl
     emulated VM, whose vCPUs the loaded host preempts for 100+ ms, passes inf: lateness measured
     and added to the bound, the figure then says how much of it is the VM).
     """
-    from rtcontrol.runs.run import Setup
+    from rtcontrol.runs.setup import Setup
     from rtcontrol.service import client
 
     t0 = time.monotonic()

@@ -20,7 +20,9 @@ from collections.abc import Iterator
 from pathlib import Path
 
 from rtcontrol.control.supervisor import State
-from rtcontrol.runs.run import CONFIG_DIR, Setup, SimSession
+from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.setup import Setup
+from rtcontrol.runs.sim.session import SimSession
 from rtcontrol.runtime import rt
 from rtcontrol.runtime.loop import ControlLoop
 

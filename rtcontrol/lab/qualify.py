@@ -38,7 +38,9 @@ import numpy as np
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.core.errors import RtControlError
-from rtcontrol.runs.run import CONFIG_DIR, Setup, SimSession
+from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.setup import Setup
+from rtcontrol.runs.sim.session import SimSession
 from rtcontrol.runtime import rt
 
 
@@ -80,7 +82,7 @@ def cyclictest(seconds: float, period_us: int, priority: int, cpu: int | None) -
 def simulator_config(config_dir: Path, work: Path) -> tuple[Path, str]:
     """The config the two processes use, and the CAN transport: as configured, or localcan."""
     from drivers.wiring import DeviceConfig
-    from hil_sim.spawn import local_config, vcan_missing
+    from rtcontrol.runs.sim.process import local_config, vcan_missing
 
     buses = DeviceConfig.from_yaml(config_dir / "devices.yaml").can.buses
     if all(b.interface == "socketcan" for b in buses) and vcan_missing([b.channel for b in buses]) is not None:
@@ -111,7 +113,7 @@ def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll
     """(cyclictest with the simulator process up, the loop against it), the same process placement for both."""
     import tempfile
 
-    from hil_sim.spawn import SimulatorChild
+    from rtcontrol.runs.sim.process import SimulatorChild
 
     with tempfile.TemporaryDirectory(prefix="rtcontrol-qualify-") as tmp:
         cfg, transport = simulator_config(config_dir, Path(tmp))

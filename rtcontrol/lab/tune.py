@@ -227,7 +227,7 @@ def with_gains(controller: dict[str, Any], gains: dict[str, float]) -> dict[str,
 
 def build_setup(scenario: Scenario, controller: dict[str, Any], paths: Paths):  # noqa: ANN201 - run.Setup
     """A run.Setup for an in-memory experiment and controller (what Setup.load does from files)."""
-    from rtcontrol.runs.run import Setup, check_environment
+    from rtcontrol.runs.setup import Setup, check_environment
 
     config_dir = Path(paths.config_dir)
     pf, df = config_dir / "platform.yaml", config_dir / "devices.yaml"
@@ -321,7 +321,7 @@ def _open_session(s, attempts: int = 3):  # noqa: ANN001, ANN202 - run.Setup -> 
 
     Start-up is not part of the score: lockstep begins once the session exists.
     """
-    from rtcontrol.runs.run import SimSession
+    from rtcontrol.runs.sim.session import SimSession
 
     for attempt in range(attempts):
         try:

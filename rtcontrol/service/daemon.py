@@ -31,7 +31,8 @@ from pathlib import Path
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.core import logs
-from rtcontrol.runs.run import CONFIG_DIR, Setup
+from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import ipc, rt
 from rtcontrol.runtime.telemetry import INDEX, TelemetryRing
 
@@ -298,7 +299,7 @@ def run(opts: DaemonOptions) -> int:
     driver: RtDriver | None = None
     try:
         if opts.sim:
-            from rtcontrol.runs.run import SimSession
+            from rtcontrol.runs.sim.session import SimSession
 
             session = SimSession(setup, None, lockstep=False, telemetry=False)  # simulator steps inline
         else:

@@ -44,7 +44,7 @@ from rtcontrol.control.supervisor import FaultKind, State
 from rtcontrol.core import logs
 from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import ConfigError, RtControlError
-from rtcontrol.runs.run import run_folder
+from rtcontrol.runs.folder import run_folder
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import FIELDS, TelemetryRing, format_row
 from rtcontrol.service import canlog
@@ -293,8 +293,8 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
     import numpy as np
 
     from rtcontrol.runs import metrics
+    from rtcontrol.runs.folder import clean_json as _clean
     from rtcontrol.runs.plot import load_csv, plot_run
-    from rtcontrol.runs.run import _clean
 
     exp = rec.experiment
     can_entry = rec.finish_can_log()  # first: the frames up to the end of the run, not the plot's time
@@ -557,7 +557,8 @@ class Service:
 
     def _cmd_start(self, c: Client, req: dict) -> None:
         from rtcontrol.control.experiment import Experiment
-        from rtcontrol.runs.run import _write_resolved_config, check_environment
+        from rtcontrol.runs.folder import write_resolved_config as _write_resolved_config
+        from rtcontrol.runs.setup import check_environment
 
         path = Path(req["experiment"])
         if not path.is_absolute():

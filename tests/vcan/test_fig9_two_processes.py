@@ -17,7 +17,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: the shared two-process support
 from two_process_support import compare_runs  # noqa: E402
 
-from rtcontrol.runs.run import CONFIG_DIR  # noqa: E402
+from rtcontrol.core.paths import CONFIG_DIR  # noqa: E402
 
 
 @pytest.fixture

@@ -21,9 +21,10 @@ from pathlib import Path
 
 import pytest
 
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab import drill_process as dp
 from rtcontrol.lab.drill import FREE, drills_for
-from rtcontrol.runs.run import CONFIG_DIR, Setup
+from rtcontrol.runs.setup import Setup
 
 RATE_HZ = 50.0  # the bare controller's rate in the VM (heartbeat every cycle: 20 ms; configured 10, consumer 80)
 # The plant sub-steps at platform.yaml's 5 kHz: ~0.6x real time in the VM, so a wall-clock simulator falls
