@@ -250,8 +250,12 @@ class LegDrives:
         self._nan = 0
 
     # --- start-up (blocking; never inside the cycle) --------------------------------------------
-    def start(self, *, enable: bool = True, timeout_s: float = 2.0) -> None:
-        """NMT + SDO configuration of every drive, optionally walk to Operation enabled, NMT start."""
+    def start(self, *, enable: bool = True, timeout_s: float = 2.0, sdo_timeout_s: float | None = None) -> None:
+        """NMT + SDO configuration of every drive, optionally walk to Operation enabled, NMT start.
+
+        `sdo_timeout_s`: how long each SDO answer may take (canopen's default, 0.3 s, when None); a
+        simulator in a slow VM needs seconds. Set on these nodes' clients only, never on canopen's class.
+        """
         cfg = self.cfg
         networks: list[canopen.Network] = []
         nodes: list[canopen.RemoteNode] = []
@@ -264,6 +268,8 @@ class LegDrives:
             for leg, d in enumerate(cfg.drives):
                 od = od_cache.setdefault(d.node_id, canopen.import_od(str(cfg.eds_path), d.node_id))
                 node = canopen.RemoteNode(d.node_id, od)
+                if sdo_timeout_s is not None:
+                    node.sdo.RESPONSE_TIMEOUT = sdo_timeout_s
                 networks[self._bus_of[leg]].add_node(node)
                 nodes.append(node)
             for net in networks:
