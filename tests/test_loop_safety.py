@@ -9,11 +9,11 @@ import pytest
 from drivers.canopen402.statemachine import CW_QUICK_STOP
 from rtcontrol.control.control_law import Phase
 from rtcontrol.control.supervisor import FaultKind, State
+from rtcontrol.core.clock import SteppedClock
 from rtcontrol.core.errors import KinematicsError
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runs.sim.session import SimSession
-from rtcontrol.runtime import loop as loop_module
 
 FIG9 = CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml"
 
@@ -140,23 +140,17 @@ def test_repeated_overruns_are_a_fault(session: SimSession, monkeypatch: pytest.
     """Wall-clock policy on a fake clock: every cycle takes 2.5 periods -> 2 periods skipped each time."""
     loop = session.loop
     period = loop.period_ns
-    t = [10**12]
-    monkeypatch.setattr(loop_module.rt, "now_ns", lambda: t[0])
-
-    def sleep_until(deadline: int) -> None:
-        t[0] = max(t[0], deadline)
-
-    monkeypatch.setattr(loop_module.rt, "sleep_until", sleep_until)
+    clock = SteppedClock(start_ns=10**12)
     real_step = loop.step
 
     def slow_step() -> None:
         real_step()
-        t[0] += int(2.5 * period)
+        clock.advance(int(2.5 * period))
 
     monkeypatch.setattr(loop, "step", slow_step)
     loop.lockstep = False  # wall-clock path; the simulator still answers inline
     limit = session.setup.limits.overruns_in_a_row
-    done = loop.run_wallclock(limit + 5, until=lambda: loop.sup.state is State.FAULT)
+    done = loop.run_wallclock(limit + 5, until=lambda: loop.sup.state is State.FAULT, clock=clock)
     assert loop.sup.state is State.FAULT and loop.sup.active.kind is FaultKind.DEADLINE_OVERRUNS
     assert done == limit
     assert loop.missed_total == 2 * limit  # whole periods skipped, never caught up in a burst

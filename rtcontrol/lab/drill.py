@@ -379,8 +379,6 @@ class _Runner:
 
     def overrun_burst(self) -> None:
         """Each cycle takes 2.5 periods until the supervisor trips (lockstep: on a simulated clock)."""
-        from rtcontrol.runtime import loop as loop_module
-
         loop, sup, clock = self.loop, self.loop.sup, self.sim.clock
         real_step = loop.step
         period = self.period_ns
@@ -397,11 +395,12 @@ class _Runner:
             else:
                 time.sleep(2.5 * period / 1e9)
 
-        saved_rt, saved_adv, saved_lockstep = loop_module.rt, loop.advance_clock, loop.lockstep
+        saved_adv, saved_lockstep = loop.advance_clock, loop.lockstep
         loop.step = slow_step  # type: ignore[method-assign]
         try:
+            timer_clock = None
             if self.lockstep:  # run_wallclock's policy on the simulated clock: sleeping = setting the clock
-                loop_module.rt = _SimRt(clock)  # type: ignore[assignment]
+                timer_clock = _SimRt(clock)
                 loop.advance_clock = None
             obs = self.obs
 
@@ -409,10 +408,9 @@ class _Runner:
                 obs.tick()
                 return sup.state is State.FAULT
 
-            loop.run_wallclock(limit + 10, until=check)
+            loop.run_wallclock(limit + 10, until=check, clock=timer_clock)
         finally:
             del loop.step
-            loop_module.rt = saved_rt
             loop.advance_clock, loop.lockstep = saved_adv, saved_lockstep
 
     def kill(self) -> None:
@@ -581,13 +579,19 @@ class _Runner:
 
 
 class _SimRt:
-    """rtcontrol.runtime.rt's clock for run_wallclock on a simulated clock: sleeping sets the time."""
+    """A Clock over the simulator's clock for run_wallclock: sleeping to a deadline sets the time."""
 
     def __init__(self, clock: Any) -> None:  # noqa: ANN401 - hil_sim.simulator.SimClock
         self.clock = clock
 
-    def now_ns(self) -> int:
+    def ns(self) -> int:
         return self.clock.ns()
+
+    def seconds(self) -> float:
+        return self.clock.ns() * 1e-9
+
+    def advance(self, dt_ns: int) -> None:
+        self.clock.advance(dt_ns)
 
     def sleep_until(self, deadline_ns: int) -> None:
         if self.clock.t_ns < deadline_ns:

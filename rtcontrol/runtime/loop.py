@@ -34,9 +34,11 @@ from rtcontrol.control.control_law import ControlLaw
 from rtcontrol.control.experiment import Experiment, ReferenceTrack
 from rtcontrol.control.shaping import RateLimiter
 from rtcontrol.control.supervisor import FaultKind, State, Supervisor
+from rtcontrol.core.clock import Clock, MonotonicClock
 from rtcontrol.core.errors import KinematicsError, RtControlError
 from rtcontrol.runtime import rt
 from rtcontrol.runtime.telemetry import INDEX, TelemetryRing
+from rtcontrol.runtime.timer import PeriodicTimer
 
 _DRIVE_FAULTS = {
     DriveFault.DRIVE_FAULT: FaultKind.DRIVE_FAULT,
@@ -123,6 +125,7 @@ class ControlLoop:
         self.deadline_ns = 0
         self.finished_runs = 0
         self.on_event: Callable[[str], None] | None = None  # non-RT observers (daemon), may be None
+        self.wall_clock: Clock = MonotonicClock()  # run_wallclock's deadlines
         self.remote_wait_s = 0.0  # > 0: lockstep with a simulator in another process (wait for its answer)
 
     # --- operator commands (called from the same thread, between cycles) -------------------------
@@ -403,27 +406,24 @@ class ControlLoop:
                 return n + 1
         return cycles
 
-    def run_wallclock(self, cycles: int, until: Callable[[], bool] | None = None) -> int:
-        """Run at the control rate on absolute deadlines; skips (and counts) whole missed periods."""
-        period = self.period_ns
-        deadline = rt.now_ns() + period
+    def run_wallclock(self, cycles: int, until: Callable[[], bool] | None = None, clock: Clock | None = None) -> int:
+        """Run at the control rate on absolute deadlines; skips (and counts) whole missed periods.
+
+        `clock`: what the deadlines are slept on (CLOCK_MONOTONIC by default; a drill passes its
+        simulated clock, on which sleeping sets the time).
+        """
+        timer = PeriodicTimer(self.period_ns, clock or self.wall_clock)
         limit = self.sup.limits.overruns_in_a_row
         done = 0
         while done < cycles:
-            rt.sleep_until(deadline)
-            wake = rt.now_ns()
-            self.wakeup_latency_us = (wake - deadline) / 1000.0
-            self.deadline_ns = deadline
+            self.wakeup_latency_us = timer.wait() / 1000.0
+            self.deadline_ns = timer.deadline_ns
             self.step()
             done += 1
-            end = rt.now_ns()
-            deadline += period
-            self._missed_this_cycle = False
-            if end > deadline:  # overran into the next period(s): skip them, hold the command
-                missed = (end - deadline) // period + 1
-                deadline += missed * period
+            missed = timer.finish()
+            self._missed_this_cycle = missed > 0
+            if missed:  # overran into the next period(s): skipped, the command held
                 self.missed_total += missed
-                self._missed_this_cycle = True
                 self.overruns_in_a_row += 1
                 if self.overruns_in_a_row >= limit:
                     self.sup.trip(FaultKind.DEADLINE_OVERRUNS, self.cycle, self.overruns_in_a_row, limit)
