@@ -30,6 +30,7 @@ from rtcontrol.core.errors import RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.runs import metrics
 from rtcontrol.runs.folder import clean_json, run_folder
+from rtcontrol.runs.plot import load_csv, plot_run  # matplotlib itself is imported when a plot is drawn
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runs.sim import faults
 from rtcontrol.runs.sim.session import SimSession
@@ -85,8 +86,6 @@ def run_experiment(
     loop = session.loop
     summary = summarize(folder, s, loop)
     if plot:
-        from rtcontrol.runs.plot import load_csv, plot_run
-
         obj = s.experiment.environment.get("object", {}) if isinstance(s.experiment.environment, dict) else {}
         plot_run(load_csv(folder / "telemetry.csv"), folder / "plot.png", s.experiment.name,
                  float(s.platform.home[2]), obj.get("z_mm") if isinstance(obj, dict) else None)
@@ -108,8 +107,6 @@ def script(loop: ControlLoop, s: Setup, cycles: int) -> None:
 
 
 def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
-    from rtcontrol.runs.plot import load_csv
-
     cols = load_csv(folder / "telemetry.csv")
     # metrics cover the experiment itself: the RUNNING cycles
     running = cols["state"] == int(State.RUNNING)
