@@ -39,16 +39,15 @@ import numpy as np
 import yaml
 
 from drivers.wiring import DeviceConfig
-from rtcontrol.control.control_law import ControlLaw
 from rtcontrol.control.experiment import Experiment
 from rtcontrol.control.shaping import RateLimiter
-from rtcontrol.control.supervisor import Limits, State
+from rtcontrol.control.supervisor import State
 from rtcontrol.core.config import Section, load_yaml
 from rtcontrol.core.errors import ConfigError, RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.model.platform import Platform
 from rtcontrol.runs import metrics
-from rtcontrol.runtime import rt
+from rtcontrol.runs.setup import Setup
 
 _CONTROLLER_KEYS = {"rate_hz", "impedance", "force_law", "servo", "fuzzy", "limits", "shaping", "timing"}
 
@@ -225,10 +224,9 @@ def with_gains(controller: dict[str, Any], gains: dict[str, float]) -> dict[str,
     return out
 
 
-def build_setup(scenario: Scenario, controller: dict[str, Any], paths: Paths):  # noqa: ANN201 - run.Setup
-    """A run.Setup for an in-memory experiment and controller (what Setup.load does from files)."""
-    from rtcontrol.runs.setup import Setup, check_environment
-
+def build_setup(scenario: Scenario, controller: dict[str, Any], paths: Paths) -> Setup:
+    """The Setup of one scenario: its in-memory experiment, the candidate controller (the scenario's
+    shaping in place of the controller's) and the config folder's platform and devices."""
     config_dir = Path(paths.config_dir)
     pf, df = config_dir / "platform.yaml", config_dir / "devices.yaml"
     exp = Experiment.from_section(Section(scenario.experiment, scenario.source, ""))
@@ -236,13 +234,8 @@ def build_setup(scenario: Scenario, controller: dict[str, Any], paths: Paths):  
     data = dict(controller)
     if scenario.shaping is not None:
         data["shaping"] = dict(scenario.shaping)
-    ctl = Section(data, paths.controller, "")
-    law = ControlLaw.from_section(platform, ctl)
-    limits = Limits.from_sections(platform.legs, ctl.section("limits"))
-    shaper = RateLimiter.from_section(ctl.section("shaping"), law.dt)
-    check_environment(exp, law)
-    return Setup(exp, pf, Path(paths.controller), df, platform, law, limits, shaper, DeviceConfig.from_yaml(df),
-                 rt.RtSettings())
+    return Setup.build(exp, platform, Section(data, paths.controller, ""), DeviceConfig.from_yaml(df),
+                       platform_file=pf, controller_file=paths.controller, devices_file=df)
 
 
 _COLUMNS = ("t_s", "force_N", "force_ref_N", "ref_x", "ref_y", "ref_z", "ref_roll", "ref_pitch", "ref_yaw",

@@ -35,31 +35,47 @@ class Setup:
 
     @classmethod
     def load(cls, experiment_file: str | Path, config_dir: Path = CONFIG_DIR) -> Setup:
+        """The experiment file with its platform and controller (the experiment's own, else the config
+        folder's) and the config folder's devices.yaml, parsed and validated (`build`)."""
         exp = Experiment.from_yaml(experiment_file)
         pf = exp.platform_file or config_dir / "platform.yaml"
         cf = exp.controller_file or config_dir / "controller.yaml"
         df = config_dir / "devices.yaml"
-        platform = Platform.from_yaml(pf)
-        ctl = load_yaml(cf)
+        s = cls.build(exp, Platform.from_yaml(pf), load_yaml(cf), DeviceConfig.from_yaml(df),
+                      platform_file=pf, controller_file=cf, devices_file=df)
+        faults.load_faults(exp.file)  # validated at load like everything else (the simulator's schema)
+        return s
+
+    @classmethod
+    def build(cls, exp: Experiment, platform: Platform, ctl: Section, devices: DeviceConfig, *,
+              platform_file: str | Path, controller_file: str | Path, devices_file: str | Path) -> Setup:
+        """A Setup from parsed data: the law, limits, shaping and timing of the controller section `ctl`
+        (its errors name `ctl.file`), checked against the experiment's objects (eq 19).
+
+        `load` reads the files; tuning passes an in-memory experiment and a controller with candidate gains.
+        """
         law = ControlLaw.from_section(platform, ctl)
         limits = Limits.from_sections(platform.legs, ctl.section("limits"))
         shaper = RateLimiter.from_section(ctl.section("shaping"), law.dt)
-        t = ctl.section("timing", {})
-        t.reject_unknown({"sched_fifo_priority", "cpu", "lock_memory", "freeze_gc", "dma_latency"})
-        cpu = t.raw("cpu", None)
-        if cpu is not None and (not isinstance(cpu, int) or isinstance(cpu, bool) or cpu < 0):
-            raise t.error("cpu", "must be a CPU number or null", cpu)
-        timing = rt.RtSettings(
-            priority=t.integer("sched_fifo_priority", 80, ge=0, le=99),
-            cpu=cpu,
-            lock_memory=t.boolean("lock_memory", True),
-            freeze_gc=t.boolean("freeze_gc", True),
-            dma_latency=t.boolean("dma_latency", True),
-        )
+        timing = _timing(ctl.section("timing", {}))
         check_environment(exp, law)
-        faults.load_faults(exp.file)  # validated at load like everything else (the simulator's schema)
-        return cls(exp, Path(pf), Path(cf), df, platform, law, limits, shaper, DeviceConfig.from_yaml(df), timing)
+        return cls(exp, Path(platform_file), Path(controller_file), Path(devices_file), platform, law, limits,
+                   shaper, devices, timing)
 
+
+def _timing(t: Section) -> rt.RtSettings:
+    """controller.yaml `timing`: the real-time settings of the loop's process."""
+    t.reject_unknown({"sched_fifo_priority", "cpu", "lock_memory", "freeze_gc", "dma_latency"})
+    cpu = t.raw("cpu", None)
+    if cpu is not None and (not isinstance(cpu, int) or isinstance(cpu, bool) or cpu < 0):
+        raise t.error("cpu", "must be a CPU number or null", cpu)
+    return rt.RtSettings(
+        priority=t.integer("sched_fifo_priority", 80, ge=0, le=99),
+        cpu=cpu,
+        lock_memory=t.boolean("lock_memory", True),
+        freeze_gc=t.boolean("freeze_gc", True),
+        dma_latency=t.boolean("dma_latency", True),
+    )
 
 def check_environment(exp: Experiment, law: ControlLaw) -> None:
     """Eq 19 for each declared object: xi >= 0.5 (sqrt(1 + 2 K_e/K) - 1), else a config error.
