@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from rtcontrol.control.control_law import ControlLaw
+from rtcontrol.core import overlay
 from rtcontrol.core.config import Section, load_yaml
 from rtcontrol.core.errors import ConfigError
 from rtcontrol.lab import tune
@@ -75,7 +76,8 @@ def test_written_gains_load_as_a_controller_config(tmp_path):
     assert (law.servo.kp, law.servo.kd, law.servo.ku, law.servo.ki) == (21.5, 0.031, 1.2, 3.25)
     assert law.force_law.k_f == 12.0
     text = out.read_text()
-    assert "# seed: 3" in text and "fuzzy output gain" in text  # the record header; the original comments kept
+    assert "# seed: 3" in text  # the record header
+    assert overlay.load(out) == overlay.apply(overlay.load(CONTROLLER), gains)  # every other value the source's
     meta = load_yaml(tmp_path / "gains.yaml.meta.yaml").section("tuning")
     assert meta.number("cost") == 200.0 and meta.integer("seed") == 3
 
@@ -143,10 +145,7 @@ def test_a_worker_process_gives_the_inline_result():
 def test_tune_improves_a_bad_start_and_repeats_with_the_seed(tmp_path):
     cfg = _short_config()
     bad = tmp_path / "bad.yaml"
-    text = CONTROLLER.read_text()
-    for key, value in BAD.items():
-        text = tune._replace_value(text, key, value)
-    bad.write_text(text)
+    overlay.overlay_file(CONTROLLER, bad, BAD)
     paths = tune.Paths(str(bad), str(CONFIG))
     a = tune.tune(paths, cfg, swarm=3, iterations=2, seed=11, progress=False)
     b = tune.tune(paths, cfg, swarm=3, iterations=2, seed=11, progress=False)

@@ -26,7 +26,6 @@ from __future__ import annotations
 import copy
 import math
 import os
-import re
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -42,6 +41,7 @@ from drivers.wiring import DeviceConfig
 from rtcontrol.control.experiment import Experiment
 from rtcontrol.control.shaping import RateLimiter
 from rtcontrol.control.supervisor import State
+from rtcontrol.core import overlay
 from rtcontrol.core.config import Section, load_yaml
 from rtcontrol.core.errors import ConfigError, RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
@@ -669,16 +669,20 @@ def _round(x: float | None, digits: int = 6) -> float | None:
 def write_gains(out: str | Path, controller_file: str | Path, result: TuneResult, record: dict[str, Any]) -> Path:
     """The controller file with the tuned values, a comment header recording how, and <out>.meta.yaml.
 
-    The values are replaced in the original text (comments kept); the result is re-read and checked.
+    Written from the parsed controller file (rtcontrol.core.overlay), so every other value is the
+    source's and its comments are not carried over; the result is re-read and checked.
     """
     out = Path(out)
-    text = Path(controller_file).read_text()
-    for key, value in result.gains.items():
-        text = _replace_value(text, key, value)
-    header = "\n".join(f"# {line}" if line else "#" for line in
-                       ["Tuned by `rtcontrol tune` (PSO on the lockstep simulator); record in "
-                        f"{out.name}.meta.yaml.", *yaml.safe_dump(record, sort_keys=False).splitlines()])
-    out.write_text(header + "\n\n" + text)
+    data = overlay.load(controller_file)
+    for key in result.gains:
+        section = key.partition(".")[0]
+        if not isinstance(data.get(section), dict):
+            raise TuningError(f"{key}: no top-level '{section}:' section in the controller file")
+    # create=True: a gain the source leaves at its default is written in, inside its existing section
+    tuned = overlay.apply(data, result.gains, create=True, where=str(controller_file))
+    header = "\n".join([f"Tuned by `rtcontrol tune` (PSO on the lockstep simulator) from {controller_file};",
+                        f"record in {out.name}.meta.yaml.", *yaml.safe_dump(record, sort_keys=False).splitlines()])
+    overlay.dump(tuned, out, header)
     loaded = load_controller(out)
     for key, value in result.gains.items():
         sec, _, name = key.partition(".")
@@ -687,20 +691,6 @@ def write_gains(out: str | Path, controller_file: str | Path, result: TuneResult
     meta = out.with_name(out.name + ".meta.yaml")
     meta.write_text(yaml.safe_dump({"tuning": record}, sort_keys=False))
     return out
-
-
-def _replace_value(text: str, key: str, value: float) -> str:
-    section, _, name = key.partition(".")
-    m = re.search(rf"(?m)^{re.escape(section)}:[^\n]*\n((?:[ \t]+[^\n]*\n|[ \t]*#[^\n]*\n|\n)*)", text)
-    if m is None:
-        raise TuningError(f"{key}: no top-level '{section}:' section in the controller file")
-    body = m.group(1)
-    new, n = re.subn(rf"(?m)^([ \t]+{re.escape(name)}:[ \t]*)([^\s#]+)", lambda g: g.group(1) + repr(value), body,
-                     count=1)
-    if n == 0:
-        indent = re.match(r"[ \t]+", body).group(0) if re.match(r"[ \t]+", body) else "  "
-        new = f"{indent}{name}: {value!r}\n" + body
-    return text[:m.start(1)] + new + text[m.end(1):]
 
 
 def record(result: TuneResult, *, seed: int, swarm: int, iterations: int, workers: int, executor: str,
