@@ -1,4 +1,4 @@
-# `rtcontrol tune` and `rtcontrol sweep` (rtcontrol/lab/tune.py, docs/tuning.md). Units in key names.
+# `rtcontrol tune` and `rtcontrol sweep` (rtcontrol/lab/tuning/, docs/tuning.md). Units in key names.
 
 pso:
   swarm: 10                    # the paper's swarm size

@@ -1,4 +1,4 @@
-"""rtcontrol.lab.sweep: grids, cells, the Fig 9 flags, and a small grid on the lockstep simulator."""
+"""rtcontrol.lab.tuning.sweep: grids, cells, the Fig 9 flags, and a small grid on the lockstep simulator."""
 
 from __future__ import annotations
 
@@ -11,11 +11,12 @@ import yaml
 
 from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import ConfigError
-from rtcontrol.lab import sweep, tune
+from rtcontrol.lab import tuning
+from rtcontrol.lab.tuning import sweep
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 FIG9 = CONFIG / "experiments" / "fig9-sponge-5N.yaml"
-CFG = tune.TuningConfig.from_yaml(CONFIG / "tuning.yaml")
+CFG = tuning.TuningConfig.from_yaml(CONFIG / "tuning.yaml")
 
 
 def test_parse_grid():
@@ -29,13 +30,13 @@ def test_parse_grid():
 
 
 def test_cell_replaces_stiffness_force_and_keeps_the_base():
-    base = tune.experiment_scenario(FIG9, "force", CFG.bounds)
+    base = tuning.experiment_scenario(FIG9, "force", CFG.bounds)
     c = sweep.cell(base, 12000.0, 40.0)
     assert c.experiment["environment"]["object"]["stiffness_N_per_m"] == 12000.0
     assert c.experiment["reference"]["force_N"] == 40.0
     assert c.experiment["limits"]["max_force_N"] == 80.0  # must exceed the force reference
     assert base.experiment["environment"]["object"]["stiffness_N_per_m"] == 4700  # untouched
-    two = tune.Scenario("x", "force", {"environment": {"objects": []}})
+    two = tuning.Scenario("x", "force", {"environment": {"objects": []}})
     with pytest.raises(ConfigError, match="exactly one"):
         sweep.cell(two, 1000.0, 1.0)
 
@@ -68,7 +69,7 @@ def test_small_sweep_on_the_simulator(tmp_path):
     k = 2000.0
     reachable, unreachable = 0.25 * reach_mm * k / 1000.0, 1.5 * reach_mm * k / 1000.0  # N
     shortfall = unreachable - reach_mm * k / 1000.0  # N the spring cannot give at the clamp
-    paths = tune.Paths(str(CONFIG / "controller.yaml"), str(CONFIG))
+    paths = tuning.Paths(str(CONFIG / "controller.yaml"), str(CONFIG))
     result = sweep.run_sweep(path, [k], [reachable, unreachable], paths, CFG, progress=False)
     ok, far = result.rows
     assert ok["completed"] and ok["contact_time_s"] is not None

@@ -1,4 +1,4 @@
-"""rtcontrol.lab.tune: the PSO, the gains file it writes, and scoring candidates on the lockstep simulator."""
+"""rtcontrol.lab.tuning: the PSO, the gains file it writes, and scoring candidates on the lockstep simulator."""
 
 from __future__ import annotations
 
@@ -14,7 +14,7 @@ from rtcontrol.control.control_law import ControlLaw
 from rtcontrol.core import overlay
 from rtcontrol.core.config import Section, load_yaml
 from rtcontrol.core.errors import ConfigError
-from rtcontrol.lab import tune
+from rtcontrol.lab import tuning
 from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
@@ -35,9 +35,9 @@ def test_pso_same_seed_same_result_and_converges_inside_bounds():
         seen.append(x.copy())
         return _sphere(x)
 
-    a = tune.pso(cost, lo, hi, swarm=8, iterations=30, seed=7)
-    b = tune.pso(_sphere, lo, hi, swarm=8, iterations=30, seed=7)
-    c = tune.pso(_sphere, lo, hi, swarm=8, iterations=30, seed=8)
+    a = tuning.pso(cost, lo, hi, swarm=8, iterations=30, seed=7)
+    b = tuning.pso(_sphere, lo, hi, swarm=8, iterations=30, seed=7)
+    c = tuning.pso(_sphere, lo, hi, swarm=8, iterations=30, seed=8)
     assert np.array_equal(a[0], b[0]) and a[1] == b[1] and a[2] == b[2]
     assert not np.array_equal(a[0], c[0])
     assert a[1] < 1e-3 and np.allclose(a[0], 0.3, atol=0.05)
@@ -50,28 +50,28 @@ def test_pso_same_seed_same_result_and_converges_inside_bounds():
 def test_pso_starts_one_particle_at_the_start_point():
     lo, hi = np.zeros(2), np.ones(2)
     first: list[np.ndarray] = []
-    tune.pso(lambda x: first.append(x.copy()) or _sphere(x), lo, hi, swarm=4, iterations=1, seed=0,
+    tuning.pso(lambda x: first.append(x.copy()) or _sphere(x), lo, hi, swarm=4, iterations=1, seed=0,
              start=np.array([0.25, 2.0]))
     assert np.array_equal(first[0][0], [0.25, 1.0])  # clamped into the bounds
 
 
 def test_quantize_and_with_gains():
-    assert tune.quantize(17.99312345, 5) == 17.993
-    data = tune.load_controller(CONTROLLER)
-    out = tune.with_gains(data, {"servo.kp_V_per_mm": 20.0})
+    assert tuning.quantize(17.99312345, 5) == 17.993
+    data = tuning.load_controller(CONTROLLER)
+    out = tuning.with_gains(data, {"servo.kp_V_per_mm": 20.0})
     assert out["servo"]["kp_V_per_mm"] == 20.0
     assert data["servo"]["kp_V_per_mm"] != 20.0  # a copy
     with pytest.raises(ConfigError, match="nosuch"):
-        tune.with_gains(data, {"nosuch.k": 1.0})
+        tuning.with_gains(data, {"nosuch.k": 1.0})
 
 
 def test_written_gains_load_as_a_controller_config(tmp_path):
     gains = {"servo.kp_V_per_mm": 21.5, "servo.kd_V_s_per_mm": 0.031, "servo.ku": 1.2, "servo.ki_per_s": 3.25,
              "force_law.k_f": 12.0}
-    result = tune.TuneResult(gains, 200.0, dict(gains), 900.0, [900.0, 200.0], 12, 1.0, [])
-    rec = tune.record(result, seed=3, swarm=2, iterations=2, workers=1, executor="process",
+    result = tuning.TuneResult(gains, 200.0, dict(gains), 900.0, [900.0, 200.0], 12, 1.0, [])
+    rec = tuning.record(result, seed=3, swarm=2, iterations=2, workers=1, executor="process",
                       controller=str(CONTROLLER), tuning_file="t.yaml", force_gains=True)
-    out = tune.write_gains(tmp_path / "gains.yaml", CONTROLLER, result, rec)
+    out = tuning.write_gains(tmp_path / "gains.yaml", CONTROLLER, result, rec)
     law = ControlLaw.from_yaml(Platform.from_yaml(CONFIG / "platform.yaml"), out)
     assert (law.servo.kp, law.servo.kd, law.servo.ku, law.servo.ki) == (21.5, 0.031, 1.2, 3.25)
     assert law.force_law.k_f == 12.0
@@ -84,61 +84,61 @@ def test_written_gains_load_as_a_controller_config(tmp_path):
 
 def test_tuning_config_errors_name_the_key(tmp_path):
     good = load_yaml(CONFIG / "tuning.yaml").data
-    cfg = tune.TuningConfig.from_section(Section(good, TFILE, ""))
+    cfg = tuning.TuningConfig.from_section(Section(good, TFILE, ""))
     assert [p.key for p in cfg.servo_params] == ["servo.kp_V_per_mm", "servo.kd_V_s_per_mm", "servo.ku",
                                                  "servo.ki_per_s"]
     bad = dict(good, servo_gains={"servo.kp_V_per_mm": [5.0, 1.0]})
     with pytest.raises(ConfigError, match=r"servo_gains\.servo\.kp_V_per_mm.*low < high"):
-        tune.TuningConfig.from_section(Section(bad, TFILE, ""))
+        tuning.TuningConfig.from_section(Section(bad, TFILE, ""))
     bad = dict(good, servo_gains={"impedance.mass_kg": [0.5, 2.0]})
     with pytest.raises(ConfigError, match="servo.<key> or force_law.<key>"):
-        tune.TuningConfig.from_section(Section(bad, TFILE, ""))
+        tuning.TuningConfig.from_section(Section(bad, TFILE, ""))
     bad = dict(good, scenarios=[{"name": "x", "experiment": {"duration_s": -1, "reference": {}}}])
     with pytest.raises(ConfigError, match="duration_s"):
-        tune.TuningConfig.from_section(Section(bad, TFILE, ""))
+        tuning.TuningConfig.from_section(Section(bad, TFILE, ""))
 
 
 def test_executor_errors(monkeypatch):
-    with pytest.raises(tune.TuningError, match="unknown executor"):
-        tune.Executor("slurm")
+    with pytest.raises(tuning.TuningError, match="unknown executor"):
+        tuning.Executor("slurm")
     monkeypatch.setitem(sys.modules, "ray", None)  # import ray -> ImportError
-    with pytest.raises(tune.TuningError, match="pip install"):
-        tune.Executor("ray")
+    with pytest.raises(tuning.TuningError, match="pip install"):
+        tuning.Executor("ray")
     monkeypatch.setitem(sys.modules, "dask.distributed", None)
-    with pytest.raises(tune.TuningError, match="pip install"):
-        tune.Executor("dask")
+    with pytest.raises(tuning.TuningError, match="pip install"):
+        tuning.Executor("dask")
 
 
 # --- on the simulator (short scenarios) ----------------------------------------------------------
-def _short_config() -> tune.TuningConfig:
-    cfg = tune.TuningConfig.from_yaml(CONFIG / "tuning.yaml")
+def _short_config() -> tuning.TuningConfig:
+    cfg = tuning.TuningConfig.from_yaml(CONFIG / "tuning.yaml")
     step = dataclasses.replace(cfg.scenarios[0], experiment={"name": "step", "duration_s": 0.15,
                                                              "reference": {"pose": {"z_mm": 1.0}}})
     return dataclasses.replace(cfg, scenarios=(step,))
 
 
-PATHS = tune.Paths(str(CONTROLLER), str(CONFIG))
+PATHS = tuning.Paths(str(CONTROLLER), str(CONFIG))
 
 
 def test_evaluate_is_deterministic_and_ranks_a_bad_gain_set_worse():
     cfg = _short_config()
     sc = cfg.scenarios[0]
-    shipped = tune.evaluate({}, sc, PATHS)
-    again = tune.evaluate({}, sc, PATHS)
-    bad = tune.evaluate(BAD, sc, PATHS)
+    shipped = tuning.evaluate({}, sc, PATHS)
+    again = tuning.evaluate({}, sc, PATHS)
+    bad = tuning.evaluate(BAD, sc, PATHS)
     assert shipped == again
     assert shipped["completed"] and math.isfinite(shipped["leg_rms_um"])
     # a 1 mm step over 0.15 s: the RMS leg error is a sizeable part of the step, and a slow servo's is larger
     assert 50.0 < shipped["leg_rms_um"] < 1000.0
-    assert tune.servo_cost(bad, cfg.penalty_um) > 1.2 * tune.servo_cost(shipped, cfg.penalty_um)
+    assert tuning.servo_cost(bad, cfg.penalty_um) > 1.2 * tuning.servo_cost(shipped, cfg.penalty_um)
 
 
 def test_a_worker_process_gives_the_inline_result():
     sc = dataclasses.replace(_short_config().scenarios[0], experiment={"name": "s", "duration_s": 0.05,
                                                                        "reference": {"pose": {"z_mm": 0.5}}})
-    inline = tune.evaluate({"servo.kp_V_per_mm": 15.0}, sc, PATHS)
-    with tune.Executor("process", 2) as ex:
-        pooled = ex.map(tune.evaluate, [({"servo.kp_V_per_mm": 15.0}, sc, PATHS)])
+    inline = tuning.evaluate({"servo.kp_V_per_mm": 15.0}, sc, PATHS)
+    with tuning.Executor("process", 2) as ex:
+        pooled = ex.map(tuning.evaluate, [({"servo.kp_V_per_mm": 15.0}, sc, PATHS)])
     assert pooled == [inline]
 
 
@@ -146,9 +146,9 @@ def test_tune_improves_a_bad_start_and_repeats_with_the_seed(tmp_path):
     cfg = _short_config()
     bad = tmp_path / "bad.yaml"
     overlay.overlay_file(CONTROLLER, bad, BAD)
-    paths = tune.Paths(str(bad), str(CONFIG))
-    a = tune.tune(paths, cfg, swarm=3, iterations=2, seed=11, progress=False)
-    b = tune.tune(paths, cfg, swarm=3, iterations=2, seed=11, progress=False)
+    paths = tuning.Paths(str(bad), str(CONFIG))
+    a = tuning.tune(paths, cfg, swarm=3, iterations=2, seed=11, progress=False)
+    b = tuning.tune(paths, cfg, swarm=3, iterations=2, seed=11, progress=False)
     assert a.start_gains == BAD
     assert a.cost < a.start_cost
     assert (a.gains, a.cost, a.history) == (b.gains, b.cost, b.history)
@@ -156,17 +156,17 @@ def test_tune_improves_a_bad_start_and_repeats_with_the_seed(tmp_path):
 
 
 def test_total_cost_adds_weighted_force_terms_and_penalties():
-    cfg = tune.TuningConfig.from_yaml(CONFIG / "tuning.yaml")
-    servo = tune.Scenario("s", "servo", {})
-    force = tune.Scenario("f", "force", {}, bounds=cfg.bounds)
+    cfg = tuning.TuningConfig.from_yaml(CONFIG / "tuning.yaml")
+    servo = tuning.Scenario("s", "servo", {})
+    force = tuning.Scenario("f", "force", {}, bounds=cfg.bounds)
     ok = {"leg_rms_um": 100.0, "completed": True, "fraction_run": 1.0}
     b = cfg.bounds
     at_bounds = {"completed": True, "force": {"overshoot_N": b.overshoot_N, "settling_time_s": b.settling_time_s,
                                              "steady_state_error_N": b.steady_state_error_N}}
-    assert tune.total_cost([ok], [servo], cfg) == 100.0
-    assert tune.total_cost([ok, at_bounds], [servo, force], cfg) == pytest.approx(100.0 + 3 * cfg.force_weight_um)
+    assert tuning.total_cost([ok], [servo], cfg) == 100.0
+    assert tuning.total_cost([ok, at_bounds], [servo, force], cfg) == pytest.approx(100.0 + 3 * cfg.force_weight_um)
     half = dict(ok, completed=False, fraction_run=0.5)
-    assert tune.total_cost([half], [servo], cfg) == pytest.approx(100.0 + 1.5 * cfg.penalty_um)
+    assert tuning.total_cost([half], [servo], cfg) == pytest.approx(100.0 + 1.5 * cfg.penalty_um)
     unsettled = {"completed": True, "force": dict(at_bounds["force"], settling_time_s=None)}
-    assert tune.total_cost([ok, unsettled], [servo, force], cfg) == pytest.approx(100.0 + 2 * cfg.force_weight_um
+    assert tuning.total_cost([ok, unsettled], [servo, force], cfg) == pytest.approx(100.0 + 2 * cfg.force_weight_um
                                                                                   + cfg.penalty_um)

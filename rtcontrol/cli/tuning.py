@@ -1,4 +1,8 @@
-"""`rtcontrol tune` and `rtcontrol sweep` (registered by rtcontrol.cli.main through add_subcommands)."""
+"""`rtcontrol tune` and `rtcontrol sweep` (registered by rtcontrol.cli.main through add_subcommands).
+
+rtcontrol.lab.tuning is imported inside the commands: every `rtcontrol` command registers these
+sub-commands, and the tuning package brings in numpy, the drivers and the simulator.
+"""
 
 from __future__ import annotations
 
@@ -7,31 +11,32 @@ import os
 import sys
 import time
 from pathlib import Path
+from types import ModuleType
+from typing import TYPE_CHECKING
 
 from rtcontrol.core.paths import CONFIG_DIR
 
-
-def _executor(args: argparse.Namespace):  # noqa: ANN202 - rtcontrol.lab.tune.Executor
-    from rtcontrol.lab.tune import Executor
-
-    return Executor(args.executor, args.workers, args.executor_address)
+if TYPE_CHECKING:
+    from rtcontrol.lab.tuning import Executor, Paths
 
 
-def _paths(args: argparse.Namespace):  # noqa: ANN202 - rtcontrol.lab.tune.Paths
-    from rtcontrol.lab.tune import Paths
+def _executor(tuning: ModuleType, args: argparse.Namespace) -> Executor:
+    return tuning.Executor(args.executor, args.workers, args.executor_address)
 
+
+def _paths(tuning: ModuleType, args: argparse.Namespace) -> Paths:
     controller = args.controller or str(Path(args.config) / "controller.yaml")
-    return Paths(str(Path(controller).resolve()), str(Path(args.config).resolve()))
+    return tuning.Paths(str(Path(controller).resolve()), str(Path(args.config).resolve()))
 
 
 def _cmd_tune(args: argparse.Namespace) -> int:
-    from rtcontrol.lab import tune
+    from rtcontrol.lab import tuning  # start-up cost (module docstring)
 
-    cfg = tune.TuningConfig.from_yaml(args.tuning or Path(args.config) / "tuning.yaml")
-    paths = _paths(args)
+    cfg = tuning.TuningConfig.from_yaml(args.tuning or Path(args.config) / "tuning.yaml")
+    paths = _paths(tuning, args)
     if args.score:
-        with _executor(args) as ex:
-            cost, details = tune.score(paths, cfg, force_gains=args.force_gains, executor=ex)
+        with _executor(tuning, args) as ex:
+            cost, details = tuning.score(paths, cfg, force_gains=args.force_gains, executor=ex)
         print(f"cost {cost:.6g} um for {paths.controller}")
         for d in details:
             print(f"  {d}")
@@ -40,13 +45,13 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print("rtcontrol tune: --out GAINS.yaml is required (or --score)", file=sys.stderr)
         return 2
     swarm, iterations = args.swarm or cfg.swarm, args.iterations or cfg.iterations
-    with _executor(args) as ex:
-        result = tune.tune(paths, cfg, force_gains=args.force_gains, swarm=swarm, iterations=iterations,
+    with _executor(tuning, args) as ex:
+        result = tuning.tune(paths, cfg, force_gains=args.force_gains, swarm=swarm, iterations=iterations,
                            seed=args.seed, executor=ex, progress=not args.quiet)
-    rec = tune.record(result, seed=args.seed, swarm=swarm, iterations=iterations, workers=args.workers,
+    rec = tuning.record(result, seed=args.seed, swarm=swarm, iterations=iterations, workers=args.workers,
                       executor=args.executor, controller=paths.controller, tuning_file=cfg.file,
                       force_gains=args.force_gains)
-    out = tune.write_gains(args.out, paths.controller, result, rec)
+    out = tuning.write_gains(args.out, paths.controller, result, rec)
     print(f"tuned in {result.wall_s:.1f} s ({result.evaluations} simulator runs, {args.workers} worker(s))")
     print(f"  start cost {result.start_cost:.6g} um  {result.start_gains}")
     print(f"  best  cost {result.cost:.6g} um  {result.gains}")
@@ -55,16 +60,17 @@ def _cmd_tune(args: argparse.Namespace) -> int:
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
-    from rtcontrol.lab import sweep, tune
+    from rtcontrol.lab import tuning  # start-up cost (module docstring)
+    from rtcontrol.lab.tuning import sweep  # the same
 
-    cfg = tune.TuningConfig.from_yaml(args.tuning or Path(args.config) / "tuning.yaml")
-    paths = _paths(args)
+    cfg = tuning.TuningConfig.from_yaml(args.tuning or Path(args.config) / "tuning.yaml")
+    paths = _paths(tuning, args)
     stiffness = sweep.parse_grid(args.stiffness, "--stiffness")
     forces = sweep.parse_grid(args.force, "--force")
     name = Path(args.experiment).stem
     folder = Path(args.out) / f"{name}-sweep-{time.strftime('%Y%m%d-%H%M%S')}"
     folder.mkdir(parents=True, exist_ok=False)
-    with _executor(args) as ex:
+    with _executor(tuning, args) as ex:
         result = sweep.run_sweep(args.experiment, stiffness, forces, paths, cfg, executor=ex, progress=not args.quiet)
     table = sweep.write_csv(result, folder / "sweep.csv")
     plots = sweep.plot_heatmaps(result, folder, name, cfg)

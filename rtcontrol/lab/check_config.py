@@ -36,7 +36,7 @@ def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
         return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads)
 
     def tuning() -> str:
-        from rtcontrol.lab.tune import TuningConfig
+        from rtcontrol.lab.tuning import TuningConfig
 
         t = TuningConfig.from_yaml(config_dir / "tuning.yaml")
         return f"{len(t.servo_params)} servo + {len(t.force_params)} force gains, {len(t.scenarios)} scenarios"

@@ -2,7 +2,7 @@
 
 Each cell is the experiment with `environment.object.stiffness_N_per_m` and `reference.force_N`
 replaced (and `limits.max_force_N` raised to twice the force if needed; the controller's own hard
-limit still applies), run by `rtcontrol.lab.tune.simulate` (SimSession: the real drivers and loop
+limit still applies), run by `rtcontrol.lab.tuning.simulate` (SimSession: the real drivers and loop
 against the embedded simulator). The table holds the run summary's force metrics per cell and
 flags each cell against the Fig 9 bounds (config/tuning.yaml `bounds`): overshoot, settling time
 (the tighter Fig 9 bound for the Fig 9 object and force itself) and steady-state error.
@@ -21,7 +21,11 @@ from typing import Any
 import numpy as np
 
 from rtcontrol.core.errors import ConfigError
-from rtcontrol.lab.tune import Executor, Paths, Progress, Scenario, TuningConfig, experiment_scenario, simulate
+from rtcontrol.lab.tuning.config import Paths, Scenario, TuningConfig, experiment_scenario
+from rtcontrol.lab.tuning.controller import load_controller
+from rtcontrol.lab.tuning.executors import Executor
+from rtcontrol.lab.tuning.progress import Progress
+from rtcontrol.lab.tuning.simulate import simulate
 
 FIG9_OBJECT = (4700.0, 5.0)  # N/m, N: the case whose settling bound is the tight one
 COLUMNS = ("stiffness_N_per_m", "force_N", "overshoot_N", "settling_time_s", "steady_state_error_N", "max_force_N",
@@ -115,8 +119,6 @@ def run_sweep(experiment_file: str | Path, stiffness: Sequence[float], forces: S
     base = experiment_scenario(experiment_file, "force", cfg.bounds)
     cells = [(float(k), float(f)) for k in stiffness for f in forces]
     scenarios = [cell(base, k, f) for k, f in cells]
-    from rtcontrol.lab.tune import load_controller
-
     controller = load_controller(paths.controller)
     ex = executor or Executor("process", 1)
     bar = Progress(len(cells), "sweep", progress)
@@ -142,7 +144,7 @@ def write_csv(result: SweepResult, path: str | Path) -> Path:
 
 def plot_heatmaps(result: SweepResult, folder: str | Path, title: str, cfg: TuningConfig) -> list[Path]:
     """One PNG per metric (overshoot, settling, steady-state error); failing cells are hatched and marked x."""
-    import matplotlib
+    import matplotlib  # only for the plots: slow to import, and a sweep's table needs none of it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
