@@ -6,13 +6,18 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from drivers.canopen402.config import load_can_config
+from rtcontrol.control.control_law import ControlLaw
+from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import RtControlError
+from rtcontrol.lab.tuning.config import TuningConfig
+from rtcontrol.model.platform import Platform
+from rtcontrol.runs.setup import Setup
+from rtcontrol.service.service_checks import extra_checks
 
 
 def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
     """(name, check) pairs; a check returns a one-line summary or raises RtControlError."""
-    from rtcontrol.control.control_law import ControlLaw
-    from rtcontrol.model.platform import Platform
 
     def platform() -> str:
         p = Platform.from_yaml(config_dir / "platform.yaml")
@@ -28,21 +33,15 @@ def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
         return f"{1 / law.dt:.0f} Hz, impedance wn {law.impedance.natural_frequency:.0f} rad/s"
 
     def can() -> str:
-        from drivers.canopen402.config import load_can_config
-        from rtcontrol.core.config import load_yaml
-
         rate = load_yaml(config_dir / "controller.yaml").number("rate_hz", gt=0)
         loads = load_can_config(config_dir / "devices.yaml").check_bus_load(rate)
         return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads)
 
     def tuning() -> str:
-        from rtcontrol.lab.tuning import TuningConfig
-
         t = TuningConfig.from_yaml(config_dir / "tuning.yaml")
         return f"{len(t.servo_params)} servo + {len(t.force_params)} force gains, {len(t.scenarios)} scenarios"
 
-    from rtcontrol.service.service_checks import extra_checks  # the daemon's devices and service.yaml
-
+    # extra_checks: the daemon's devices and service.yaml
     checks = [("platform.yaml", platform), ("controller.yaml", controller), ("devices.yaml can", can),
               *extra_checks(config_dir)]
     if (config_dir / "tuning.yaml").exists():
@@ -58,8 +57,6 @@ def main(config_dir: Path, experiments: Sequence[str] = ()) -> int:
         except RtControlError as exc:
             failures += 1
             print(f"FAIL  {name}: {exc}", file=sys.stdout)
-    from rtcontrol.runs.setup import Setup
-
     paths = list(experiments) or sorted(str(p) for p in (config_dir / "experiments").glob("*.yaml"))
     for path in paths:
         try:
