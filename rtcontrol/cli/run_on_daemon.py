@@ -17,6 +17,9 @@ from pathlib import Path
 
 import yaml
 
+from rtcontrol.cli.service import socket_path as resolve_socket
+from rtcontrol.cli.summary import print_summary
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.service import client
 
 WAIT_MARGIN_S = 60.0  # beyond the experiment's duration: arming the stop, the tail, the summary and plot
@@ -46,15 +49,15 @@ def _wait_for(path: Path, until: float, poll_s: float) -> bool:
 
 
 def run_on_daemon(experiment: Path, socket_path: str | None, as_json: bool, timeout_s: float | None = None,
-                  *, poll_s: float = 0.2) -> int:
-    """Start `experiment` on the daemon, wait for its summary, print it; exit codes as `rtcontrol start`."""
-    from rtcontrol.cli.main import print_summary
-    from rtcontrol.cli.service import _socket_default
+                  *, poll_s: float = 0.2, config_dir: Path = CONFIG_DIR) -> int:
+    """Start `experiment` on the daemon, wait for its summary, print it; exit codes as `rtcontrol start`.
 
+    The socket: `socket_path`, else $RTCONTROL_SOCKET, else config_dir's service.yaml (the daemon's --config).
+    """
     if not experiment.is_file():
         print(f"rtcontrol run: {experiment}: no such file", file=sys.stderr)
         return client.EXIT_USAGE
-    sock = socket_path or _socket_default()
+    sock = resolve_socket(socket_path, config_dir)
     wait_s = timeout_s if timeout_s is not None else (_duration_s(experiment) or 600.0) + WAIT_MARGIN_S
     folder: Path | None = None
     try:  # Ctrl-C from the moment the start may have reached the daemon: a controlled stop

@@ -16,22 +16,28 @@ from typing import Any
 
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.service import client
+from rtcontrol.service.config import DEFAULT_SOCKET, ServiceConfig
 
 
-def _socket_default() -> str:
-    return os.environ.get("RTCONTROL_SOCKET") or _configured_socket()
+def socket_path(explicit: str | None, config_dir: Path) -> str:
+    """The control socket a client talks to: --socket, else $RTCONTROL_SOCKET, else config_dir's service.yaml.
+
+    config_dir is the folder the daemon was started with (`--config`, the unit's /etc/rtcontrol), so a
+    client given the same folder looks at the socket that daemon serves.
+    """
+    return explicit or os.environ.get("RTCONTROL_SOCKET") or _configured_socket(config_dir)
 
 
-def _configured_socket() -> str:
-    from rtcontrol.service.service import DEFAULT_SOCKET, ServiceConfig
-
+def _configured_socket(config_dir: Path) -> str:
     try:
-        return ServiceConfig.load(CONFIG_DIR).socket
+        return ServiceConfig.load(config_dir).socket
     except Exception:  # noqa: BLE001 - a broken service.yaml must not break `rtcontrol status`
         return DEFAULT_SOCKET
 
 
 def _cmd_daemon(args: argparse.Namespace) -> int:
+    # Imported when the daemon runs, not when it is registered: the drivers, canopen and numpy it
+    # brings would otherwise load for every socket client (`rtcontrol status` stays lean).
     from rtcontrol.service import daemon
 
     return daemon.main(args.config, sim=args.sim, environment=args.sim_environment, socket_path=args.socket,
@@ -46,7 +52,7 @@ def _client(args: argparse.Namespace) -> int:
             print(f"rtcontrol start: {path}: no such file", file=sys.stderr)
             return client.EXIT_USAGE
         req["experiment"] = str(path.resolve())
-    sock = args.socket or _socket_default()
+    sock = socket_path(args.socket, Path(args.config))
     try:
         reply = client.request(sock, req, timeout_s=args.timeout)
     except client.Unreachable as exc:
@@ -131,7 +137,10 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
                            "2 usage/config error, 3 daemon not reachable.")
         if name == "start":
             p.add_argument("experiment", help="experiment YAML")
-        p.add_argument("--socket", default=None, help="control socket (default $RTCONTROL_SOCKET or service.yaml's)")
+        p.add_argument("--socket", default=None,
+                       help="control socket (default $RTCONTROL_SOCKET, else the --config folder's service.yaml)")
+        p.add_argument("--config", default=str(CONFIG_DIR),
+                       help="the daemon's config folder, for its service.yaml socket (as the unit's --config)")
         p.add_argument("--json", action="store_true", help="print the daemon's reply as JSON")
         p.add_argument("--timeout", type=float, default=client.DEFAULT_TIMEOUT_S, help="seconds to wait for a reply")
         p.set_defaults(func=_client)

@@ -1,0 +1,34 @@
+"""A run's summary as `rtcontrol run` prints it, with or without --sim (the operator's lines, or --json)."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+
+def print_summary(s: dict[str, Any], folder: Path, as_json: bool) -> None:
+    """A run's summary.json, as JSON or the few lines an operator reads."""
+    if as_json:
+        print(json.dumps(s, sort_keys=True, default=str))
+    else:
+        f, c, t = s["force"], s["contact"], s["timing"]
+        events = len(s["safety"]["events"])
+        print(f"run {s['name']}: final state {s['safety']['final_state']}, {events} safety event(s)")
+        if c["time_s"] is not None:
+            print(f"  contact at {c['time_s']:.3f} s; force overshoot {f['overshoot_N']:.3f} N, "
+                  f"settling {_fmt(f['settling_time_s'], 's')}, steady-state error {f['steady_state_error_N']:.4f} N")
+        print(f"  position steady-state error {_fmt(s['position']['steady_state_error_um'], 'um')}, "
+              f"orientation {_fmt(s['orientation']['steady_state_error_udeg'], 'udeg')}")
+        print(f"  compute p50/p99/max {t['compute_us']['p50']}/{t['compute_us']['p99']}/{t['compute_us']['max']} us, "
+              f"{t['cycles']} cycles, {t.get('mode', '?')}")
+        if t.get("mode") != "lockstep":
+            w = t["wakeup_latency_us"]
+            print(f"  wake-up latency p50/p99/max {w['p50']}/{w['p99']}/{w['max']} us, "
+                  f"{t['deadline_misses']} missed period(s)")
+        print(f"  folder {folder}")
+        print(f"  plot   {folder / 'plot.png'}")
+
+
+def _fmt(v: object, unit: str) -> str:
+    return "n/a" if v is None else f"{v:.4g} {unit}"
