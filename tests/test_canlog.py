@@ -19,7 +19,7 @@ from rtcontrol.control.experiment import Experiment
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import ipc
-from rtcontrol.service import canlog, service
+from rtcontrol.service import canlog, recorder, service
 
 EXPERIMENT = CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml"
 
@@ -119,12 +119,12 @@ def test_only_socketcan_is_recorded_and_the_daemon_says_why() -> None:
     assert "sendto" in canlog.not_recordable("localcan")
 
     buses = [BusConfig("can0", "socketcan", "can0", 1_000_000), BusConfig("can1", "localcan", "rt-can1", 1_000_000)]
-    rec, skipped = service.can_log_plan(buses, sim=False)
+    rec, skipped = recorder.can_log_plan(buses, sim=False)
     assert [b.name for b in rec] == ["can0"] and list(skipped) == ["can1"]
-    assert service.can_log_line(rec, skipped).startswith("can.log: recording can0 (socketcan can0); not can1")
-    rec, skipped = service.can_log_plan(buses, sim=True)  # the embedded simulator's buses are inproc
+    assert recorder.can_log_line(rec, skipped).startswith("can.log: recording can0 (socketcan can0); not can1")
+    rec, skipped = recorder.can_log_plan(buses, sim=True)  # the embedded simulator's buses are inproc
     assert rec == [] and set(skipped) == {"can0", "can1"} and "--sim" in skipped["can0"]
-    assert "not recorded" in service.can_log_line(rec, skipped)
+    assert "not recorded" in recorder.can_log_line(rec, skipped)
 
 
 def _snap() -> ipc.Snapshot:
@@ -137,12 +137,12 @@ def test_the_service_run_folder_summary_has_the_can_log_entry(tmp_path: Path) ->
     localcan = [BusConfig(n, "localcan", f"rt-{n}", 1_000_000) for n in ("can0", "can1", "can2")]
 
     # a non-socketcan config: nothing recorded, and summary.json says why
-    buses, skipped = service.can_log_plan(localcan, sim=False)
+    buses, skipped = recorder.can_log_plan(localcan, sim=False)
     assert buses == []
     (tmp_path / "a").mkdir()
-    rec = service.RunRecorder(tmp_path / "a", exp, 1, 0, 0, 250.0, None, service._skipped_reason(skipped), skipped)
+    rec = recorder.RunRecorder(tmp_path / "a", exp, 1, 0, 0, 250.0, None, recorder.skipped_reason(skipped), skipped)
     rec.close()
-    summary = service.write_summary(rec, setup, _snap(), False, plot=False)
+    summary = recorder.write_summary(rec, setup, _snap(), False, plot=False)
     assert summary["can_log"]["file"] is None and "localcan" in summary["can_log"]["reason"]
     assert json.loads((tmp_path / "a" / "summary.json").read_text())["can_log"] == summary["can_log"]
     assert not (tmp_path / "a" / "can.log").exists()
@@ -151,12 +151,12 @@ def test_the_service_run_folder_summary_has_the_can_log_entry(tmp_path: Path) ->
     chan = _channels(1)[0]
     (tmp_path / "b").mkdir()
     can_rec = canlog.CanRecorder.open(tmp_path / "b" / "can.log", [BusConfig("can2", "virtual", chan, 1_000_000)])
-    rec = service.RunRecorder(tmp_path / "b", exp, 1, 0, 0, 250.0, can_rec.start())
+    rec = recorder.RunRecorder(tmp_path / "b", exp, 1, 0, 0, 250.0, can_rec.start())
     with can.Bus(interface="virtual", channel=chan) as tx:
         for m in _frames(7, 2):
             tx.send(m)
     rec.close()
-    summary = service.write_summary(rec, setup, _snap(), False, plot=False)
+    summary = recorder.write_summary(rec, setup, _snap(), False, plot=False)
     assert summary["can_log"] == {"file": "can.log", "frames": 7, "dropped": 0, "buses": ["can2"]}
     assert len(list(can.LogReader(str(tmp_path / "b" / "can.log")))) == 7
     assert rec.finish_can_log() == summary["can_log"]  # idempotent

@@ -9,7 +9,9 @@ import pytest
 
 from rtcontrol.core.errors import ConfigError
 from rtcontrol.runtime import ipc
-from rtcontrol.service.service import Peer, RequestError, ServiceConfig, may_command, parse_request
+from rtcontrol.service.config import ServiceConfig
+from rtcontrol.service.peers import Peer, may_command
+from rtcontrol.service.protocol import RequestError, parse_request
 
 
 def test_valid_requests() -> None:

@@ -5,21 +5,20 @@ from __future__ import annotations
 from collections.abc import Callable
 from pathlib import Path
 
+from drivers.wiring import DeviceConfig
+from rtcontrol.service.config import ServiceConfig
+
 
 def extra_checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
     """(name, check) pairs like rtcontrol.lab.check_config.checks; a check raises RtControlError on a problem."""
 
     def devices() -> str:
-        from drivers.wiring import DeviceConfig
-
         d = DeviceConfig.from_yaml(config_dir / "devices.yaml")
         parts = [f"F/T {d.ft.host}:{d.ft.port}", f"e-stop {d.estop.port if d.estop else 'none'}",
                  f"haptic {d.haptic.port if d.haptic else 'none'}"]
         return ", ".join(parts)
 
     def service() -> str:
-        from rtcontrol.service.service import ServiceConfig
-
         return ServiceConfig.load(config_dir).check_runtime()
 
     return [("devices.yaml devices", devices), ("service.yaml", service)]

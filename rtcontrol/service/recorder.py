@@ -1,0 +1,219 @@
+"""The run folders the service writes: telemetry.csv as the rows are drained, can.log beside it,
+summary.json and plot.png when the run ends (or from the rows it left, if the real-time process died)."""
+
+from __future__ import annotations
+
+import json
+import logging
+import os
+import threading
+from collections import deque
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from rtcontrol.control.supervisor import State
+from rtcontrol.runs import metrics
+from rtcontrol.runs.folder import clean_json
+from rtcontrol.runs.plot import load_csv, plot_run
+from rtcontrol.runtime import ipc
+from rtcontrol.runtime.telemetry import FIELDS, format_row
+from rtcontrol.service import canlog
+from rtcontrol.service.protocol import kind_name
+
+
+class RunRecorder:
+    """One run folder: rows of the run appended to telemetry.csv as they are drained; can.log beside it.
+
+    `can_log` (an rtcontrol.service.canlog.CanRecorder, already started, or None) records the CAN buses
+    until `finish_can_log()`; `can_log_reason` says why there is none (summary.json `can_log`).
+    """
+
+    TAIL_S = 0.25  # rows kept after the run leaves RUNNING/STOPPING (the stop shows in the record)
+
+    def __init__(self, folder: Path, experiment: Any, token: int, t0_cycle: int, finished_before: int,
+                 rate_hz: float, can_log: canlog.CanRecorder | None = None, can_log_reason: str | None = None,
+                 can_log_skipped: dict[str, str] | None = None) -> None:
+        self.can_log = can_log
+        self.can_log_reason = can_log_reason
+        self.can_log_skipped = dict(can_log_skipped or {})
+        self.folder = folder
+        self.experiment = experiment
+        self.token = token
+        self.t0 = t0_cycle
+        self.finished_before = finished_before
+        self.end: int | None = None
+        self.tail = int(self.TAIL_S * rate_hz)
+        self.last_cycle = -1
+        self.rows = 0
+        self.csv = (folder / "telemetry.csv").open("w", buffering=1 << 16)
+        self.csv.write(",".join(FIELDS) + "\n")
+
+    def feed(self, rows: list[tuple[float, ...]]) -> None:
+        lines = []
+        for r in rows:
+            c = int(r[0])
+            if c < self.t0 or (self.end is not None and c > self.end + self.tail) or c <= self.last_cycle:
+                continue
+            lines.append(format_row(r))
+            self.last_cycle = c
+        if lines:
+            self.csv.write("\n".join(lines) + "\n")
+            self.csv.flush()
+            self.rows += len(lines)
+
+    @property
+    def complete(self) -> bool:
+        return self.end is not None and self.last_cycle >= self.end + self.tail
+
+    def close(self) -> None:
+        if not self.csv.closed:
+            self.csv.flush()
+            os.fsync(self.csv.fileno())
+            self.csv.close()
+
+    def finish_can_log(self) -> dict[str, Any]:
+        """Stop the CAN recording (idempotent); summary.json's `can_log` entry."""
+        if self.can_log is None:
+            return {"file": None, "reason": self.can_log_reason or "not recorded"}
+        entry = self.can_log.stop()
+        if self.can_log_skipped:
+            entry["not_recorded"] = dict(self.can_log_skipped)
+        return entry
+
+
+def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: bool, plot: bool = True) -> dict:
+    """summary.json (+ plot.png) from the run's telemetry.csv and the last status the loop left."""
+    exp = rec.experiment
+    can_entry = rec.finish_can_log()  # first: the frames up to the end of the run, not the plot's time
+    summary: dict[str, Any] = {"name": exp.name, "experiment": str(exp.file)}
+    cols = load_csv(rec.folder / "telemetry.csv") if rec.rows else {}
+    if rec.rows and cols and cols["t_s"].size:
+        running = cols["state"] == int(State.RUNNING)
+        sel = {k: v[running] for k, v in cols.items()} if running.any() else dict(cols)
+        if sel["t_s"].size:
+            sel["t_s"] = sel["t_s"] - sel["t_s"][0]
+        summary.update(metrics.summarize(sel, setup.law.force_law.contact_threshold))
+        summary["timing"]["mode"] = "wallclock"
+        summary["timing"]["deadline_misses"] = int(np.max(cols["missed_total"]) - np.min(cols["missed_total"]))
+    events = [{"kind": kind_name(k), "cycle": c, "value": v, "limit": lim, "index": i}
+              for k, c, v, lim, i in snap.events if c >= rec.t0]
+    final = State(int(snap["state"])).name
+    summary["safety"] = {
+        "final_state": final,
+        "events": events,
+        "completed": bool(int(snap["finished_runs"]) > rec.finished_before and rec.end is not None),
+        "daemon_died": rt_died,
+    }
+    summary["reference"] = {"force_N": exp.force_N}
+    summary["rows"] = rec.rows
+    summary["can_log"] = can_entry
+    summary["cycles"] = [rec.t0, rec.last_cycle]
+    (rec.folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
+    if plot and rec.rows > 1:
+        obj = exp.environment.get("object", {}) if isinstance(exp.environment, dict) else {}
+        try:
+            plot_run(cols, rec.folder / "plot.png", exp.name, float(setup.platform.home[2]),
+                     obj.get("z_mm") if isinstance(obj, dict) else None)
+        except Exception:  # noqa: BLE001 - a plot failure must not lose the summary
+            logging.getLogger("rtcontrol.service").exception("plot of %s failed", rec.folder)
+    return summary
+
+
+class RunFolders:
+    """The service's runs: the last two seconds of rows (a run's first cycles are drained before the loop
+    confirms its start), the one run being recorded, and the summaries being written behind the socket."""
+
+    def __init__(self, setup: Any, rate_hz: float, log: logging.Logger) -> None:  # noqa: ANN401 - runs.setup.Setup
+        self.setup = setup
+        self.rate = rate_hz
+        self.log = log
+        self.backlog: deque[tuple[float, ...]] = deque(maxlen=int(rate_hz * 2))
+        self.recorder: RunRecorder | None = None
+        self.last_run: Path | None = None
+        self.finishers: list[threading.Thread] = []
+
+    def feed(self, rows: list[tuple[float, ...]]) -> None:
+        self.backlog.extend(rows)
+        if self.recorder is not None:
+            self.recorder.feed(rows)
+
+    def begin(self, folder: Path, experiment: Any, token: int, t0_cycle: int, finished_before: int,  # noqa: ANN401
+              can_log: canlog.CanRecorder | None, can_log_reason: str | None,
+              can_log_skipped: dict[str, str]) -> RunRecorder:
+        """The loop confirmed the run `token` from `t0_cycle`: record it, starting with the rows already drained."""
+        rec = self.recorder = RunRecorder(folder, experiment, token, t0_cycle, finished_before, self.rate,
+                                          can_log, can_log_reason, can_log_skipped)
+        rec.feed([r for r in self.backlog if int(r[0]) >= rec.t0])
+        self.last_run = folder
+        self.log.info("run %s started at cycle %d: %s", experiment.name, rec.t0, folder)
+        return rec
+
+    def update(self, s: ipc.Snapshot, rt_died: bool) -> None:
+        """Note the run's last cycle once the loop published it; finish the folder once its tail is in."""
+        rec = self.recorder
+        if rec is None:
+            return
+        if rec.end is None and int(s["run_token"]) == rec.token and int(s["run_end_cycle"]) >= rec.t0:
+            rec.end = int(s["run_end_cycle"])
+        if rec.complete or rt_died or int(s["exiting"]) >= 2:
+            self.finish(s, rt_died, background=not (rt_died or int(s["exiting"]) >= 2))
+
+    def finish(self, snap: ipc.Snapshot, rt_died: bool, background: bool = True) -> None:
+        """Close telemetry.csv and write the summary (in a thread unless the daemon is going)."""
+        rec, self.recorder = self.recorder, None
+        if rec is None:
+            return
+        rec.close()
+        self.log.info("run %s: %d rows in %s", rec.experiment.name, rec.rows, rec.folder)
+        if background:
+            t = threading.Thread(target=write_summary, args=(rec, self.setup, snap, rt_died), daemon=True)
+            t.start()
+            self.finishers.append(t)
+        else:
+            write_summary(rec, self.setup, snap, rt_died)
+
+    def join(self, timeout_s: float) -> None:
+        for t in self.finishers:
+            t.join(timeout=timeout_s)
+
+
+def can_log_plan(buses: Any, sim: bool) -> tuple[list[Any], dict[str, str]]:  # noqa: ANN401
+    """The CAN buses (BusConfig) the service records to each run's can.log, and {name: why not} for the others."""
+    if sim:
+        why = ("--sim: the embedded simulator's CAN buses are inproc, inside the real-time process; no other "
+               "process can see them (`rtcontrol run --sim` writes can.log)")
+        return [], {b.name: why for b in buses}
+    skipped = {b.name: why for b in buses if (why := canlog.not_recordable(b.interface)) is not None}
+    return [b for b in buses if b.name not in skipped], skipped
+
+
+def skipped_reason(skipped: dict[str, str]) -> str:
+    """Why the buses of `skipped` have no can.log, in one phrase."""
+    reasons = set(skipped.values())
+    if len(reasons) == 1:
+        return reasons.pop()
+    return "; ".join(f"{name}: {why}" for name, why in skipped.items()) or "no CAN bus configured"
+
+
+def can_log_line(buses: list[Any], skipped: dict[str, str]) -> str:
+    """The daemon's one log line about can.log."""
+    if not buses:
+        return f"can.log: not recorded in the run folders: {skipped_reason(skipped)}"
+    line = "can.log: recording " + ", ".join(f"{b.name} ({b.interface} {b.channel})" for b in buses)
+    if skipped:
+        line += "; not " + ", ".join(skipped) + ": " + skipped_reason(skipped)
+    return line
+
+
+def open_can_log(folder: Path, buses: list[Any], skipped: dict[str, str],
+                 log: logging.Logger) -> tuple[canlog.CanRecorder | None, str | None]:
+    """A recorder of the run's CAN traffic into folder/can.log, started; or None and why not."""
+    if not buses:
+        return None, skipped_reason(skipped)
+    try:
+        return canlog.CanRecorder.open(folder / "can.log", buses).start(), None
+    except Exception as exc:  # noqa: BLE001 - a run without can.log beats a refused start
+        log.warning("can.log: not recorded for %s: %s", folder.name, exc)
+        return None, f"could not open the buses: {exc}"
