@@ -34,6 +34,8 @@ from typing import Any
 
 import can
 
+from drivers.canopen402.bus import open_bus
+
 _SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)  # Linux >= 4.6: u32 sk_meminfo[], [8] = drops
 _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 _MEMINFO_DROPS = 8
@@ -83,8 +85,6 @@ class CanRecorder:
     @classmethod
     def open(cls, path: str | Path, configs: Sequence[Any], **kwargs: Any) -> CanRecorder:  # noqa: ANN401
         """A recorder on its own bus per BusConfig (drivers.canopen402.bus.open_bus); closes them if one fails."""
-        from drivers.canopen402.bus import open_bus
-
         opened: list[tuple[str, can.BusABC]] = []
         try:
             for cfg in configs:
