@@ -1,4 +1,4 @@
-# The daemon's service side (rtcontrol/service/service.py, docs/service.md).
+# The daemon's service side (rtcontrol/service/config.py, docs/service.md).
 socket: /run/rtcontrol/control.sock
 socket_mode: "0660"          # who may connect: the daemon's user and socket_group (status + estop)
 socket_group: null           # e.g. rtcontrol; null: the daemon's own group
