@@ -2,8 +2,9 @@
 
 Used to show that a change is behaviour-neutral: run it before and after and diff the output.
 
-    .venv/bin/python scripts/lockstep_fingerprint.py > before.txt   # on the old commit
-    .venv/bin/python scripts/lockstep_fingerprint.py > after.txt    # on the new one
+    git worktree add /tmp/before OLD_COMMIT
+    PYTHONPATH=/tmp/before .venv/bin/python scripts/lockstep_fingerprint.py --root /tmp/before > before.txt
+    .venv/bin/python scripts/lockstep_fingerprint.py > after.txt
     diff before.txt after.txt && echo identical
 
 The only columns/keys dropped are the ones that measure the host's clock in a lockstep run
@@ -40,18 +41,23 @@ def _telemetry_digest(path: Path) -> tuple[str, int]:
 def _summary_digest(path: Path) -> str:
     summary = json.loads(path.read_text())
     summary.get("timing", {}).pop("compute_us", None)
+    # the experiment's path names the checkout's folder: compare it relative to the checkout
+    summary["experiment"] = str(Path(summary["experiment"]).resolve().relative_to(ROOT))
     return hashlib.sha256(json.dumps(summary, sort_keys=True).encode()).hexdigest()[:16]
 
 
 def main() -> int:
-    rtcontrol = ROOT / ".venv" / "bin" / "rtcontrol"
+    global ROOT
+    if sys.argv[1:2] == ["--root"]:  # another checkout (its modules first on PYTHONPATH)
+        ROOT = Path(sys.argv[2]).resolve()
     experiments = sorted((ROOT / "config" / "experiments").glob("*.yaml"))
     failed = 0
     with tempfile.TemporaryDirectory() as tmp:
         for exp in experiments:
             out = Path(tmp) / exp.stem
             proc = subprocess.run(
-                [str(rtcontrol), "run", "--sim", "--lockstep", "--json", "--out", str(out), str(exp)],
+                [sys.executable, "-m", "rtcontrol.cli", "run", "--sim", "--lockstep", "--json", "--out", str(out),
+                 str(exp)],
                 capture_output=True, text=True, cwd=ROOT,
             )
             folders = [p for p in out.glob("*") if p.is_dir()] if out.exists() else []
