@@ -30,12 +30,11 @@ from pathlib import Path
 
 from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import DriverError
-from rtcontrol.model.platform_params import FtMount
 
 from . import rdt
 from .calibration import Calibration, fetch_calibration
 from .config import NetFTConfig
-from .frames import WrenchFrames
+from .frames import Mount, SensorMount, WrenchFrames
 from .lowpass import LowPass6
 
 RECV_BUFFER = 2048  # larger than any sane datagram on the link; a full buffer is counted as long
@@ -91,7 +90,7 @@ class NetFTSensor:
     def __init__(
         self,
         config: NetFTConfig,
-        mount: FtMount | None = None,
+        mount: Mount | None = None,
         *,
         rate_hz: float = 1000.0,
         gravity: float = 9.81,
@@ -128,7 +127,7 @@ class NetFTSensor:
         """Driver configured from the project's YAML (ft_sensor of devices + platform, rate_hz)."""
         cfg = NetFTConfig.from_yaml(devices)
         p = load_yaml(platform)
-        mount = FtMount.from_section(p.section("ft_sensor")) if "ft_sensor" in p else None
+        mount = SensorMount.from_section(p.section("ft_sensor")) if "ft_sensor" in p else None
         gravity = p.section("moving_mass", {}).number("gravity_m_per_s2", 9.81, ge=0)
         rate = load_yaml(controller).number("rate_hz", 1000.0, gt=0)
         return cls(cfg, mount, rate_hz=rate, gravity=gravity)

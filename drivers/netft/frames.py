@@ -19,17 +19,63 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Protocol
 
+from rtcontrol.core.config import Section
 from rtcontrol.core.linalg import rotation_rpy
-from rtcontrol.model.platform_params import FtMount
+
+# platform.yaml's `ft_sensor:` keys (rtcontrol.model.platform_params.FtMount): a typo fails here too
+FT_SENSOR_KEYS = frozenset({"mount_offset_m", "mount_rpy_deg", "range_N", "range_Nm", "tool_mass_kg", "tool_com_m"})
+
+
+class Mount(Protocol):
+    """What the driver reads of the sensor's mounting (the platform model's `ft_sensor` is one).
+
+    A Protocol, so callers pass `platform.ft_sensor` as it is while the driver stays below the model.
+    """
+
+    @property
+    def offset(self) -> Sequence[float]: ...  # m, sensor origin in the plate frame
+
+    @property
+    def rpy(self) -> Sequence[float]: ...  # rad, sensor axes relative to the plate
+
+    @property
+    def tool_mass(self) -> float: ...  # kg, the tool hanging on the sensor
+
+    @property
+    def tool_com(self) -> Sequence[float]: ...  # m, its centre of mass in the sensor frame
+
+
+@dataclass(frozen=True)
+class SensorMount:
+    """A Mount of the driver's own: no mount (the default) or the `ft_sensor:` keys of platform.yaml it uses."""
+
+    offset: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rpy: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    tool_mass: float = 0.0
+    tool_com: tuple[float, float, float] = (0.0, 0.0, 0.0)
+
+    @classmethod
+    def from_section(cls, s: Section) -> SensorMount:
+        """The mount keys of platform.yaml's `ft_sensor:`; the ranges there are the platform model's."""
+        s.reject_unknown(FT_SENSOR_KEYS)
+        rpy = s.vector("mount_rpy_deg", 3, [0.0, 0.0, 0.0])
+        return cls(
+            offset=s.vector("mount_offset_m", 3, [0.0, 0.0, 0.0]),  # type: ignore[arg-type]
+            rpy=tuple(math.radians(v) for v in rpy),  # type: ignore[arg-type]
+            tool_mass=s.number("tool_mass_kg", 0.0, ge=0),
+            tool_com=s.vector("tool_com_m", 3, [0.0, 0.0, 0.0]),  # type: ignore[arg-type]
+        )
 
 
 class WrenchFrames:
     """Precomputed mount rotation/offset and tool load; `apply` does compensation + transform."""
 
-    def __init__(self, mount: FtMount | None, gravity: float = 9.81) -> None:
+    def __init__(self, mount: Mount | None, gravity: float = 9.81) -> None:
         if mount is None:
-            mount = FtMount((0.0, 0.0, 0.0), (0.0, 0.0, 0.0), (0.0,) * 3, (0.0,) * 3, 0.0, (0.0, 0.0, 0.0))
+            mount = SensorMount()
         self.mount = mount
         self.rm = rotation_rpy(*mount.rpy)
         self.offset = tuple(mount.offset)
