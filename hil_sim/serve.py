@@ -22,7 +22,8 @@ from pathlib import Path
 from typing import Any
 
 from drivers.wiring import DeviceConfig
-from hil_sim.simulator import SimClock, Simulator, WallClock
+from hil_sim.simulator import Simulator
+from rtcontrol.core.clock import MonotonicClock, SteppedClock
 from rtcontrol.core.config import load_yaml
 
 
@@ -37,7 +38,7 @@ class SimulatorProcess:
             exp = load_yaml(experiment)
             env = dict(exp.raw("environment", {}) or {})
             env_file = exp.file
-        self.clock = SimClock() if lockstep else WallClock()
+        self.clock = SteppedClock() if lockstep else MonotonicClock()
         interface = self.devices.can.buses[0].interface
         self.sim = Simulator(config_dir / "platform.yaml", self.devices, env, self.period_s, clock=self.clock,
                              can_interface=interface, environment_file=env_file,

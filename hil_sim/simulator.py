@@ -27,25 +27,10 @@ from hil_sim.estop_emulator import EStopEmulator
 from hil_sim.haptic_emulator import HapticEmulator
 from hil_sim.netft_emulator import NetFTEmulator
 from hil_sim.plant import StewartPlant, load_simulation
+from rtcontrol.core.clock import Clock, MonotonicClock, SteppedClock
 from rtcontrol.core.config import Section
 
 _run_ids = itertools.count()
-
-
-class SimClock:
-    """Simulated time for lockstep runs: advanced by exactly one period per cycle."""
-
-    def __init__(self, start_ns: int = 1_000_000_000) -> None:
-        self.t_ns = start_ns
-
-    def advance(self, dt_ns: int) -> None:
-        self.t_ns += dt_ns
-
-    def ns(self) -> int:
-        return self.t_ns
-
-    def seconds(self) -> float:
-        return self.t_ns * 1e-9
 
 
 def parse_stylus(s: Section, key: str) -> list[tuple[float, list[float], list[float], int]]:
@@ -71,17 +56,9 @@ def parse_stylus(s: Section, key: str) -> list[tuple[float, list[float], list[fl
     return out
 
 
-class WallClock:
-    """The real monotonic clock behind the same interface (wall-clock HIL runs)."""
-
-    def advance(self, dt_ns: int) -> None:  # time passes by itself
-        pass
-
-    def ns(self) -> int:
-        return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
-
-    def seconds(self) -> float:
-        return time.clock_gettime_ns(time.CLOCK_MONOTONIC) * 1e-9
+# Deprecated names of rtcontrol.core.clock's clocks, kept while rtcontrol.runs.sim.session still imports them.
+SimClock = SteppedClock
+WallClock = MonotonicClock
 
 
 class Simulator:
@@ -94,7 +71,7 @@ class Simulator:
         environment: Mapping[str, Any] | None,
         period_s: float,
         *,
-        clock: SimClock | WallClock | None = None,
+        clock: Clock | None = None,
         can_interface: str = "inproc",
         environment_file: str = "<experiment>",
         haptic: bool = False,
@@ -102,7 +79,7 @@ class Simulator:
         platform, physics, sim_section = load_simulation(platform_yaml)
         self.platform = platform
         self.period_s = period_s
-        self.clock = clock or SimClock()
+        self.clock = clock or SteppedClock()
         env = dict(environment or {})
         stylus = env.pop("haptic", None)  # a scripted stylus for teleoperation runs
         objects = parse_environment(Section(env, environment_file, "environment"))

@@ -8,7 +8,8 @@ from __future__ import annotations
 import threading
 
 from drivers.canopen402.driver import LegDrives
-from hil_sim.simulator import Simulator, WallClock
+from hil_sim.simulator import Simulator
+from rtcontrol.core.clock import MonotonicClock
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.runs.setup import Setup
 
@@ -18,7 +19,7 @@ FREE = CONFIG_DIR / "experiments" / "free-space-precision.yaml"
 def _simulator() -> tuple[Simulator, LegDrives]:
     """The simulator in wall clock and the controller's real drive driver, started (SDO set-up, NMT)."""
     s = Setup.load(FREE, CONFIG_DIR)
-    clock = WallClock()
+    clock = MonotonicClock()
     sim = Simulator(s.platform_file, s.devices, s.experiment.environment, s.law.dt, clock=clock)
     drives = LegDrives.from_config(sim.can_config, s.platform, s.law.dt, clock_ns=clock.ns)
     sim.start_service_threads()
