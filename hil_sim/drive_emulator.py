@@ -15,7 +15,6 @@ Time (heartbeats) comes from an injectable clock in seconds.
 from __future__ import annotations
 
 import contextlib
-import itertools
 import math
 import threading
 import time
@@ -27,6 +26,7 @@ import can
 import canopen
 
 from drivers.canopen402 import codecs as cc
+from drivers.canopen402.bus import open_bus
 from drivers.canopen402.statemachine import (
     STATUSWORD_BITS,
     SW_REMOTE,
@@ -445,8 +445,6 @@ class DriveEmulator:
     @classmethod
     def from_config(cls, cfg, plant, platform, period_s: float, **kwargs) -> DriveEmulator:  # noqa: ANN001
         """Emulator for a drivers.canopen402.config.CanConfig; opens its own buses unless given."""
-        from drivers.canopen402.bus import open_bus
-
         buses = kwargs.pop("buses", None) or [open_bus(b) for b in cfg.buses]
         drives = [(d.leg, cfg.bus_index(d.bus), d.node_id) for d in cfg.drives]
         return cls(
@@ -613,65 +611,3 @@ class DriveEmulator:
         self.stop_thread()
         for bus in self.buses:
             bus.shutdown()
-
-
-class ManualClock:
-    """A clock tests advance by hand: seconds for the emulator, integer ns for the driver."""
-
-    def __init__(self, start_s: float = 1000.0) -> None:
-        self.t_ns = int(start_s * 1e9)
-
-    def advance(self, dt_s: float) -> None:
-        self.t_ns += round(dt_s * 1e9)
-
-    def seconds(self) -> float:
-        return self.t_ns / 1e9
-
-    def ns(self) -> int:
-        return self.t_ns
-
-
-_rig_ids = itertools.count()
-
-
-class LockstepRig:
-    """Driver and emulated drives on python-can `virtual` in one process, stepped deterministically.
-
-    One `step(volts)`: clock += period, send_sync -> emulator.poll -> collect -> write -> emulator.poll.
-    """
-
-    def __init__(self, cfg, platform, period_s: float = 0.001, *, lengths: Sequence[float] | None = None) -> None:  # noqa: ANN001
-        from drivers.canopen402.bus import open_bus
-        from drivers.canopen402.driver import LegDrives
-
-        self.cfg = cfg.with_interface("inproc", f"rig{next(_rig_ids)}-")
-        self.period_s = period_s
-        self.clock = ManualClock()
-        self.plant = FirstOrderLegs.from_platform(platform, lengths)
-        self.emulator = DriveEmulator.from_config(
-            self.cfg, self.plant, platform, period_s, clock=self.clock.seconds,
-            buses=[open_bus(b) for b in self.cfg.buses],
-        )  # fmt: skip
-        self.drives = LegDrives.from_config(self.cfg, platform, period_s, clock_ns=self.clock.ns)
-
-    def bring_up(self, enable: bool = True) -> None:
-        """Start-up over SDO needs the emulator answering while the driver blocks: serve it from a thread."""
-        self.emulator.start_thread()
-        try:
-            self.drives.start(enable=enable)
-        finally:
-            self.emulator.stop_thread()
-
-    def step(self, volts: Sequence[float] | None = None):  # noqa: ANN201 - LegFeedback
-        self.clock.advance(self.period_s)
-        d = self.drives
-        d.send_sync()
-        self.emulator.poll()
-        fb = d.collect(None)
-        d.write(volts if volts is not None else d._zeros)
-        self.emulator.poll()
-        return fb
-
-    def close(self) -> None:
-        self.drives.close()
-        self.emulator.close()

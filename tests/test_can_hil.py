@@ -1,6 +1,6 @@
 """The real CAN leg-drive driver against the emulated drives on python-can `virtual`, in one process.
 
-Lockstep (hil_sim.drive_emulator.LockstepRig): every step is send_sync -> emulator.poll -> collect ->
+Lockstep (hil_sim.rigs.LockstepRig): every step is send_sync -> emulator.poll -> collect ->
 write -> emulator.poll with a manual clock, so heartbeat timeouts and counts are deterministic.
 """
 
@@ -17,7 +17,8 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import DriveStartError, FaultKind, LegDrives
 from drivers.canopen402.statemachine import State402, Target
-from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs, LockstepRig
+from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
+from hil_sim.rigs import LockstepRig
 from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
@@ -176,7 +177,7 @@ def test_controller_heartbeat_loss_faults_the_drives(rig):
     run(rig, 30)
     # the controller process stalls: no SYNC, no heartbeat for 150 ms, the drives keep their clock
     for _ in range(150):
-        rig.clock.advance(0.001)
+        rig.clock.advance(1_000_000)
         rig.emulator.poll()
     assert all(d.state is State402.FAULT for d in rig.emulator.drives)
     assert all(d.error_code == cc.EMCY_HEARTBEAT for d in rig.emulator.drives)
@@ -210,7 +211,7 @@ def test_missing_and_late_tpdos_are_counted_and_reported(rig):
     run(rig, 3)
     d = rig.drives
     # the emulator answers after the controller gave up on this cycle: late, not fresh
-    rig.clock.advance(0.001)
+    rig.clock.advance(1_000_000)
     d.send_sync()
     fb = d.collect(None)
     assert not any(fb.fresh) and fb.consecutive_missing == [1] * 6

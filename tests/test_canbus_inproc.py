@@ -13,12 +13,12 @@ from can.bus import BusState
 
 from drivers.canbus_inproc import InprocBus, channels, register
 from drivers.canopen402 import codecs as cc
-from drivers.canopen402.bench import rig_on
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import BusConfig, load_can_config
 from drivers.canopen402.driver import FaultKind, LegDrives
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
+from hil_sim.rigs import rig_on
 from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
@@ -327,7 +327,7 @@ def test_hil_fault_emcy_reset_and_enable(rig):
 def test_hil_controller_heartbeat_loss_faults_the_drives(rig):
     run(rig, 30)
     for _ in range(150):  # the controller stalls 150 ms: no SYNC, no heartbeat
-        rig.clock.advance(0.001)
+        rig.clock.advance(1_000_000)
         rig.emulator.poll()
     fb = run(rig, 2)
     assert all(s is State402.FAULT for s in fb.state)

@@ -19,7 +19,8 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
 from drivers.canopen402.statemachine import State402
 from drivers.wiring import DeviceConfig
-from hil_sim.drive_emulator import TIMER_MARGIN_S, LockstepRig
+from hil_sim.drive_emulator import TIMER_MARGIN_S
+from hil_sim.rigs import LockstepRig
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab import drill_process as dp
 from rtcontrol.lab.drill import FREE, DrillReport, drills_for, format_table, run_drill
@@ -221,7 +222,7 @@ def test_the_emulated_drives_wake_for_their_consumer_timeout_not_a_coarse_tick()
         waits = []
         while not all(d.state is State402.FAULT for d in em.drives):
             waits.append(em.idle_s(0.005))
-            rig.clock.advance(waits[-1])
+            rig.clock.advance(round(waits[-1] * 1e9))
             em.poll()
             assert len(waits) < 100
         off = rig.clock.seconds() - last_hb

@@ -10,7 +10,6 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import FaultKind
 from hil_sim.contact import ContactObject
-from hil_sim.drive_emulator import LockstepRig, ManualClock
 from hil_sim.faults import (
     KINDS,
     DriveFrameGate,
@@ -22,7 +21,9 @@ from hil_sim.faults import (
     schedule_experiment_faults,
 )
 from hil_sim.plant import StewartPlant
+from hil_sim.rigs import RIG_START_NS, LockstepRig
 from rtcontrol.control.experiment import Experiment
+from rtcontrol.core.clock import SteppedClock
 from rtcontrol.core.errors import ConfigError
 from rtcontrol.model.platform import Platform
 
@@ -89,7 +90,7 @@ def test_experiment_files_carry_their_faults(tmp_path: Path) -> None:
 
 def test_gate_drops_and_delays_only_the_chosen_frames() -> None:
     tx, rx = InprocBus("faults-gate"), InprocBus("faults-gate")
-    clock = ManualClock()
+    clock = SteppedClock(RIG_START_NS)
     gate = DriveFrameGate(tx, clock.seconds)
     msg = can.Message(arbitration_id=0x183, data=bytearray(8), is_extended_id=False)
     other = can.Message(arbitration_id=0x703, data=b"\x05", is_extended_id=False)
@@ -107,10 +108,10 @@ def test_gate_drops_and_delays_only_the_chosen_frames() -> None:
         gate.send(msg)
         msg.data[0] = 8  # the drive re-packs its message in place: the held frame is a copy
         assert rx.recv(0.0) is None
-        clock.advance(0.004)
+        clock.advance(4_000_000)
         gate.release()
         assert rx.recv(0.0) is None
-        clock.advance(0.002)
+        clock.advance(2_000_000)
         gate.clear()
         gate.send(other)  # any later send releases what is due first
         assert [(m.arbitration_id, m.data[0]) for m in iter(lambda: rx.recv(0.0), None)] == [(0x183, 7), (0x703, 5)]
@@ -170,7 +171,7 @@ class _FakeSim:
         self.events: list = []
         self.ft, self.estop, self.haptic, self.drives = _Recorder(), _Recorder(), _Recorder(), _Recorder()
         self.drives.drives = []
-        self.clock = ManualClock()
+        self.clock = SteppedClock(RIG_START_NS)
         self.steps = 0
 
     def at(self, t_s: float, action, name: str) -> None:  # noqa: ANN001

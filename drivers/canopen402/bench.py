@@ -9,43 +9,15 @@ and goes through queue.Queue); `can_cycle_driver_only_us` is the cycle on a no-o
 
 from __future__ import annotations
 
-import itertools
 import statistics
 import sys
 import time
-from pathlib import Path
-
-CONFIG = Path(__file__).resolve().parents[2] / "config"
-_rig_ids = itertools.count()
-
-
-def rig_on(interface: str, cfg=None, platform=None, period_s: float = 0.001):  # noqa: ANN001, ANN201
-    """A hil_sim.drive_emulator.LockstepRig whose buses use `interface` (LockstepRig fixes `virtual`).
-
-    Same wiring as LockstepRig.__init__: emulator on its own buses, driver on its own, manual clock.
-    """
-    from drivers.canopen402.bus import open_bus
-    from drivers.canopen402.config import load_can_config
-    from drivers.canopen402.driver import LegDrives
-    from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs, LockstepRig, ManualClock
-    from rtcontrol.model.platform import Platform
-
-    cfg = cfg if cfg is not None else load_can_config(CONFIG / "devices.yaml")
-    platform = platform if platform is not None else Platform.from_yaml(CONFIG / "platform.yaml")
-    rig = LockstepRig.__new__(LockstepRig)
-    rig.cfg = cfg.with_interface(interface, f"{interface}-rig{next(_rig_ids)}-")
-    rig.period_s = period_s
-    rig.clock = ManualClock()
-    rig.plant = FirstOrderLegs.from_platform(platform)
-    rig.emulator = DriveEmulator.from_config(
-        rig.cfg, rig.plant, platform, period_s, clock=rig.clock.seconds, buses=[open_bus(b) for b in rig.cfg.buses]
-    )
-    rig.drives = LegDrives.from_config(rig.cfg, platform, period_s, clock_ns=rig.clock.ns)
-    return rig
 
 
 def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], list[int], object]:
     """Per-cycle ns of send_sync, collect and write on a brought-up rig; returns the rig, still open."""
+    from hil_sim.rigs import rig_on  # the emulated drives are the bench's peers
+
     rig = rig_on(interface)
     try:
         rig.bring_up()
@@ -54,7 +26,7 @@ def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], l
         ns = time.perf_counter_ns
         t_sync, t_collect, t_write = [], [], []
         for _ in range(cycles):
-            clock.advance(rig.period_s)
+            clock.advance(rig.period_ns)
             t0 = ns()
             d.send_sync()
             t1 = ns()

@@ -30,6 +30,7 @@ from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import FaultKind, LegDrives
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import FirstOrderLegs
+from rtcontrol.core.clock import SteppedClock
 from rtcontrol.model.platform import Platform
 
 REPO = Path(__file__).resolve().parents[2]
@@ -107,17 +108,6 @@ class Sim:
         return json.loads(line.removeprefix("stats "))
 
 
-class ManualClock:
-    """The driver's clock: one period per cycle, however long the VM takes to answer."""
-
-    def __init__(self, period_s: float) -> None:
-        self.t_ns = 1_000_000_000
-        self.period_ns = round(period_s * 1e9)
-
-    def ns(self) -> int:
-        return self.t_ns
-
-
 class Controller:
     """LegDrives on socketcan with a manual clock; `step` is one lockstep control cycle."""
 
@@ -125,13 +115,14 @@ class Controller:
         from drivers.canopen402.bus import open_buses
 
         buses = open_buses(cfg)
-        self.clock = ManualClock(PERIOD)
+        self.clock = SteppedClock()  # one period per cycle, however long the VM takes to answer
+        self.period_ns = round(PERIOD * 1e9)
         self.drives = LegDrives.from_config(cfg, platform, PERIOD, buses=buses, clock_ns=self.clock.ns)
 
     def step(self, volts=None, wait_s: float = CYCLE_WAIT_S):  # noqa: ANN001, ANN201 - LegFeedback
         """As the loop's lockstep against a simulator process: wait (real time) for this SYNC's TPDOs, collect."""
-        c, d = self.clock, self.drives
-        c.t_ns += c.period_ns
+        d = self.drives
+        self.clock.advance(self.period_ns)
         d.send_sync()
         d.wait_for_feedback(wait_s)  # blocks in select() on the bus sockets; False (then collect reports it) if late
         fb = d.collect(None)
