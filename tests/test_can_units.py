@@ -182,7 +182,7 @@ def test_with_interface_keeps_layout():
 
 
 def test_bench_reports_the_cycle_figures():
-    from drivers.canopen402.bench import bench
+    from hil_sim.benches.can import bench
 
     figures = bench(cycles=50)
     assert set(figures) == {"can_cycle_us", "can_cycle_virtual_us", "can_cycle_driver_only_us", "can_inproc_send_us",

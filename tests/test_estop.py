@@ -282,7 +282,7 @@ def test_config_from_devices_yaml(tmp_path: Path) -> None:
 
 
 def test_bench_reports_figures() -> None:
-    from drivers.estop import bench
+    from hil_sim.benches.estop import bench
 
     figures = bench()
     assert set(figures) == {"estop_poll_idle_us", "estop_poll_status_us"}

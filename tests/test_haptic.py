@@ -184,7 +184,7 @@ def test_threaded_emulator_streams_at_wall_clock() -> None:
 
 
 def test_bench_reports_figures() -> None:
-    from drivers.haptic import bench
+    from hil_sim.benches.haptic import bench
 
     figures = bench()
     assert set(figures) == {"haptic_mapping_update_us", "haptic_step_pose_us"}

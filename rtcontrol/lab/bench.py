@@ -1,7 +1,8 @@
 """`rtcontrol bench --json`: hot-path figures of every part, measured in one run on this host.
 
-Each part owns a `bench() -> dict[str, float]` next to its code; this module only runs them and
-merges the figures, so peers (e.g. scikit-fuzzy against our fuzzy inference) share one run.
+Each part owns a `bench() -> dict[str, float]` next to its code (the drivers' beside their emulators,
+in hil_sim.benches); this module only runs them and merges the figures, so peers (e.g. scikit-fuzzy
+against our fuzzy inference) share one run.
 """
 
 from __future__ import annotations
@@ -14,16 +15,18 @@ import sys
 import time
 from collections.abc import Callable
 
-# (module, what it measures). Parts are imported lazily so one slow import does not skew another.
+# (module, what it measures): the module's bench(), or "module:function". Parts are imported lazily so one slow
+# import does not skew another. The simulator's benches (each driver against its emulator) are reached through
+# rtcontrol.runs.sim.benches, the one place rtcontrol imports hil_sim.
 PARTS: tuple[tuple[str, str], ...] = (
     ("rtcontrol.lab.model_bench", "kinematics and control-law maths"),
     ("rtcontrol.lab.fuzzy_bench", "fuzzy inference against scikit-fuzzy"),
-    ("hil_sim.plant_bench", "HIL plant: lockstep 1 kHz, 5 kHz physics, real-time factor"),
-    ("drivers.canopen402.bench", "CAN leg drives cycle on the inproc bus (and python-can virtual)"),
-    ("drivers.netft.bench", "Net F/T sample read, transform and filter"),
+    ("rtcontrol.runs.sim.benches:plant", "HIL plant: lockstep 1 kHz, 5 kHz physics, real-time factor"),
+    ("rtcontrol.runs.sim.benches:can", "CAN leg drives cycle on the inproc bus (and python-can virtual)"),
+    ("rtcontrol.runs.sim.benches:netft", "Net F/T sample read, transform and filter"),
     ("rtcontrol.lab.loop_bench", "whole control cycle, lockstep against the embedded simulator"),
-    ("drivers.estop", "e-stop board poll over a pty"),
-    ("drivers.haptic", "haptic bridge poll, mapping and force feedback over a pty"),
+    ("rtcontrol.runs.sim.benches:estop", "e-stop board poll over a pty"),
+    ("rtcontrol.runs.sim.benches:haptic", "haptic bridge poll, mapping and force feedback over a pty"),
 )
 
 
@@ -33,7 +36,8 @@ def run(parts: tuple[tuple[str, str], ...] = PARTS, progress: Callable[[str], No
         if progress:
             progress(f"bench: {what} ({module})")
         t0 = time.perf_counter()
-        result = importlib.import_module(module).bench()
+        name, _, function = module.partition(":")
+        result = getattr(importlib.import_module(name), function or "bench")()
         figures.update({k: round(v, 3) if isinstance(v, float) else v for k, v in result.items()})
         if progress:
             progress(f"bench:   done in {time.perf_counter() - t0:.1f} s")

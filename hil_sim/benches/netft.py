@@ -1,4 +1,4 @@
-"""Hot-path figures of the Net F/T driver (wired into `rtcontrol bench --json`).
+"""Hot-path figures of the Net F/T driver (drivers.netft) for `rtcontrol bench --json`.
 
 ft_read_us: one control period's read() with one new record queued (drain, unpack, sequence check,
 calibrate, gravity compensation for a tilted pose, frame transform, Butterworth filter).
@@ -13,16 +13,14 @@ import math
 import statistics
 import time
 
+from drivers.netft import rdt
+from drivers.netft.config import FilterConfig, NetFTConfig
+from drivers.netft.driver import NetFTSensor
+from hil_sim.netft_emulator import NetFTEmulator  # the emulator is the sensor here
 from rtcontrol.model.platform_params import FtMount
-
-from . import rdt
-from .config import FilterConfig, NetFTConfig
-from .driver import NetFTSensor
 
 
 def bench(n: int = 2000) -> dict[str, float]:
-    from hil_sim.netft_emulator import NetFTEmulator  # the emulator is the sensor here
-
     mount = FtMount((0.0, 0.0, 0.015), (0.0, 0.0, math.radians(30)), (130.0,) * 3, (10.0,) * 3, 0.12, (0, 0, 0.03))
     wrench = (1.0, -2.0, 5.0, 0.01, 0.02, -0.03)
     orientation = (0.01, -0.02, 0.03)

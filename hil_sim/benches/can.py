@@ -1,10 +1,10 @@
-"""`can_cycle_us`: the controller side of one CAN cycle, on the in-process `inproc` bus.
+"""`can_cycle_us`: the controller side of one CAN cycle (drivers.canopen402), on the in-process `inproc` bus.
 
 Timed per cycle: send_sync (drain + SYNC on 3 buses, heartbeat when due) + collect (6 TPDO decodes)
 + write (6 RPDO encodes and sends). The emulated drives answer between the timed parts, untimed.
 The same cycle on python-can `virtual` is `can_cycle_virtual_us` (its send deep-copies every frame
 and goes through queue.Queue); `can_cycle_driver_only_us` is the cycle on a no-op bus (our code).
-`python -m drivers.canopen402.bench --profile` splits the inproc cycle into its three calls.
+`python -m hil_sim.benches.can --profile` splits the inproc cycle into its three calls.
 """
 
 from __future__ import annotations
@@ -13,11 +13,14 @@ import statistics
 import sys
 import time
 
+import can
 
-def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], list[int], object]:
+from drivers.canbus_inproc import InprocBus
+from hil_sim.rigs import LockstepRig, rig_on
+
+
+def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], list[int], LockstepRig]:
     """Per-cycle ns of send_sync, collect and write on a brought-up rig; returns the rig, still open."""
-    from hil_sim.rigs import rig_on  # the emulated drives are the bench's peers
-
     rig = rig_on(interface)
     try:
         rig.bring_up()
@@ -48,7 +51,7 @@ def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], l
     return t_sync, t_collect, t_write, rig
 
 
-def _cycle(interface: str, cycles: int) -> tuple[float, object]:
+def _cycle(interface: str, cycles: int) -> tuple[float, LockstepRig]:
     t_sync, t_collect, t_write, rig = _cycle_samples(interface, cycles)
     return statistics.median(a + b + c for a, b, c in zip(t_sync, t_collect, t_write, strict=True)) / 1000.0, rig
 
@@ -105,8 +108,6 @@ class _ReplayBus:
 
 
 def _replay_buses(d) -> list:  # noqa: ANN001
-    import can
-
     return [
         _ReplayBus([
             can.Message(arbitration_id=0x180 + d.node_ids[leg], data=bytes([0x37, 2, 0, 0, 0, 0, 0, 0]))
@@ -158,10 +159,6 @@ def _driver_only_parts(d, cycles: int) -> dict[str, float]:  # noqa: ANN001
 
 
 def _send(interface: str, cycles: int) -> float:
-    import can
-
-    from drivers.canbus_inproc import InprocBus
-
     def bus() -> can.BusABC:
         if interface == "inproc":
             return InprocBus("bench-send")
