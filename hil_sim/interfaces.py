@@ -18,6 +18,9 @@ from __future__ import annotations
 from collections.abc import Sequence
 from typing import Protocol
 
+# The corrupt datagrams the F/T emulator can send (NetFTEmulator.inject; faults' `ft_corrupt` packet).
+INJECT_KINDS = ("short", "long", "garbage", "out_of_order", "duplicate", "foreign")
+
 
 class LegPlant(Protocol):
     """What a drive emulator needs from the mechanics: six legs driven by armature voltages."""

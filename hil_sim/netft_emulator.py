@@ -33,9 +33,7 @@ from collections.abc import Callable, Sequence
 from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 
 from drivers.netft import rdt
-from hil_sim.interfaces import WrenchSource
-
-INJECT_KINDS = ("short", "long", "garbage", "out_of_order", "duplicate", "foreign")
+from hil_sim.interfaces import INJECT_KINDS, WrenchSource
 
 
 class NetFTEmulator:

@@ -1,4 +1,4 @@
-"""hil_sim.faults: the YAML schedule, the CAN frame gate, plant events, the injector's dispatch."""
+"""hil_sim.fault_schema and hil_sim.faults: the YAML schedule, the CAN frame gate, plant events, the injector."""
 
 from pathlib import Path
 
@@ -10,16 +10,8 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import FaultKind
 from hil_sim.contact import ContactObject
-from hil_sim.faults import (
-    KINDS,
-    DriveFrameGate,
-    Fault,
-    FaultInjector,
-    add_object,
-    load_faults,
-    parse_faults,
-    schedule_experiment_faults,
-)
+from hil_sim.fault_schema import KINDS, Fault, load_faults, parse_faults
+from hil_sim.faults import DriveFrameGate, FaultInjector, add_object, schedule_experiment_faults
 from hil_sim.plant import StewartPlant
 from hil_sim.rigs import RIG_START_NS, LockstepRig
 from rtcontrol.control.experiment import Experiment
