@@ -17,12 +17,14 @@ import os
 import re
 import shutil
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
+from rtcontrol.core import overlay
 from rtcontrol.core.errors import RtControlError
 
 
@@ -122,12 +124,11 @@ def fifo_preexec(priority: int):  # noqa: ANN202 - a preexec_fn
 
 
 VCAN_CHANNELS = ("vcan0", "vcan1", "vcan2")  # the `can:` buses of config/devices.yaml
+VCAN = re.compile(r"vcan\d+")  # a channel local_config moves to localcan
 
 
 def vcan_missing(channels: tuple[str, ...] | list[str] = VCAN_CHANNELS) -> str | None:
     """None if SocketCAN works here and every channel exists, else why not (with what to do)."""
-    import socket
-
     try:
         socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW).close()
     except (OSError, AttributeError) as exc:
@@ -151,9 +152,14 @@ def local_config(base: Path, folder: Path, tag: str | None = None) -> Path:
     shutil.copytree(base, out)
     devices = out / "devices.yaml"
     tag = tag or str(os.getpid())
-    text, n = re.subn(r"\{interface: socketcan, channel: (vcan\d+)\}",
-                      lambda m: f"{{interface: localcan, channel: {m.group(1)}-{tag}}}", devices.read_text())
-    if n == 0:
+    data = overlay.load(devices)
+    buses = data.get("can", {}).get("buses", {})
+    moved = 0
+    for name, bus in buses.items():
+        if isinstance(bus, dict) and bus.get("interface") == "socketcan" and VCAN.fullmatch(str(bus.get("channel"))):
+            buses[name] = {**bus, "interface": "localcan", "channel": f"{bus['channel']}-{tag}"}
+            moved += 1
+    if moved == 0:
         raise RtControlError(f"{devices}: no `{{interface: socketcan, channel: vcanN}}` bus to move to localcan")
-    devices.write_text(text)
+    overlay.dump(data, devices, header=f"{base / 'devices.yaml'} with its SocketCAN buses on localcan (local_config)")
     return out
