@@ -23,6 +23,12 @@ import time
 from collections.abc import Sequence
 from pathlib import Path
 
+from drivers.canopen402.bus import CanBusOpenError
+from drivers.canopen402.config import load_can_config
+from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.model.platform import Platform
+
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 
 
@@ -91,12 +97,6 @@ def serve(emu, stop: threading.Event, deadline: float, idle_s: float) -> None:  
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = _parse(argv)
-    from drivers.canopen402.bus import CanBusOpenError
-    from drivers.canopen402.config import load_can_config
-    from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
-    from rtcontrol.core.errors import ConfigError
-    from rtcontrol.model.platform import Platform
-
     try:
         cfg = load_can_config(args.config)
         if args.interface:

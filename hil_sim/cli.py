@@ -12,6 +12,8 @@ import sys
 import threading
 from collections.abc import Sequence
 
+from hil_sim.netft_emulator import NetFTEmulator
+
 
 def _wrench(text: str) -> tuple[float, ...]:
     try:
@@ -47,7 +49,13 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-seconds", type=float, default=None, help="stop after this much wall time")
     p.add_argument("--busy-poll", action="store_true",
                    help="spin instead of sleeping between frames (give it a CPU: SYNCs answered without a wake-up)")
-    p.set_defaults(run=lambda a: __import__("hil_sim.serve", fromlist=["main"]).main(a))
+    p.set_defaults(run=_run_serve)
+
+
+def _run_serve(args: argparse.Namespace) -> int:
+    from hil_sim import serve  # the whole simulator (plant, numpy, every emulator): not for `hil-sim netft`
+
+    return serve.main(args)
 
 
 def _wait_for_signal() -> None:
@@ -63,8 +71,6 @@ def _wait_for_signal() -> None:
 
 
 def _run_netft(args: argparse.Namespace) -> int:
-    from hil_sim.netft_emulator import NetFTEmulator
-
     wrench = args.wrench
     try:
         emu = NetFTEmulator(

@@ -20,6 +20,10 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import can
+
+from drivers.canbus_inproc import InprocBus
+from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import CanConfig
 from hil_sim.contact import parse_environment
 from hil_sim.drive_emulator import DriveEmulator
@@ -220,11 +224,6 @@ class Simulator:
         its tap logs everything it reads: the controller's sends then feed one receiver, not two.
         Other interfaces get a listening bus per channel.
         """
-        import can
-
-        from drivers.canbus_inproc import InprocBus
-        from drivers.canopen402.bus import open_bus
-
         self._log_t0 = self.clock.seconds()
         self._can_log = can.Logger(str(path))
         buses = self.drives.buses

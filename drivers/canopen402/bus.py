@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import can
 
+from drivers.canbus_inproc import InprocBus
+from drivers.canbus_local import LocalCanBus
 from drivers.canopen402.config import BusConfig, CanConfig
 from rtcontrol.core.errors import DriverError
 
@@ -18,12 +20,8 @@ def open_bus(cfg: BusConfig, *, receive_own_messages: bool = False) -> can.BusAB
         kwargs.setdefault("bitrate", cfg.bitrate)  # socketcan's bitrate is set with `ip link`
     try:
         if cfg.interface == "inproc":  # drivers.canbus_inproc: same-process bus, no entry point needed
-            from drivers.canbus_inproc import InprocBus
-
             return InprocBus(cfg.channel, receive_own_messages=receive_own_messages, **kwargs)
         if cfg.interface == "localcan":  # drivers.canbus_local: across processes on one host, without AF_CAN
-            from drivers.canbus_local import LocalCanBus
-
             return LocalCanBus(cfg.channel, receive_own_messages=receive_own_messages, **kwargs)
         return can.Bus(
             interface=cfg.interface, channel=cfg.channel, receive_own_messages=receive_own_messages, **kwargs
