@@ -20,6 +20,10 @@ from collections.abc import Callable, Mapping
 from pathlib import Path
 from typing import Any
 
+import can
+
+from drivers.canbus_inproc import InprocBus
+from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import CanConfig
 from hil_sim.contact import parse_environment
 from hil_sim.drive_emulator import DriveEmulator
@@ -27,25 +31,10 @@ from hil_sim.estop_emulator import EStopEmulator
 from hil_sim.haptic_emulator import HapticEmulator
 from hil_sim.netft_emulator import NetFTEmulator
 from hil_sim.plant import StewartPlant, load_simulation
+from rtcontrol.core.clock import Clock, MonotonicClock, SteppedClock
 from rtcontrol.core.config import Section
 
 _run_ids = itertools.count()
-
-
-class SimClock:
-    """Simulated time for lockstep runs: advanced by exactly one period per cycle."""
-
-    def __init__(self, start_ns: int = 1_000_000_000) -> None:
-        self.t_ns = start_ns
-
-    def advance(self, dt_ns: int) -> None:
-        self.t_ns += dt_ns
-
-    def ns(self) -> int:
-        return self.t_ns
-
-    def seconds(self) -> float:
-        return self.t_ns * 1e-9
 
 
 def parse_stylus(s: Section, key: str) -> list[tuple[float, list[float], list[float], int]]:
@@ -71,17 +60,9 @@ def parse_stylus(s: Section, key: str) -> list[tuple[float, list[float], list[fl
     return out
 
 
-class WallClock:
-    """The real monotonic clock behind the same interface (wall-clock HIL runs)."""
-
-    def advance(self, dt_ns: int) -> None:  # time passes by itself
-        pass
-
-    def ns(self) -> int:
-        return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
-
-    def seconds(self) -> float:
-        return time.clock_gettime_ns(time.CLOCK_MONOTONIC) * 1e-9
+# Deprecated names of rtcontrol.core.clock's clocks, kept while rtcontrol.runs.sim.session still imports them.
+SimClock = SteppedClock
+WallClock = MonotonicClock
 
 
 class Simulator:
@@ -94,7 +75,7 @@ class Simulator:
         environment: Mapping[str, Any] | None,
         period_s: float,
         *,
-        clock: SimClock | WallClock | None = None,
+        clock: Clock | None = None,
         can_interface: str = "inproc",
         environment_file: str = "<experiment>",
         haptic: bool = False,
@@ -102,7 +83,7 @@ class Simulator:
         platform, physics, sim_section = load_simulation(platform_yaml)
         self.platform = platform
         self.period_s = period_s
-        self.clock = clock or SimClock()
+        self.clock = clock or SteppedClock()
         env = dict(environment or {})
         stylus = env.pop("haptic", None)  # a scripted stylus for teleoperation runs
         objects = parse_environment(Section(env, environment_file, "environment"))
@@ -243,11 +224,6 @@ class Simulator:
         its tap logs everything it reads: the controller's sends then feed one receiver, not two.
         Other interfaces get a listening bus per channel.
         """
-        import can
-
-        from drivers.canbus_inproc import InprocBus
-        from drivers.canopen402.bus import open_bus
-
         self._log_t0 = self.clock.seconds()
         self._can_log = can.Logger(str(path))
         buses = self.drives.buses
