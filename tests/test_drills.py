@@ -9,15 +9,12 @@ import pytest
 from rtcontrol.cli import main as cli
 from rtcontrol.core.config import load_yaml
 from rtcontrol.core.paths import CONFIG_DIR
-from rtcontrol.lab import drill as drill_module
-from rtcontrol.lab.drill import (
-    FREE,
-    DrillReport,
-    check_telemetry,
-    config_for_rate,
-    drills_for,
-    run_drill,
-)
+from rtcontrol.lab.drills import definitions, suite
+from rtcontrol.lab.drills import runner as drill_runner
+from rtcontrol.lab.drills.configs import config_for_rate
+from rtcontrol.lab.drills.definitions import FREE, drills_for
+from rtcontrol.lab.drills.report import DrillReport, check_telemetry
+from rtcontrol.lab.drills.suite import run_drill
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime.telemetry import FIELDS
 
@@ -60,7 +57,7 @@ def test_drill_passes_in_lockstep(name: str, tmp_path: Path) -> None:  # tests/t
         assert row["qs_cycle_offset"] == 0 and row["qs_to_off_ms"] <= 20.0
     if name in ("estop_software", "estop_heartbeat_lost"):
         # e-stop: disabled at the second SYNC after the quick stop (latched at the first), 2 periods at 1 kHz
-        assert row["qs_to_off_cycles"] == drill_module.ESTOP_OFF_CYCLES and row["qs_to_off_ms"] == 2.0
+        assert row["qs_to_off_cycles"] == definitions.ESTOP_OFF_CYCLES and row["qs_to_off_ms"] == 2.0
 
 
 def test_a_wrong_expectation_fails_the_drill(tmp_path: Path) -> None:
@@ -96,7 +93,7 @@ def test_estop_in_free_motion_in_wall_clock_at_250_hz(config_250: Path, tmp_path
 
 
 def _verdict(rate_hz: float, lockstep: bool, qs_to_off_ms: float, cycles: int) -> tuple[bool, dict, list[str]]:
-    runner = object.__new__(drill_module._Runner)  # the verdict alone: no session
+    runner = object.__new__(drill_runner.DrillRunner)  # the verdict alone: no session
     runner.lockstep, runner.period_ns, runner.failures = lockstep, round(1e9 / rate_hz), []
     row = {"qs_to_off_ms": qs_to_off_ms, "qs_to_off_cycles": cycles,
            "qs_to_off_host_late_ms": max(0.0, qs_to_off_ms - cycles * 1000.0 / rate_hz)}
@@ -124,7 +121,7 @@ def test_software_estop_in_wall_clock_at_500_hz(tmp_path: Path) -> None:
 
         shutil.rmtree(cfg.parent, ignore_errors=True)
     assert row["passed"], row["failures"]
-    assert row["qs_to_off_cycles"] <= drill_module.ESTOP_OFF_CYCLES
+    assert row["qs_to_off_cycles"] <= definitions.ESTOP_OFF_CYCLES
 
 
 def test_daemon_kill_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
@@ -170,7 +167,7 @@ def test_cli_json_and_exit_code(monkeypatch: pytest.MonkeyPatch, capsys: pytest.
         seen.update(kwargs)
         return DrillReport("wallclock", 250.0, [dict(r) for r in rows])
 
-    monkeypatch.setattr(drill_module, "run_drills", fake)
+    monkeypatch.setattr(suite, "run_drills", fake)
     assert cli.main(["drill", "estop", "--sim", "--json", "--wallclock", "--rate-hz", "250"]) == 1
     out = json.loads(capsys.readouterr().out)
     assert out["passed"] is False and [r["name"] for r in out["drills"]] == ["estop_free_motion", "tpdo_lost"]

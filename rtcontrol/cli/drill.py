@@ -1,6 +1,6 @@
 """`rtcontrol drill estop [--sim] [--json] [--wallclock] [--rate-hz HZ] [--can IF] [--only NAME] [--out DIR]`.
 
-Runs the safety drills of rtcontrol.lab.drill against the embedded simulator and prints a table (or
+Runs the safety drills of rtcontrol.lab.drills against the embedded simulator and prints a table (or
 one JSON object); exit 0 when every drill passed, 1 when any failed, 2 on a usage/config error.
 """
 
@@ -15,7 +15,9 @@ from rtcontrol.core.paths import CONFIG_DIR
 
 
 def _cmd_estop(args: argparse.Namespace) -> int:
-    from rtcontrol.lab.drill import WALLCLOCK_RATE_HZ, format_table, run_drills
+    # here, not at the top: every `rtcontrol` command imports this module, and the drills pull in the
+    # simulator, the drivers and numpy
+    from rtcontrol.lab.drills import report, suite
 
     if not args.sim:
         print("rtcontrol drill estop: the drills inject their faults through the simulator; use --sim. "
@@ -23,21 +25,21 @@ def _cmd_estop(args: argparse.Namespace) -> int:
         return 2
     rate = args.rate_hz
     if args.wallclock and rate is None:
-        rate = WALLCLOCK_RATE_HZ
+        rate = suite.WALLCLOCK_RATE_HZ
     progress = None if args.json else (lambda m: print(f"  {m}", file=sys.stderr))
     try:
-        report = run_drills(lockstep=not args.wallclock, rate_hz=rate, only=args.only or None,
-                            out=Path(args.out) if args.out else None, config_dir=Path(args.config),
-                            progress=progress, realtime=args.realtime, process_rate_hz=args.sigkill_rate_hz,
-                            can_interface=args.can)
+        result = suite.run_drills(lockstep=not args.wallclock, rate_hz=rate, only=args.only or None,
+                                  out=Path(args.out) if args.out else None, config_dir=Path(args.config),
+                                  progress=progress, realtime=args.realtime, process_rate_hz=args.sigkill_rate_hz,
+                                  can_interface=args.can)
     except ValueError as exc:
         print(f"rtcontrol drill estop: {exc}", file=sys.stderr)
         return 2
     if args.json:
-        print(json.dumps(report.as_dict(), sort_keys=True, default=str))
+        print(json.dumps(result.as_dict(), sort_keys=True, default=str))
     else:
-        print(format_table(report))
-    return 0 if report.passed else 1
+        print(report.format_table(result))
+    return 0 if result.passed else 1
 
 
 def add_subcommands(sub: argparse._SubParsersAction) -> None:

@@ -6,7 +6,7 @@ the reason, unless RTCONTROL_VCAN=1 (set by the launcher), which turns a missing
 
 The emulated VM runs Python ~15x slower: `rtcontrol daemon`'s loop cannot hold the >= 200 Hz the
 shipped gains need there (its wall-clock cycles, TPDO deadline and overrun policy are the host's),
-so the controller killed here is the drill's bare controller (`python -m rtcontrol.lab.drill_process
+so the controller killed here is the drill's bare controller (`python -m rtcontrol.lab.drills.hold
 hold`: the same LegDrives driver, e-stop chain reset, drives enabled, SYNC + RPDO + heartbeat at a
 low rate). What is measured is on the drives' side and the same either way: the consumer timeout
 (0x1016) as configured, in the simulator's wall clock. On the host, tests/test_drill_sigkill.py kills
@@ -22,9 +22,10 @@ from pathlib import Path
 import pytest
 
 from rtcontrol.core.paths import CONFIG_DIR
-from rtcontrol.lab import drill_process as dp
-from rtcontrol.lab.drill import FREE, drills_for
+from rtcontrol.lab.drills import definitions, process
+from rtcontrol.lab.drills.definitions import FREE, drills_for
 from rtcontrol.runs.setup import Setup
+from rtcontrol.runs.sim.process import VCAN_CHANNELS
 
 RATE_HZ = 50.0  # the bare controller's rate in the VM (heartbeat every cycle: 20 ms; configured 10, consumer 80)
 # The plant sub-steps at platform.yaml's 5 kHz: ~0.6x real time in the VM, so a wall-clock simulator falls
@@ -44,7 +45,7 @@ def test_sigkilled_controller_process_drives_disable_through_their_consumer_over
     row = None
     t0 = time.monotonic()
     for attempt in range(3):  # a VM stall before the kill (longer than the consumer) faults the drives early
-        row = dp.run_process_drill(drill, CONFIG_DIR, tmp_path / f"try{attempt}", rate_hz=RATE_HZ,
+        row = process.run_process_drill(drill, CONFIG_DIR, tmp_path / f"try{attempt}", rate_hz=RATE_HZ,
                                    interface="socketcan", controller="hold", startup_s=STARTUP_S,
                                    listen_after_s=3.0, sdo_timeout_s=10.0, physics_rate_hz=PHYSICS_HZ,
                                    late_limit_ms=math.inf)
@@ -55,11 +56,11 @@ def test_sigkilled_controller_process_drives_disable_through_their_consumer_over
         if not row["setup_failed"] or time.monotonic() - t0 > BUDGET_S:
             break
     assert row["passed"], row["failures"]
-    assert row["mode"] == "wallclock, two processes over socketcan" and row["channels"] == list(dp.VCAN_CHANNELS)
+    assert row["mode"] == "wallclock, two processes over socketcan" and row["channels"] == list(VCAN_CHANNELS)
     assert row["drive_states_at_kill"] == ["OPERATION_ENABLED"] * 6
     assert row["daemon_exit"] == "SIGKILL" and row["controller_frames_after_kill"] == 0
     assert row["final_state"] == "DRIVES_FAULT" and row["fault_kind"] == "EMCY_8130"
     assert row["drive_states_after"] == ["FAULT"] * 6  # read back by SDO from the listener
     # the consumer, not luck: no drive faulted before its timeout after the controller's last heartbeat
     assert row["last_heartbeat_to_off_ms"] >= consumer_ms - 1.0
-    assert row["kill_to_off_ms"] <= dp.TARGET_MS + row["sim_late_ms"]  # issue 9's target (+ the VM's lateness)
+    assert row["kill_to_off_ms"] <= definitions.TARGET_MS + row["sim_late_ms"]  # issue 9's target (+ the VM's lateness)

@@ -1,0 +1,118 @@
+"""What the wire and the plant show during a drill, watched from outside the controller.
+
+An independent listener on every CAN channel times the first cycle whose six RPDOs all carry the
+quick-stop controlword and the controller's heartbeats; a hook on the plant's amplifier input times
+the instant the last amplifier turns off (relay and drive state machine alike); the legs' speeds say
+when the platform has stopped.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+from drivers.canopen402 import codecs as cc
+from drivers.canopen402.bus import open_bus
+from drivers.canopen402.statemachine import CW_QUICK_STOP
+from rtcontrol.runs.sim.faults import Fault, Fired
+from rtcontrol.runs.sim.session import SimSession
+
+STILL_M_PER_S = 1e-3  # "platform speed < 1 mm/s": every leg slower than this
+
+
+class Observer:
+    """Watches one session from outside the controller: the CAN wire, the amplifiers, the leg speeds."""
+
+    def __init__(self, session: SimSession, lockstep: bool) -> None:
+        self.session = session
+        self.sim = session.simulator
+        self.loop = session.loop
+        self.lockstep = lockstep
+        cfg = self.sim.can_config
+        self.buses = [open_bus(b) for b in cfg.buses]
+        self.rpdo_cobs = {cc.COB_RPDO1 + d.node_id for d in cfg.drives}
+        self.ctrl_hb_cob = cc.COB_HEARTBEAT + cfg.controller_node_id
+        self._offset_ns = time.time_ns() - time.monotonic_ns()  # frame stamps are time.time() at send
+        self.input: Fired | None = None
+        self.input_cycle = -1
+        self.qs_ns: int | None = None
+        self.qs_cycle = -1
+        self.off_ns: int | None = None
+        self.off_cycle = -1  # the loop cycle in which the last amplifier turned off
+        self.still_ns: int | None = None
+        self.last_ctrl_hb_ns: int | None = None
+        self.max_speed_after_qs = 0.0
+        self.max_force_after = -math.inf
+        self._below = [False] * 6
+        self.z_at_input = math.nan
+        self._cw: dict[int, int] = {}
+        plant = self.sim.plant
+        self._enabled = [self.sim.drives.by_leg[i].amplifier_enabled for i in range(6)]
+        self._real_set_enabled = plant.set_amplifier_enabled
+        plant.set_amplifier_enabled = self._set_enabled  # the drives' amplifier outputs, seen as they happen
+
+    def _set_enabled(self, leg: int, enabled: bool) -> None:
+        self._real_set_enabled(leg, enabled)
+        was_on = any(self._enabled)
+        self._enabled[leg] = bool(enabled)
+        if was_on and not any(self._enabled) and self.input is not None and self.off_ns is None:
+            self.off_ns = self.sim.clock.ns()
+            self.off_cycle = self.loop.cycle
+
+    def on_fire(self, fired: Fired) -> None:
+        if self.input is None:
+            self.input = fired
+            self.z_at_input = self.sim.plant.pose()[2]
+            self.input_cycle = self.loop.cycle
+            if not any(self._enabled):
+                self.off_ns = fired.clock_ns
+
+    def mark_input(self, clock_ns: int, cycle: int) -> None:
+        """An input that is not a simulator fault (software e-stop, overrun burst, kill)."""
+        self.on_fire(Fired(Fault(0.0, "manual"), clock_ns, time.monotonic_ns(), self.sim.steps))
+        self.input_cycle = cycle
+
+    def tick(self) -> None:
+        """After each cycle: read the wire, check the speeds."""
+        now = self.sim.clock.ns()
+        for bus in self.buses:
+            while (msg := bus.recv(0.0)) is not None:
+                cid = msg.arbitration_id
+                stamp = now if self.lockstep else int(msg.timestamp * 1e9) - self._offset_ns
+                if cid in self.rpdo_cobs:
+                    self._cw[cid] = msg.data[0] | msg.data[1] << 8
+                    if (self.input is not None and self.qs_ns is None and len(self._cw) == len(self.rpdo_cobs)
+                            and all(cw == CW_QUICK_STOP for cw in self._cw.values())):
+                        self.qs_ns = max(stamp, self.input.clock_ns)
+                        self.qs_cycle = self.loop.cycle
+                elif cid == self.ctrl_hb_cob:
+                    self.last_ctrl_hb_ns = stamp
+        self.check_speed(now, self.qs_ns is not None)
+
+    def check_speed(self, now: int, stopping: bool) -> None:
+        """Stopped = every leg has been below 1 mm/s at least once since the stop began (the last
+        leg's braking done); what the disabled, back-drivable legs do after that is reported apart."""
+        if not stopping:
+            return
+        vel = self.sim.plant.leg_velocities()
+        below = self._below
+        speed = 0.0
+        for i in range(6):
+            v = abs(vel[i])
+            speed = max(speed, v)
+            if v < STILL_M_PER_S:
+                below[i] = True
+        self.max_speed_after_qs = max(self.max_speed_after_qs, speed)
+        self.max_force_after = max(self.max_force_after, self.loop.force)
+        if self.still_ns is None and all(below):
+            self.still_ns = now
+
+    def close(self) -> None:
+        self.sim.plant.set_amplifier_enabled = self._real_set_enabled
+        for bus in self.buses:
+            bus.shutdown()
+
+
+def ms_between(a: int | None, b: int | None) -> float | None:
+    """(b - a) in ms; None when either instant was not seen."""
+    return None if a is None or b is None else (b - a) / 1e6
