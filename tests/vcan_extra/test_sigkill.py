@@ -7,10 +7,10 @@ the reason, unless RTCONTROL_VCAN=1 (set by the launcher), which turns a missing
 The emulated VM runs Python ~15x slower: `rtcontrol daemon`'s loop cannot hold the >= 200 Hz the
 shipped gains need there (its wall-clock cycles, TPDO deadline and overrun policy are the host's),
 so the controller killed here is the drill's bare controller (`python -m rtcontrol.lab.drills.hold
-hold`: the same LegDrives driver, e-stop chain reset, drives enabled, SYNC + RPDO + heartbeat at a
-low rate). What is measured is on the drives' side and the same either way: the consumer timeout
-(0x1016) as configured, in the simulator's wall clock. On the host, tests/test_drill_sigkill.py kills
-the daemon itself over udp_multicast.
+hold`: the ordinary loop and drivers with a constant-volts law, e-stop chain reset, drives enabled,
+SYNC + RPDO + heartbeat at a low rate). What is measured is on the drives' side and the same either
+way: the consumer timeout (0x1016) as configured, in the simulator's wall clock. On the host,
+tests/test_drill_sigkill.py kills the daemon itself over udp_multicast.
 """
 
 from __future__ import annotations

@@ -49,7 +49,7 @@ The modules, each with one job:
   show, the overrun burst and the modelled kill, the reset check);
 * report: DrillReport, format_table, the telemetry checks;
 * configs: the config copies (another rate; the two-process drill's);
-* process, channel, wire, children, kill_judge, hold: the two-process SIGKILL drill (the
+* process, channel, wire, children, kill_judge, hold, hold_law: the two-process SIGKILL drill (the
   drill, its CAN channel, the wire listener and analysis, the child processes, the verdict, the bare
-  controller process).
+  controller process and its constant-volts law on the ordinary loop).
 """
