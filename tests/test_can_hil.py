@@ -342,6 +342,14 @@ def test_disable_turns_amplifiers_off(rig):
     assert rig.drives.drain_events() == []
 
 
+def _stall_tolerant(cfg):  # noqa: ANN001, ANN202
+    """The drives' heartbeat consumer (80 ms) outlasts a loaded test machine's stalls: these tests are about
+    collecting in wall clock, not about the consumer (the drills and test_drill_sigkill test that)."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, drive_consumer_timeout_s=5.0)
+
+
 def _collect_free_running(emu, drives, cycles: int = 50) -> None:  # noqa: ANN001
     """Start the drives against an emulator serving from its own thread; every cycle's TPDOs arrive."""
     emu.start_thread()
@@ -357,7 +365,7 @@ def _collect_free_running(emu, drives, cycles: int = 50) -> None:  # noqa: ANN00
 
 def test_free_running_emulator_with_a_collect_deadline(cfg, platform):
     """Wall-clock collect: the emulator answers from its own thread; nothing here is lockstep."""
-    vcfg = cfg.with_interface("virtual", "free-")
+    vcfg = _stall_tolerant(cfg.with_interface("virtual", "free-"))
     plant = FirstOrderLegs.from_platform(platform)
     emu = DriveEmulator.from_config(vcfg, plant, platform, 0.001)
     drives = LegDrives.from_config(vcfg, platform, 0.001)
@@ -389,7 +397,8 @@ def test_wall_clock_collect_over_sockets_blocks_or_spins_as_configured(cfg, plat
     """localcan has sockets: "block" sleeps in select() until the first TPDO, "spin" polls; both collect all."""
     import dataclasses
 
-    lcfg = dataclasses.replace(cfg.with_interface("localcan", f"wait-{wait}-{time.monotonic_ns()}-"), tpdo_wait=wait)
+    lcfg = dataclasses.replace(_stall_tolerant(cfg.with_interface("localcan", f"wait-{wait}-{time.monotonic_ns()}-")),
+                               tpdo_wait=wait)
     plant = FirstOrderLegs.from_platform(platform)
     emu = DriveEmulator.from_config(lcfg, plant, platform, 0.001)
     drives = LegDrives.from_config(lcfg, platform, 0.001)
