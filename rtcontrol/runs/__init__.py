@@ -1,0 +1,1 @@
+"""Runs: the one Setup builder, the device factory, the embedded simulator, run folders, metrics, plots."""
