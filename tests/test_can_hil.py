@@ -15,7 +15,8 @@ import pytest
 
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
-from drivers.canopen402.driver import DriveStartError, FaultKind, LegDrives
+from drivers.canopen402.driver import DriveEventKind as FaultKind
+from drivers.canopen402.driver import DriveStartError, LegDrives
 from drivers.canopen402.statemachine import State402, Target
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs, LockstepRig
 from rtcontrol.model.platform import Platform

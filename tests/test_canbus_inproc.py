@@ -16,7 +16,8 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bench import rig_on
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import BusConfig, load_can_config
-from drivers.canopen402.driver import FaultKind, LegDrives
+from drivers.canopen402.driver import DriveEventKind as FaultKind
+from drivers.canopen402.driver import LegDrives
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from rtcontrol.model.platform import Platform

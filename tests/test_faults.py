@@ -8,7 +8,7 @@ import pytest
 from drivers.canbus_inproc import InprocBus
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
-from drivers.canopen402.driver import FaultKind
+from drivers.canopen402.driver import DriveEventKind as FaultKind
 from hil_sim.contact import ContactObject
 from hil_sim.drive_emulator import LockstepRig, ManualClock
 from hil_sim.faults import (

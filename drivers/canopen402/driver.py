@@ -77,8 +77,11 @@ class DriveStartError(DriverError):
     """Start-up (NMT/SDO configuration/enable) of a drive failed; names the leg, node and step."""
 
 
-class FaultKind(Enum):
-    """What the supervisor is told about (one event per onset, not per cycle)."""
+class DriveEventKind(Enum):
+    """What a drive reports to the loop (one event per onset, not per cycle).
+
+    The drive's own vocabulary; the loop's device factory maps it to the supervisor's DriveEventKind.
+    """
 
     DRIVE_FAULT = "drive_fault"  # statusword reports Fault / Fault reaction active
     EMCY = "emcy"  # an emergency frame (code in the event)
@@ -93,7 +96,7 @@ class FaultKind(Enum):
 class DriveEvent:
     cycle: int
     leg: int  # 0..5, or -1 for a bus-wide event
-    kind: FaultKind
+    kind: DriveEventKind
     code: int = 0  # EMCY code, statusword, NMT state or bus index, by kind
 
 
@@ -356,6 +359,11 @@ class LegDrives:
             raise DriveStartError(f"{self._where(leg)}: SDO enabling: {exc}") from exc
 
     # --- the cycle ------------------------------------------------------------------------------
+    @property
+    def collect_deadline_ns(self) -> int:
+        """How long after a cycle's start collect() may wait for the TPDOs: tpdo_deadline_fraction of the period."""
+        return self._deadline_ns
+
     def deadline(self) -> int:
         """clock_ns() value until which collect() waits: tpdo_deadline_fraction of the period from now."""
         return self.clock_ns() + self._deadline_ns
@@ -451,10 +459,10 @@ class LegDrives:
                 self._missing[i] += 1
                 consec[i] += 1
                 if consec[i] == limit:
-                    self.events.append(DriveEvent(cycle, i, FaultKind.TPDO_MISSING, consec[i]))
+                    self.events.append(DriveEvent(cycle, i, DriveEventKind.TPDO_MISSING, consec[i]))
             if hb[i] and not lost[i] and now - hb[i] > hb_timeout:
                 lost[i] = True
-                self.events.append(DriveEvent(cycle, i, FaultKind.HEARTBEAT_LOST))
+                self.events.append(DriveEvent(cycle, i, DriveEventKind.HEARTBEAT_LOST))
             st = state[i]
             if st is not _OPERATION_ENABLED:  # the usual case (all enabled) tests one identity only
                 enabled = False
@@ -548,7 +556,7 @@ class LegDrives:
         self.fb.tx_errors += 1
         if not self._tx_fault[b]:
             self._tx_fault[b] = True
-            self.events.append(DriveEvent(self.cycle, -1, FaultKind.TX_ERROR, b))
+            self.events.append(DriveEvent(self.cycle, -1, DriveEventKind.TX_ERROR, b))
 
     def _drain(self, late: bool) -> None:
         """Dispatch every queued frame; late=True: TPDOs still queued belong to the previous SYNC."""
@@ -604,10 +612,10 @@ class LegDrives:
         self.fb.state[leg] = new
         if new in _FAULTY:
             if old not in _FAULTY:
-                self.events.append(DriveEvent(self.cycle, leg, FaultKind.DRIVE_FAULT, sw))
+                self.events.append(DriveEvent(self.cycle, leg, DriveEventKind.DRIVE_FAULT, sw))
             self._target[leg] = Target.DISABLED  # a reset drive stays off until enable()
         elif old is State402.OPERATION_ENABLED and self._target[leg] is Target.ENABLED:
-            self.events.append(DriveEvent(self.cycle, leg, FaultKind.LEFT_ENABLED, sw))
+            self.events.append(DriveEvent(self.cycle, leg, DriveEventKind.LEFT_ENABLED, sw))
             self._target[leg] = Target.DISABLED
 
     def _on_heartbeat(self, leg: int, state: int) -> None:
@@ -616,13 +624,13 @@ class LegDrives:
         if state != self._nmt[leg]:
             self._nmt[leg] = state
             if self.started and state != cc.NMT_STATE_OPERATIONAL:
-                self.events.append(DriveEvent(self.cycle, leg, FaultKind.NMT_NOT_OPERATIONAL, state))
+                self.events.append(DriveEvent(self.cycle, leg, DriveEventKind.NMT_NOT_OPERATIONAL, state))
 
     def _on_emcy(self, leg: int, data: bytearray) -> None:
         e = cc.decode_emcy(data)
         self.emcy_log.append(EmcyRecord(self.cycle, leg, e.code, e.register, e.data))
         if not e.is_reset:
-            self.events.append(DriveEvent(self.cycle, leg, FaultKind.EMCY, e.code))
+            self.events.append(DriveEvent(self.cycle, leg, DriveEventKind.EMCY, e.code))
 
     # --- reporting ------------------------------------------------------------------------------
     def drain_events(self) -> list[DriveEvent]:

@@ -27,7 +27,8 @@ import pytest
 
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
-from drivers.canopen402.driver import FaultKind, LegDrives
+from drivers.canopen402.driver import DriveEventKind as FaultKind
+from drivers.canopen402.driver import LegDrives
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import FirstOrderLegs
 from rtcontrol.model.platform import Platform
