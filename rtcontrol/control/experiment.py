@@ -80,7 +80,7 @@ class Experiment:
             raw = ref.raw("waypoints")
             if not isinstance(raw, list) or not raw:
                 raise ref.error("waypoints", "must be a non-empty list of {t_s: ..., <pose keys>}", raw)
-            points = []
+            points: list[Waypoint] = []
             for i, item in enumerate(raw):
                 if not isinstance(item, dict):
                     raise ref.error(f"waypoints[{i}]", "must be a mapping", item)

@@ -170,7 +170,7 @@ def clipped_centroid(sets: Sequence[_SetParams], levels: Any) -> tuple[float, fl
     ``levels`` yields (set index, alpha) pairs, alpha > 0.
     """
     shapes = []
-    pts = []
+    pts: list[float] = []
     for k, al in levels:
         a, b, c, d, rs, fs = sets[k]
         p = a + al * (b - a)
@@ -347,6 +347,8 @@ class FuzzyController:
         self._r_last = len(self._r_cands) - 1
         self._n_gain = len(self._g_sets)
         chain = level_coefficients(self._g_sets)  # None: general sets, the slower exact envelope
+        self._g_coefs: tuple[_Coef, ...] | None
+        self._g_pairs: tuple[_PairCoef | None, ...]
         self._g_coefs, self._g_pairs = chain if chain is not None else (None, ())
         self.method = "sliced" if chain is not None else "envelope"  # which exact centroid evaluate() uses
 

@@ -277,7 +277,7 @@ class ForwardTracker:
         self.pose = [float(v) for v in pose]
         self._lengths: list[float] | None = None
         self._previous: list[float] | None = None
-        self._lu = None
+        self._lu: object = None  # the last Jacobian factorisation (Platform.newton's)
         self.iterations = 0
 
     def update(self, lengths: PoseLike) -> list[float]:

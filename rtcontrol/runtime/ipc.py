@@ -27,6 +27,8 @@ import struct
 from dataclasses import dataclass
 from multiprocessing import resource_tracker, shared_memory
 
+from rtcontrol.runtime.telemetry import mapped
+
 # Per-cycle fields: (name, struct code). Times in us, values in SI units.
 CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("heartbeat", "Q"),  # +1 every cycle: the watchdog pings only while it advances
@@ -95,13 +97,13 @@ class StatusBlock:
     def __init__(self, name: str | None = None, create: bool = True) -> None:
         if create:
             self.shm = shared_memory.SharedMemory(name=name, create=True, size=SIZE)
-            self.shm.buf[:SIZE] = bytes(SIZE)
+            mapped(self.shm)[:SIZE] = bytes(SIZE)
         else:
             self.shm = shared_memory.SharedMemory(name=name, create=False)
             with contextlib.suppress(Exception):  # only the creator unlinks it (see telemetry.py)
                 resource_tracker.unregister(self.shm._name, "shared_memory")  # type: ignore[attr-defined]
         self.owner = create
-        self.buf = self.shm.buf
+        self.buf: memoryview = mapped(self.shm)
         self._seq_word = self.buf[:8].cast("Q")  # word 0: the seqlock counter, stored/loaded whole
         self.values: list[float | int] = [0] * len(CYCLE_FIELDS)  # the writer fills these, then publish()
         self._seq = 0

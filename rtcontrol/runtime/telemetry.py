@@ -41,6 +41,14 @@ INDEX = {name: i for i, name in enumerate(FIELDS)}
 _HEADER = struct.Struct("<8Q")  # also read through a native 64-bit view (little-endian: x86-64, aarch64)
 
 
+def mapped(shm: shared_memory.SharedMemory) -> memoryview:
+    """The segment's buffer (None only after close(), which the owners here never read past)."""
+    buf = shm.buf
+    if buf is None:
+        raise ValueError(f"shared memory {shm.name} is closed")
+    return buf
+
+
 class TelemetryRing:
     """Single-producer single-consumer ring in POSIX shared memory."""
 
@@ -51,7 +59,7 @@ class TelemetryRing:
         if create:
             size = _HEADER.size + capacity * self.record.size
             self.shm = shared_memory.SharedMemory(name=name, create=True, size=size)
-            _HEADER.pack_into(self.shm.buf, 0, 0, capacity, self.nfields, 0, 0, 0, 0, 0)
+            _HEADER.pack_into(mapped(self.shm), 0, 0, capacity, self.nfields, 0, 0, 0, 0, 0)
         else:
             self.shm = shared_memory.SharedMemory(name=name, create=False)
             # Python < 3.13 registers attached segments with the resource tracker, which would
@@ -60,14 +68,14 @@ class TelemetryRing:
             if untrack:
                 with contextlib.suppress(Exception):
                     resource_tracker.unregister(self.shm._name, "shared_memory")  # type: ignore[attr-defined]
-            _, capacity, nf, *_ = _HEADER.unpack_from(self.shm.buf, 0)
+            _, capacity, nf, *_ = _HEADER.unpack_from(mapped(self.shm), 0)
             if nf != self.nfields:
                 raise ValueError(f"telemetry ring has {nf} fields, this build expects {self.nfields}")
         self.capacity = capacity
         self.owner = create
         self.count = 0  # producer's write counter (mirrors the header)
         self.values = [0.0] * self.nfields  # the cycle fills this, then push() packs it
-        self._buf = self.shm.buf  # SharedMemory.buf is a property: looked up once, not twice a cycle
+        self._buf: memoryview = mapped(self.shm)  # SharedMemory.buf is a property: looked up once, not twice a cycle
         self._words = self._buf[: _HEADER.size].cast("Q")  # the header's words, each stored/loaded whole
 
     @property
@@ -84,10 +92,10 @@ class TelemetryRing:
         self._words[0] = self.count  # one 8-byte store: a reader sees the old count or the new one
 
     def header(self) -> tuple[int, ...]:
-        return _HEADER.unpack_from(self.shm.buf, 0)
+        return _HEADER.unpack_from(self._buf, 0)
 
     def request_stop(self) -> None:
-        struct.pack_into("<Q", self.shm.buf, 24, 1)
+        struct.pack_into("<Q", self._buf, 24, 1)
 
     def read_since(self, seen: int) -> tuple[list[tuple[float, ...]], int, int]:
         """Consumer: records written after `seen`; returns (rows, new seen, records lost)."""
@@ -101,15 +109,15 @@ class TelemetryRing:
         rows = []
         size = self.record.size
         for n in range(seen, written):
-            rows.append(self.record.unpack_from(self.shm.buf, _HEADER.size + (n % self.capacity) * size))
+            rows.append(self.record.unpack_from(self._buf, _HEADER.size + (n % self.capacity) * size))
         if lost:
-            struct.pack_into("<Q", self.shm.buf, 32, self.header()[4] + lost)
+            struct.pack_into("<Q", self._buf, 32, self.header()[4] + lost)
         return rows, written, lost
 
     def detach(self) -> None:
         """Unmap the ring (the views on it first); the creator's close() also removes it."""
         self._words.release()
-        self._buf = None
+        self._buf = None  # type: ignore[assignment]
         self.shm.close()
 
     def close(self) -> None:
