@@ -109,6 +109,12 @@ class ControlLaw:
             force_band=fl.number("force_band_N", 0.5, gt=0),
         )
 
+    @property
+    def force_integral_m(self) -> float:
+        """The force law's integral term (m), as recorded every cycle."""
+        fl = self.force_law
+        return fl.k_int * fl.integral
+
     def reset(self, measured_pose: Sequence[float]) -> None:
         """Re-seed every state from the measured pose: the next command starts where the platform is."""
         self.impedance.reset()

@@ -12,6 +12,7 @@ feeds it measurements each cycle and acts on its verdict (quick stop, hold, disa
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 from enum import IntEnum
 
@@ -205,7 +206,7 @@ class Supervisor:
         self._go(State.FAULT)
         return True
 
-    def check_motion(self, cycle: int, lengths: list[float], rates: list[float], offset: list[float],
+    def check_motion(self, cycle: int, lengths: Sequence[float], rates: Sequence[float], offset: Sequence[float],
                      force: float) -> bool:
         """Leg length/velocity, workspace and force limits on measured values. False = tripped."""
         lim = self.limits
@@ -229,7 +230,7 @@ class Supervisor:
             return not self.trip(FaultKind.CONTACT_FORCE, cycle, force, self.max_force)
         return True
 
-    def check_tracking(self, cycle: int, reference: list[float], lengths: list[float]) -> bool:
+    def check_tracking(self, cycle: int, reference: Sequence[float], lengths: Sequence[float]) -> bool:
         lim = self.limits.tracking_error
         for i in range(6):
             e = reference[i] - lengths[i]

@@ -28,15 +28,17 @@ from rtcontrol.runtime.loop import ControlLoop
 
 # The cycle's parts, timed one by one in a second run (a wrapper per call adds ~0.3 us to each):
 # label -> (attribute path from the loop, method). The rest of the cycle is reported as "other".
+# SYNC and the RPDOs are timed on the driver inside the simulator's wrapper (rtcontrol.runs.sim.devices),
+# without the simulator's step.
 PARTS: dict[str, tuple[str, str]] = {
-    "sync": ("dev.drives", "send_sync"),
+    "sync": ("dev.drives.inner", "send_sync"),
     "tpdo_collect": ("dev.drives", "collect"),
     "ft_read": ("dev.ft", "read"),
     "estop_poll": ("dev.estop", "poll"),
     "fk": ("law", "estimate_pose"),
     "supervisor": ("sup", "check_motion"),
     "law": ("law", "step"),
-    "rpdo_write": ("dev.drives", "write"),
+    "rpdo_write": ("dev.drives.inner", "write"),
     "record": ("", "_record"),
 }
 

@@ -154,7 +154,7 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
             nonlocal k, fresh
             late[k] = loop.wakeup_latency_us
             compute[k] = loop.compute_us
-            fresh += loop.dev.drives.fb.all_fresh  # type: ignore[attr-defined]
+            fresh += loop.measured.drives.all_fresh
             k += 1
             return k >= cycles
 

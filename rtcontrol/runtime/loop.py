@@ -1,18 +1,27 @@
-"""The control loop: one cycle = read -> supervise -> update (the law) -> write -> record.
+"""The control loop: one cycle = read -> update -> write -> record (ros2_control's read/update/write).
 
-    drives.send_sync()                 SYNC on every bus (the drives sample and answer)
-    [lockstep: sim.after_sync()]       the simulator advances one period and answers
-    read   drive TPDOs, newest F/T sample, e-stop board, haptic bridge
-    supervise   e-stop, drive/F/T faults, FK, limits            (rtcontrol.control.supervisor)
-    update      FK, force law, impedance filter, fuzzy gain, IK, leg servos  (rtcontrol.control.control_law)
-    write  drives.write(volts) [+ force feedback]
-    [lockstep: sim.after_write()]
-    record one fixed-size telemetry record into the shared-memory ring
+    read    drives.send_sync()          SYNC on every bus (the drives sample and answer)
+            drives.collect()            drive TPDOs
+            ft.read(), estop.poll()     newest F/T sample, e-stop board
+            operator commands           queued by command(), applied here
+            -> MeasuredState            one preallocated snapshot, refilled in place
+    update  supervise                   e-stop, drive/F/T faults, FK, limits  (rtcontrol.control.supervisor)
+            state actions + the law     FK, force law, impedance, fuzzy gain, IK, leg servos (a `Law`)
+            -> six volts
+    write   drives.write(volts)         RPDOs [+ haptic force feedback]
+    record  one fixed-size telemetry record into the shared-memory ring
+
+The update is libfranka's control callback over RobotState: it sees only the MeasuredState and
+returns the command. The devices are Protocols (rtcontrol.runtime.devices): real drivers, or the
+embedded simulator's wrapper (rtcontrol.runs.sim.devices), whose SYNC and write run the
+simulator's step; the loop does not know which. The time such a device spends on work that is
+not the controller's comes back in `Devices.foreign` and is left out of compute_us.
 
 Wall-clock mode sleeps to absolute deadlines (clock_nanosleep TIMER_ABSTIME); a cycle that
 overruns skips whole periods (counted; never caught up in a burst) and `overruns_in_a_row`
 consecutive overruns are a fault. Lockstep mode runs the same cycle without sleeping on a
-simulated clock, so runs are deterministic and machine-speed independent.
+stepped clock, advanced one period at the start of each cycle, so runs are deterministic and
+machine-speed independent.
 
 The law never touches I/O and the drivers never decide anything: this module is the only place
 where the two meet, and it owns the state actions (quick stop on an e-stop in the same cycle,
@@ -24,69 +33,47 @@ from __future__ import annotations
 import math
 import time
 from collections import deque
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Sequence
+from typing import cast
 
-from drivers.canopen402.driver import FaultKind as DriveFault
-from drivers.estop import EStopReason
-from drivers.netft.driver import FtFault
-from rtcontrol.control.control_law import ControlLaw
 from rtcontrol.control.experiment import Experiment, ReferenceTrack
 from rtcontrol.control.shaping import RateLimiter
 from rtcontrol.control.supervisor import FaultKind, State, Supervisor
 from rtcontrol.core.clock import Clock, MonotonicClock
-from rtcontrol.core.errors import KinematicsError, RtControlError
-from rtcontrol.runtime import rt
+from rtcontrol.core.errors import KinematicsError
+from rtcontrol.runtime.devices import ESTOP_BUTTON, ESTOP_RELAY_OPEN, FT_STATUS, Devices, MeasuredState, Named
+from rtcontrol.runtime.law import Law
 from rtcontrol.runtime.telemetry import INDEX, TelemetryRing
 from rtcontrol.runtime.timer import PeriodicTimer
 
-_DRIVE_FAULTS = {
-    DriveFault.DRIVE_FAULT: FaultKind.DRIVE_FAULT,
-    DriveFault.EMCY: FaultKind.DRIVE_FAULT,
-    DriveFault.TPDO_MISSING: FaultKind.DRIVE_FEEDBACK_TIMEOUT,
-    DriveFault.HEARTBEAT_LOST: FaultKind.DRIVE_HEARTBEAT_LOST,
-    DriveFault.NMT_NOT_OPERATIONAL: FaultKind.DRIVE_HEARTBEAT_LOST,
-    DriveFault.LEFT_ENABLED: FaultKind.DRIVE_DISABLED,
-    DriveFault.TX_ERROR: FaultKind.CAN_TX_FAILED,
-}
 _I = INDEX
 # the record layout _record writes by offset (checked against telemetry.FIELDS at import)
 assert (_I["ref_x"], _I["cmd_z"], _I["meas_x"], _I["force_ref_N"], _I["force_integral_m"], _I["leg_ref_1"],
         _I["leg_1"], _I["leg_rate_1"], _I["volt_1"], _I["fault"], _I["ft_age_periods"]) == (
         8, 14, 15, 21, 26, 27, 33, 39, 45, 51, 53), "telemetry.FIELDS changed: update ControlLoop._record"
-_RELAY_OPEN = int(EStopReason.BOARD_RELAY_OPEN)
-_BUTTON = int(EStopReason.BUTTON)
+_RELAY_OPEN = ESTOP_RELAY_OPEN
+_BUTTON = ESTOP_BUTTON
 _ARMED = frozenset({State.ENABLING, State.HOLD, State.RUNNING, State.STOPPING})
 _ENERGISED = frozenset({State.HOLD, State.RUNNING, State.STOPPING})  # drives enabled and the law running
 _STOPPED = frozenset({State.FAULT, State.ESTOP})
 
 
-@dataclass
-class Devices:
-    """The drivers one loop talks to (drivers.wiring opens them)."""
-
-    drives: object  # drivers.canopen402.driver.LegDrives
-    ft: object  # drivers.netft.driver.NetFTSensor
-    estop: object | None = None  # drivers.estop.EStopBoard
-    haptic: object | None = None  # drivers.haptic.HapticBridge
-    sim: object | None = None  # hil_sim.simulator.Simulator (lockstep hooks), only with --sim
-
-
 class ControlLoop:
-    """Runs cycles; operator commands arrive through `command()` (queued, applied between reads)."""
+    """Runs cycles; operator commands arrive through `command()` (queued, applied in the next read)."""
 
     def __init__(
         self,
-        law: ControlLaw,
+        law: Law,
         supervisor: Supervisor,
         devices: Devices,
         shaper: RateLimiter,
         ring: TelemetryRing | None = None,
         *,
         lockstep: bool = True,
-        clock_ns: Callable[[], int] | None = None,
-        advance_clock: Callable[[int], None] | None = None,
+        clock: Clock | None = None,
     ) -> None:
+        """`clock`: the cycle's time (MonotonicClock by default). Lockstep advances it one period
+        at the start of every cycle (a SteppedClock); in wall-clock mode it moves by itself."""
         self.law = law
         self.platform = law.platform
         self.sup = supervisor
@@ -95,8 +82,13 @@ class ControlLoop:
         self.ring = ring
         self.lockstep = lockstep
         self.period_ns = round(law.dt * 1e9)
-        self.clock_ns = clock_ns or rt.now_ns
-        self.advance_clock = advance_clock
+        self.clock: Clock = clock or MonotonicClock()
+        self.clock_ns: Callable[[], int] = self.clock.ns
+        # lockstep: called with one period at the start of each cycle (a drill sets it None to drive the clock itself)
+        self.advance_clock: Callable[[int], None] | None = self.clock.advance if lockstep else None
+        self.measured = MeasuredState()
+        self._collect_wait_ns = devices.drives.collect_deadline_ns
+        self._drive_faults = devices.drive_faults
         self.cycle = 0
         self.missed_total = 0
         self.overruns_in_a_row = 0
@@ -108,12 +100,11 @@ class ControlLoop:
         self.track: ReferenceTrack | None = None
         self.run_t0_cycle = 0
         self.run_time = 0.0
-        self.force = 0.0
         self.force_ref = 0.0
-        self.volts = [0.0] * 6
         self.zeros = [0.0] * 6
+        self.volts: Sequence[float] = [0.0] * 6
         self.leg_reference = self.platform.inverse_list(self.home)
-        self.reference = self.hold_pose  # the pose reference of this cycle (recorded)
+        self.reference: Sequence[float] = self.hold_pose  # the pose reference of this cycle (recorded)
         self._last_state = supervisor.state
         self._stop_cycle = -1
         self._enable_cycle = 0
@@ -121,12 +112,16 @@ class ControlLoop:
         self._haptic_ref = [0.0] * 6
         self.wakeup_latency_us = math.nan
         self.compute_us = 0.0
-        self.sim_us = 0.0
+        self.foreign_us = 0.0  # this cycle's time in devices' foreign work (the embedded simulator), not in compute_us
         self.deadline_ns = 0
         self.finished_runs = 0
         self.on_event: Callable[[str], None] | None = None  # non-RT observers (daemon), may be None
         self.wall_clock: Clock = MonotonicClock()  # run_wallclock's deadlines
-        self.remote_wait_s = 0.0  # > 0: lockstep with a simulator in another process (wait for its answer)
+
+    @property
+    def force(self) -> float:
+        """This cycle's contact force (N, positive when pressing)."""
+        return self.measured.force
 
     # --- operator commands (called from the same thread, between cycles) -------------------------
     def command(self, name: str, arg: object = None) -> None:
@@ -140,12 +135,12 @@ class ControlLoop:
                 self._software_estop = True
             elif name == "arm":
                 estop = self.dev.estop
-                if estop is not None and estop.pressed:  # type: ignore[attr-defined]
+                if estop is not None and estop.pressed:
                     self._notify("arm refused: the e-stop chain is open (reset it first)")
                 elif sup.arm():
                     self._enable_cycle = self.cycle
             elif name == "start":
-                self._start_experiment(arg)  # type: ignore[arg-type]
+                self._start_experiment(cast(Experiment, arg))
             elif name == "stop":
                 sup.stop()
             elif name == "disarm":
@@ -168,69 +163,78 @@ class ControlLoop:
         sup = self.sup
         if sup.state not in (State.FAULT, State.ESTOP):
             return
-        estop = self.dev.estop
+        estop, ft = self.dev.estop, self.dev.ft
         cleared = True
-        if estop is not None and estop.pressed:  # type: ignore[attr-defined]
-            cleared = estop.reset(now)  # type: ignore[attr-defined]
+        if estop is not None and estop.pressed:
+            cleared = estop.reset(now)
         self._software_estop = False if cleared else self._software_estop
-        if self.dev.ft.fault is FtFault.STATUS:  # type: ignore[attr-defined]
-            cleared = self.dev.ft.reset_fault() and cleared  # type: ignore[attr-defined]
+        if ft.fault == FT_STATUS:
+            cleared = ft.reset_fault() and cleared
         if cleared:
-            self.dev.drives.fault_reset()  # type: ignore[attr-defined]
-            self.dev.drives.disable()  # type: ignore[attr-defined]
+            self.dev.drives.fault_reset()
+            self.dev.drives.disable()
             sup.reset(True)
 
     # --- one period ------------------------------------------------------------------------------
     def step(self) -> None:
-        """One control cycle (lockstep: advances the simulated clock by one period first)."""
+        """One control cycle: read -> update -> write -> record (lockstep: the clock advances one period first)."""
         t_start = time.perf_counter_ns()
         if self.lockstep and self.advance_clock is not None:
             self.advance_clock(self.period_ns)
         now = self.clock_ns()
         self.cycle += 1
-        k = self.cycle
-        dev, sup, law = self.dev, self.sup, self.law
-        drives = dev.drives
-        sim_ns = 0
+        m = self.read(now)
+        volts = self.update(m)
+        self.dev.drives.write(volts)  # write: every drive's RPDO (inline: one call less per cycle)
+        foreign_ns = self.dev.foreign.ns
+        self.compute_us = (time.perf_counter_ns() - t_start - foreign_ns) / 1000.0
+        self.foreign_us = foreign_ns / 1000.0
+        ring = self.ring
+        if ring is not None:
+            self._record(ring, m)
 
-        drives.send_sync()  # type: ignore[attr-defined]
-        if dev.sim is not None:  # the embedded simulator runs inline, after SYNC and after the RPDOs
-            t0 = time.perf_counter_ns()
-            dev.sim.after_sync()  # type: ignore[attr-defined]
-            # loopback UDP may still be in the kernel's backlog: lockstep must read this step's sample
-            if self.lockstep and dev.sim.ft_sent and not dev.ft.wait(self.LOCKSTEP_ANSWER_S):  # type: ignore[attr-defined]
-                self._no_answer(k, "the F/T datagram", self.LOCKSTEP_ANSWER_S)
-            sim_ns += time.perf_counter_ns() - t0
-        if self.remote_wait_s:  # lockstep against a simulator process: its answer takes real time
-            if not drives.wait_for_feedback(self.remote_wait_s):  # type: ignore[attr-defined]
-                self._no_answer(k, "every TPDO", self.remote_wait_s)
-            if not dev.ft.wait(self.remote_wait_s):  # type: ignore[attr-defined]  # sent before the TPDOs
-                self._no_answer(k, "the F/T datagram", self.remote_wait_s)
-        fb = drives.collect(None if self.lockstep else now + drives._deadline_ns)  # type: ignore[attr-defined]
-        mp = law.measured_pose
-        ft = dev.ft.read((mp[3], mp[4], mp[5]))  # type: ignore[attr-defined]
-        self.force = -ft.fz_base  # the object pushes the tool down: pressing is positive
+    def read(self, now: int) -> MeasuredState:
+        """SYNC, every device's input and the operator's commands, into the one MeasuredState."""
+        dev, m = self.dev, self.measured
+        drives = dev.drives
+        drives.send_sync()
+        fb = drives.collect(None if self.lockstep else now + self._collect_wait_ns)
+        mp = self.law.measured_pose
+        ft = dev.ft.read((mp[3], mp[4], mp[5]))
         estop = dev.estop
         if estop is not None:
-            estop.poll(now)  # type: ignore[attr-defined]
+            estop.poll(now)
         self._apply_commands(now)
+        m.cycle = self.cycle
+        m.now_ns = now
+        m.drives = fb
+        m.ft = ft
+        m.force = -ft.fz_base  # the object pushes the tool down: pressing is positive
+        m.estop_bits = estop.reason_bits if estop is not None else 0  # after a reset command of this cycle
+        return m
+
+    def update(self, m: MeasuredState) -> Sequence[float]:
+        """Supervise, act on the state, run the law: this cycle's six volts (zeros unless energised)."""
+        k = m.cycle
+        sup, law = self.sup, self.law
+        drives = self.dev.drives
+        fb, ft, force = m.drives, m.ft, m.force
 
         # --- supervise -------------------------------------------------------------------------
-        if estop is not None:
-            reason = estop.reason_bits  # type: ignore[attr-defined]
-            latched = reason & ~_RELAY_OPEN
-            if latched:
-                # a dead link is reported as such even though the driver also assumes the button pressed
-                kind = FaultKind.ESTOP_LINK if latched & ~_BUTTON else FaultKind.ESTOP_BUTTON
-                sup.trip(kind, k, float(reason), 0.0)
-            elif reason & _RELAY_OPEN and sup.state in _ARMED:
-                sup.trip(FaultKind.ESTOP_POWER_CUT, k, float(reason), 0.0)
+        reason = m.estop_bits
+        latched = reason & ~_RELAY_OPEN
+        if latched:
+            # a dead link is reported as such even though the driver also assumes the button pressed
+            kind = FaultKind.ESTOP_LINK if latched & ~_BUTTON else FaultKind.ESTOP_BUTTON
+            sup.trip(kind, k, float(reason), 0.0)
+        elif reason & _RELAY_OPEN and sup.state in _ARMED:
+            sup.trip(FaultKind.ESTOP_POWER_CUT, k, float(reason), 0.0)
         if self._software_estop:
             sup.trip(FaultKind.ESTOP_SOFTWARE, k, 1.0, 0.0)
-        for ev in drives.drain_events():  # type: ignore[attr-defined]
-            sup.trip(_DRIVE_FAULTS[ev.kind], k, float(ev.code), 0.0, ev.leg)
+        for ev in drives.drain_events():  # rare: a dict lookup per event
+            sup.trip(self._drive_faults.get(ev.kind, FaultKind.DRIVE_FAULT), k, float(ev.code), 0.0, ev.leg)
         if sup.state in _ENERGISED:
-            if ft.fault is FtFault.STATUS:
+            if ft.fault == FT_STATUS:
                 sup.trip(FaultKind.FT_STATUS, k, float(ft.status), 0.0)
             elif ft.age >= sup.limits.feedback_timeout_periods:
                 sup.trip(FaultKind.FT_TIMEOUT, k, float(ft.age), float(sup.limits.feedback_timeout_periods))
@@ -246,31 +250,31 @@ class ControlLoop:
         for i in range(6):
             off[i] = mp[i] - home[i]
         if fk_ok and sup.state in _ENERGISED:
-            sup.check_motion(k, fb.length_m, fb.velocity_m_per_s, off, self.force)
+            sup.check_motion(k, fb.length_m, fb.velocity_m_per_s, off, force)
 
         # --- act on the state ------------------------------------------------------------------
         state = sup.state
         entered = state is not self._last_state
         self._last_state = state
-        volts = self.zeros
+        volts: Sequence[float] = self.zeros
         force_ref: float | None = None
         self.reference = self.hold_pose
         if state is State.ESTOP or state is State.FAULT:
             if entered:
-                drives.quick_stop()  # type: ignore[attr-defined]  # in this cycle's RPDO
+                drives.quick_stop()  # in this cycle's RPDO
                 self._stop_cycle = k
                 if k <= 2 and sup.active is not None and sup.active.kind is FaultKind.ESTOP_LINK:
                     self._notify("ESTOP latched at start-up (fail-safe: no e-stop board heartbeat yet); reset to clear")
                 else:
                     self._notify(f"{state.name}: {sup.active.describe() if sup.active else ''}")
-            elif self._stop_done(state, fb, k):
-                drives.disable()  # type: ignore[attr-defined]
+            elif self._stop_done(state, fb.state, k):
+                drives.disable()
         elif state is State.DISABLED:
             if entered:
-                drives.disable()  # type: ignore[attr-defined]
+                drives.disable()
         elif state is State.ENABLING:
             if entered:
-                drives.enable()  # type: ignore[attr-defined]
+                drives.enable()
             if fb.all_enabled and fb.all_fresh:
                 law.reset(law.measured_pose)
                 self.hold_pose = list(law.measured_pose)
@@ -280,25 +284,26 @@ class ControlLoop:
             elif (k - self._enable_cycle) * law.dt > sup.limits.enable_timeout_s:
                 sup.trip(FaultKind.ENABLE_TIMEOUT, k, (k - self._enable_cycle) * law.dt, sup.limits.enable_timeout_s)
         elif state is State.HOLD:
-            volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, self.force)
+            volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, force)
         elif state is State.RUNNING:
             exp, track = self.experiment, self.track
+            assert exp is not None and track is not None  # RUNNING only after _start_experiment
             self.run_time = (k - self.run_t0_cycle) * law.dt
-            target = track.at(self.run_time)  # type: ignore[union-attr]
-            if exp.source == "haptic" and dev.haptic is not None:  # type: ignore[union-attr]
-                target = self._haptic_target(now, target)
+            target = track.at(self.run_time)
+            if exp.source == "haptic" and self.dev.haptic is not None:
+                target = self._haptic_target(m.now_ns, target, force)
             ref = self.shaper.step(target)
             self.reference = ref
-            force_ref = track.force if exp.force_control else None  # type: ignore[union-attr]
-            volts = law.step(ref, force_ref, fb.length_m, fb.velocity_m_per_s, self.force)
+            force_ref = track.force if exp.force_control else None
+            volts = law.step(ref, force_ref, fb.length_m, fb.velocity_m_per_s, force)
             sup.check_tracking(k, law.leg_reference, fb.length_m)
-            if self.run_time >= exp.duration_s:  # type: ignore[union-attr]
+            if self.run_time >= exp.duration_s:
                 sup.stop()
         elif state is State.STOPPING:
             if entered:
                 self.hold_pose = list(law.command_pose)
                 self.reference = self.hold_pose
-            volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, self.force)
+            volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, force)
             if all(-sup.limits.stop_speed < v < sup.limits.stop_speed for v in fb.velocity_m_per_s):
                 sup.stopped()
                 self.finished_runs += 1
@@ -307,40 +312,22 @@ class ControlLoop:
             volts = self.zeros
         self.volts = volts
         self.force_ref = force_ref if force_ref is not None else 0.0
+        return volts
 
-        # --- write -----------------------------------------------------------------------------
-        drives.write(volts)  # type: ignore[attr-defined]
-        if dev.sim is not None:  # the embedded simulator runs inline, after SYNC and after the RPDOs
-            t0 = time.perf_counter_ns()
-            dev.sim.after_write()  # type: ignore[attr-defined]
-            sim_ns += time.perf_counter_ns() - t0
-
-        # --- record ----------------------------------------------------------------------------
-        self.compute_us = (time.perf_counter_ns() - t_start - sim_ns) / 1000.0
-        self.sim_us = sim_ns / 1000.0
-        if self.ring is not None:
-            self._record(fb, ft)
-
-    LOCKSTEP_ANSWER_S = 30.0  # lockstep, embedded simulator: the F/T datagram it has just sent (loopback UDP)
-
-    @staticmethod
-    def _no_answer(k: int, what: str, waited_s: float) -> None:
-        """Lockstep never goes on without this SYNC's answer: a stale sample would silently change the run."""
-        raise RtControlError(f"lockstep cycle {k}: {what} of this SYNC not in after {waited_s:g} s of wall time "
-                             "(the simulator is stuck or gone)")
-
-    def _haptic_target(self, now: int, target: list[float]) -> list[float]:
+    def _haptic_target(self, now: int, target: list[float], force: float) -> list[float]:
         # the object pushes the platform down: the operator feels that force along -z
-        ref = self.dev.haptic.step(now, self.law.dt, 0.0, 0.0, -self.force)  # type: ignore[union-attr]
+        haptic = self.dev.haptic
+        assert haptic is not None
+        ref = haptic.step(now, self.law.dt, 0.0, 0.0, -force)
         out = self._haptic_ref
         for i in range(3):
             out[i] = target[i] + ref[i] * 1e-3
             out[3 + i] = target[3 + i] + math.radians(ref[3 + i])
         return out
 
-    def _record(self, fb, ft) -> None:  # noqa: ANN001
+    def _record(self, ring: TelemetryRing, m: MeasuredState) -> None:
         """Fill the ring's preallocated record (slice copies at fixed offsets: no lookups, no allocation)."""
-        v = self.ring.values  # type: ignore[union-attr]
+        v = ring.values
         law = self.law
         v[0] = self.cycle
         v[1] = self.cycle * law.dt
@@ -354,26 +341,26 @@ class ControlLoop:
         v[14] = law.command_pose[2]
         v[15:21] = law.measured_pose
         v[21] = self.force_ref
-        v[22] = self.force
+        v[22] = m.force
         v[23] = law.force_rate
         v[24] = law.z_out
         v[25] = law.u_fz
-        fl = law.force_law
-        v[26] = fl.k_int * fl.integral
+        v[26] = law.force_integral_m
         v[27:33] = law.leg_reference
+        fb = m.drives
         v[33:39] = fb.length_m
         v[39:45] = fb.velocity_m_per_s
         v[45:51] = self.volts
         active = self.sup.active
         v[51] = active.kind if active is not None else 0
         v[52] = fb.fresh.count(False)
-        v[53] = ft.age
-        self.ring.push()  # type: ignore[union-attr]
+        v[53] = m.ft.age
+        ring.push()
 
     _missed_this_cycle = False
     QUICK_STOP_TIMEOUT_S = 0.3  # a protective stop disables the drives after this even if one never reports
 
-    def _stop_done(self, state: State, fb, k: int) -> bool:  # noqa: ANN001
+    def _stop_done(self, state: State, drive_state: Sequence[Named], k: int) -> bool:
         """When to disable after the quick stop.
 
         E-stop: in the next cycle, without waiting for the drives to report the quick stop (that
@@ -391,7 +378,7 @@ class ControlLoop:
             return k > self._stop_cycle
         if (k - self._stop_cycle) * self.law.dt >= self.QUICK_STOP_TIMEOUT_S:
             return True
-        return not any(s.name in _BRAKING for s in fb.state)
+        return not any(s.name in _BRAKING for s in drive_state)
 
     def _notify(self, text: str) -> None:
         if self.on_event is not None:

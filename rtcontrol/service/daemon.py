@@ -84,27 +84,24 @@ class HardwareSession:
     """The loop against the real devices of devices.yaml (SimSession's counterpart without a simulator)."""
 
     def __init__(self, s: Setup) -> None:
-        from drivers.canopen402.driver import LegDrives
-        from drivers.estop import EStopBoard
-        from drivers.netft.driver import NetFTSensor
         from rtcontrol.control.supervisor import Supervisor
-        from rtcontrol.runtime.loop import ControlLoop, Devices
+        from rtcontrol.core.clock import MonotonicClock
+        from rtcontrol.runs.devices import open_devices
+        from rtcontrol.runtime.loop import ControlLoop
 
-        dt = s.law.dt
         self.setup = s
         self.devices = s.devices
-        drives = LegDrives.from_config(s.devices.can, s.platform, dt, clock_ns=rt.now_ns)
-        drives.start(enable=False)
-        ft = NetFTSensor(s.devices.ft, s.platform.ft_sensor, rate_hz=1.0 / dt, gravity=s.platform.moving_mass.gravity)
-        ft.start(orientation=tuple(s.platform.home[3:]))
-        estop = EStopBoard(s.devices.estop) if s.devices.estop is not None else None
-        self.loop = ControlLoop(s.law, Supervisor(s.limits), Devices(drives, ft, estop, None, None), s.shaper,
-                                None, lockstep=False, clock_ns=rt.now_ns)
+        clock = MonotonicClock()
+        self.opened = open_devices(s.platform, s.devices, clock.ns, period_s=s.law.dt)
+        try:
+            self.loop = ControlLoop(s.law, Supervisor(s.limits), self.opened.loop_devices(), s.shaper, None,
+                                    lockstep=False, clock=clock)
+        except BaseException:
+            self.opened.close()
+            raise
 
     def close(self) -> None:
-        for part in (self.loop.dev.drives, self.loop.dev.ft, self.loop.dev.estop):
-            if part is not None:
-                part.close()
+        self.opened.close()
 
 
 class RtDriver:

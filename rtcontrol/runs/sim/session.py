@@ -6,14 +6,20 @@ reached through the addresses of its --info file).
 
 from __future__ import annotations
 
+import contextlib
 import multiprocessing
+from collections.abc import Iterator
 from pathlib import Path
 
-from hil_sim.simulator import SimClock, Simulator, WallClock
+from hil_sim.simulator import Simulator
 from rtcontrol.control.supervisor import State, Supervisor
+from rtcontrol.core.clock import MonotonicClock, SteppedClock
+from rtcontrol.runs.devices import OpenDevices, open_devices
 from rtcontrol.runs.folder import write_resolved_config
 from rtcontrol.runs.setup import Setup
-from rtcontrol.runtime.loop import ControlLoop, Devices
+from rtcontrol.runs.sim.devices import EmbeddedSimDrives, RemoteLockstepDrives
+from rtcontrol.runtime.devices import ForeignTime, LegDrivesPort
+from rtcontrol.runtime.loop import ControlLoop
 from rtcontrol.runtime.telemetry import TelemetryRing, drain_to_csv
 
 # Lockstep against `hil-sim serve`: how long (wall time) a cycle waits for the simulator's answer to its
@@ -25,7 +31,7 @@ REMOTE_ANSWER_S = 30.0
 class SimSession:
     """The controller's drivers and loop against the embedded simulator, built from one Setup.
 
-    `lockstep=True`: a simulated clock advanced one period per cycle. `lockstep=False`: the real
+    `lockstep=True`: a stepped clock advanced one period per cycle. `lockstep=False`: the real
     monotonic clock with absolute-deadline sleeping; the simulator's hooks still run inline in the
     same thread after SYNC and after the RPDOs (so the control process keeps one busy thread).
     """
@@ -33,11 +39,6 @@ class SimSession:
     def __init__(self, s: Setup, folder: Path | None = None, *, lockstep: bool = True,
                  telemetry: bool = True, progress=None, remote_info: dict | None = None) -> None:  # noqa: ANN001
         """`remote_info`: addresses of a simulator in another process (`hil-sim serve --info`); else embedded."""
-        from drivers.canopen402.driver import LegDrives
-        from drivers.estop import EStopBoard
-        from drivers.haptic import HapticBridge
-        from drivers.netft.driver import NetFTSensor
-
         self.setup = s
         dt = s.law.dt
         self.ring: TelemetryRing | None = None
@@ -48,13 +49,13 @@ class SimSession:
             self.drainer = ctx.Process(target=drain_to_csv, args=(self.ring.name, str(folder / "telemetry.csv")),
                                        daemon=True)
             self.drainer.start()
-        self.clock = SimClock() if lockstep else WallClock()
-        clock_ns = self.clock.ns
-        self.simulator = None
+        self.clock = SteppedClock(start_ns=1_000_000_000) if lockstep else MonotonicClock()
+        self.simulator: Simulator | None = None
         if remote_info is None:
             self.simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=self.clock,
                                        environment_file=s.experiment.file, haptic=s.experiment.source == "haptic")
         self.loop: ControlLoop | None = None
+        self.opened: OpenDevices | None = None
         try:
             if self.simulator is not None:
                 self.devices = self.simulator.device_config(s.devices)
@@ -64,33 +65,35 @@ class SimSession:
                 write_resolved_config(folder, s, self.devices)
                 if self.simulator is not None:
                     self.simulator.start_can_log(folder / "can.log")
-            drives = LegDrives.from_config(self.devices.can, s.platform, dt, clock_ns=clock_ns)
-            if self.simulator is not None:
-                self.simulator.start_service_threads()
-            try:
-                drives.start(enable=False)
-                ft = NetFTSensor(self.devices.ft, s.platform.ft_sensor, rate_hz=1.0 / dt,
-                                 gravity=s.platform.moving_mass.gravity)
-                ft.start(orientation=tuple(s.platform.home[3:]))
-            finally:
-                if self.simulator is not None:
-                    self.simulator.stop_service_threads()
-            estop = EStopBoard(self.devices.estop) if self.devices.estop is not None else None
-            haptic = None
-            if s.experiment.source == "haptic" and self.devices.haptic is not None:
-                haptic = HapticBridge(self.devices.haptic)
-                haptic.open()
-            sup = Supervisor(s.limits)
-            self.loop = ControlLoop(s.law, sup, Devices(drives, ft, estop, haptic, self.simulator), s.shaper,
-                                    self.ring, lockstep=lockstep, clock_ns=clock_ns,
-                                    advance_clock=self.clock.advance if lockstep else None)
-            if remote_info is not None and lockstep:
-                self.loop.remote_wait_s = REMOTE_ANSWER_S
+            self.opened = opened = open_devices(
+                s.platform, self.devices, self.clock.ns, period_s=dt, haptic=s.experiment.source == "haptic",
+                while_starting=self._service_threads())
+            assert opened.ft is not None
+            foreign = ForeignTime()
+            drives: LegDrivesPort = opened.drives
+            if self.simulator is not None:  # the simulator steps inside the drives' SYNC and write
+                drives = EmbeddedSimDrives(opened.drives, opened.ft, self.simulator, foreign, lockstep=lockstep)
+            elif lockstep:  # the simulator process's answer to each SYNC is waited for
+                drives = RemoteLockstepDrives(opened.drives, opened.ft, REMOTE_ANSWER_S)
+            self.loop = ControlLoop(s.law, Supervisor(s.limits), opened.loop_devices(drives, foreign), s.shaper,
+                                    self.ring, lockstep=lockstep, clock=self.clock)
             if progress:
                 self.loop.on_event = progress
         except BaseException:
             self.close()
             raise
+
+    @contextlib.contextmanager
+    def _service_threads(self) -> Iterator[None]:
+        """The embedded simulator answers the drives' SDO and the sensor's start from threads meanwhile."""
+        if self.simulator is None:
+            yield
+            return
+        self.simulator.start_service_threads()
+        try:
+            yield
+        finally:
+            self.simulator.stop_service_threads()
 
     def prepare(self) -> bool:
         """F/T bias at rest, e-stop reset, arm: True once the loop holds the measured pose.
@@ -101,19 +104,20 @@ class SimSession:
         loop, s = self.loop, self.setup
         assert loop is not None
         sup, rate, ft, estop = loop.sup, 1.0 / s.law.dt, loop.dev.ft, loop.dev.estop
+        assert self.opened is not None and self.opened.ft is not None
+        bias_samples = self.opened.ft.config.software_bias_samples
         if loop.lockstep:
-            loop.run_lockstep(ft.config.software_bias_samples + 50)  # type: ignore[attr-defined]
+            loop.run_lockstep(bias_samples + 50)
             loop.command("reset")
             loop.run_lockstep(100)
         else:
             # the bias takes its samples (one per cycle), however low the rate: a count, as in lockstep
-            loop.run_wallclock(ft.config.software_bias_samples + int(rate * 0.5),  # type: ignore[attr-defined]
-                               until=lambda: not ft.biasing and loop.cycle > 20)  # type: ignore[attr-defined]
+            loop.run_wallclock(bias_samples + int(rate * 0.5), until=lambda: not ft.biasing and loop.cycle > 20)
             loop.command("reset")
             loop.run_wallclock(int(rate * 0.5),
                                until=lambda: sup.state is State.DISABLED and not (estop and estop.pressed))
-        if ft.biasing or sup.state is not State.DISABLED or (estop is not None and estop.pressed):  # type: ignore[attr-defined]
-            why = ("the F/T bias is not done" if ft.biasing else  # type: ignore[attr-defined]
+        if ft.biasing or sup.state is not State.DISABLED or (estop is not None and estop.pressed):
+            why = ("the F/T bias is not done" if ft.biasing else
                    "the e-stop is still pressed" if estop is not None and estop.pressed else
                    f"{sup.state.name}" + (f": {sup.active.describe()}" if sup.active else ""))
             loop._notify(f"not armed: {why}")
@@ -133,10 +137,9 @@ class SimSession:
             self.drainer.join(timeout=10)
         if self.simulator is not None:
             self.simulator.close()
-        if self.loop is not None:
-            for part in (self.loop.dev.drives, self.loop.dev.ft, self.loop.dev.estop, self.loop.dev.haptic):
-                if part is not None:
-                    part.close()
+        if self.opened is not None:
+            self.opened.close()
+            self.opened = None
         if self.ring is not None:
             self.ring.close()
             self.ring = None
