@@ -1,50 +1,25 @@
-"""`can_cycle_us`: the controller side of one CAN cycle, on the in-process `inproc` bus.
+"""`can_cycle_us`: the controller side of one CAN cycle (drivers.canopen402), on the in-process `inproc` bus.
 
 Timed per cycle: send_sync (drain + SYNC on 3 buses, heartbeat when due) + collect (6 TPDO decodes)
 + write (6 RPDO encodes and sends). The emulated drives answer between the timed parts, untimed.
 The same cycle on python-can `virtual` is `can_cycle_virtual_us` (its send deep-copies every frame
 and goes through queue.Queue); `can_cycle_driver_only_us` is the cycle on a no-op bus (our code).
-`python -m drivers.canopen402.bench --profile` splits the inproc cycle into its three calls.
+`python -m hil_sim.benches.can --profile` splits the inproc cycle into its three calls.
 """
 
 from __future__ import annotations
 
-import itertools
 import statistics
 import sys
 import time
-from pathlib import Path
 
-CONFIG = Path(__file__).resolve().parents[2] / "config"
-_rig_ids = itertools.count()
+import can
 
-
-def rig_on(interface: str, cfg=None, platform=None, period_s: float = 0.001):  # noqa: ANN001, ANN201
-    """A hil_sim.drive_emulator.LockstepRig whose buses use `interface` (LockstepRig fixes `virtual`).
-
-    Same wiring as LockstepRig.__init__: emulator on its own buses, driver on its own, manual clock.
-    """
-    from drivers.canopen402.bus import open_bus
-    from drivers.canopen402.config import load_can_config
-    from drivers.canopen402.driver import LegDrives
-    from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs, LockstepRig, ManualClock
-    from rtcontrol.model.platform import Platform
-
-    cfg = cfg if cfg is not None else load_can_config(CONFIG / "devices.yaml")
-    platform = platform if platform is not None else Platform.from_yaml(CONFIG / "platform.yaml")
-    rig = LockstepRig.__new__(LockstepRig)
-    rig.cfg = cfg.with_interface(interface, f"{interface}-rig{next(_rig_ids)}-")
-    rig.period_s = period_s
-    rig.clock = ManualClock()
-    rig.plant = FirstOrderLegs.from_platform(platform)
-    rig.emulator = DriveEmulator.from_config(
-        rig.cfg, rig.plant, platform, period_s, clock=rig.clock.seconds, buses=[open_bus(b) for b in rig.cfg.buses]
-    )
-    rig.drives = LegDrives.from_config(rig.cfg, platform, period_s, clock_ns=rig.clock.ns)
-    return rig
+from drivers.canbus_inproc import InprocBus
+from hil_sim.rigs import LockstepRig, rig_on
 
 
-def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], list[int], object]:
+def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], list[int], LockstepRig]:
     """Per-cycle ns of send_sync, collect and write on a brought-up rig; returns the rig, still open."""
     rig = rig_on(interface)
     try:
@@ -54,7 +29,7 @@ def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], l
         ns = time.perf_counter_ns
         t_sync, t_collect, t_write = [], [], []
         for _ in range(cycles):
-            clock.advance(rig.period_s)
+            clock.advance(rig.period_ns)
             t0 = ns()
             d.send_sync()
             t1 = ns()
@@ -76,7 +51,7 @@ def _cycle_samples(interface: str, cycles: int) -> tuple[list[int], list[int], l
     return t_sync, t_collect, t_write, rig
 
 
-def _cycle(interface: str, cycles: int) -> tuple[float, object]:
+def _cycle(interface: str, cycles: int) -> tuple[float, LockstepRig]:
     t_sync, t_collect, t_write, rig = _cycle_samples(interface, cycles)
     return statistics.median(a + b + c for a, b, c in zip(t_sync, t_collect, t_write, strict=True)) / 1000.0, rig
 
@@ -133,8 +108,6 @@ class _ReplayBus:
 
 
 def _replay_buses(d) -> list:  # noqa: ANN001
-    import can
-
     return [
         _ReplayBus([
             can.Message(arbitration_id=0x180 + d.node_ids[leg], data=bytes([0x37, 2, 0, 0, 0, 0, 0, 0]))
@@ -186,10 +159,6 @@ def _driver_only_parts(d, cycles: int) -> dict[str, float]:  # noqa: ANN001
 
 
 def _send(interface: str, cycles: int) -> float:
-    import can
-
-    from drivers.canbus_inproc import InprocBus
-
     def bus() -> can.BusABC:
         if interface == "inproc":
             return InprocBus("bench-send")
