@@ -15,7 +15,8 @@ from drivers.canbus_inproc import InprocBus, channels, register
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import BusConfig, load_can_config
-from drivers.canopen402.driver import FaultKind, LegDrives
+from drivers.canopen402.driver import DriveEventKind as FaultKind
+from drivers.canopen402.driver import LegDrives
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from hil_sim.rigs import rig_on

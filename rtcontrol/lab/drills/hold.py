@@ -26,6 +26,7 @@ from rtcontrol.core.clock import MonotonicClock
 from rtcontrol.core.config import load_yaml
 from rtcontrol.lab.drills.hold_law import HoldLaw
 from rtcontrol.model.platform import Platform
+from rtcontrol.runs.devices import DRIVE_FAULTS
 from rtcontrol.runtime.loop import ControlLoop, Devices
 
 CANOPEN_SDO_TIMEOUT_S = 0.3  # canopen's own default answer timeout
@@ -73,8 +74,9 @@ def hold_drives(config: Path, sim_info: dict[str, object], rate_hz: float, volts
                  sdo_timeout_s=max(CANOPEN_SDO_TIMEOUT_S, min(10.0, startup_s / 10)))
     estop = EStopBoard(devices.estop) if devices.estop is not None else None
     sup = Supervisor(Limits.from_sections(platform.legs, ctl.section("limits")))
-    loop = ControlLoop(HoldLaw(platform, dt, volts), sup, Devices(drives, _NoForceSensor(), estop),
-                       RateLimiter.from_section(ctl.section("shaping"), dt), lockstep=False, clock_ns=clock.ns)
+    loop = ControlLoop(HoldLaw(platform, dt, volts), sup,
+                       Devices(drives, _NoForceSensor(), estop, drive_faults=DRIVE_FAULTS),
+                       RateLimiter.from_section(ctl.section("shaping"), dt), lockstep=False, clock=clock)
     loop.wall_clock = clock
     loop.on_event = lambda text: print(f"hold: cycle {loop.cycle}: {text}", file=sys.stderr, flush=True)
     t_end = clock.ns() + round(startup_s * 1e9)
