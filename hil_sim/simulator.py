@@ -31,7 +31,7 @@ from hil_sim.estop_emulator import EStopEmulator
 from hil_sim.haptic_emulator import HapticEmulator
 from hil_sim.netft_emulator import NetFTEmulator
 from hil_sim.plant import StewartPlant, load_simulation
-from rtcontrol.core.clock import Clock, MonotonicClock, SteppedClock
+from rtcontrol.core.clock import Clock, SteppedClock
 from rtcontrol.core.config import Section
 
 _run_ids = itertools.count()
@@ -58,11 +58,6 @@ def parse_stylus(s: Section, key: str) -> list[tuple[float, list[float], list[fl
                     [w.number("roll_deg", 0.0), w.number("pitch_deg", 0.0), w.number("yaw_deg", 0.0)],
                     w.integer("buttons", 0, ge=0, le=255)))
     return out
-
-
-# Deprecated names of rtcontrol.core.clock's clocks, kept while rtcontrol.runs.sim.session still imports them.
-SimClock = SteppedClock
-WallClock = MonotonicClock
 
 
 class Simulator:

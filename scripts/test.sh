@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# The project's test command: lint, then the whole pytest suite. Installs what it needs.
+# The project's test command: lint, import contracts, type check, then the whole pytest suite. Installs what it needs.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -10,4 +10,6 @@ if ! command -v cyclictest >/dev/null && command -v apt-get >/dev/null && [[ $(i
         echo "warning: could not install rt-tests: tests/test_qualify.py's qualify run will skip" >&2
 fi
 .venv/bin/ruff check .
+.venv/bin/lint-imports   # the layer contracts of docs/architecture.md ([tool.importlinter] in pyproject.toml)
+.venv/bin/mypy           # core, model, control, runtime ([tool.mypy] in pyproject.toml)
 .venv/bin/python -m pytest -q "$@"

@@ -85,8 +85,8 @@ def test_free_space_precision(runs) -> None:  # noqa: ANN001
 
 def test_haptic_teleoperation_moves_the_platform_and_feeds_force_back(tmp_path: Path) -> None:
     from rtcontrol.core.paths import CONFIG_DIR
+    from rtcontrol.runs.session import SimSession
     from rtcontrol.runs.setup import Setup
-    from rtcontrol.runs.sim.session import SimSession
 
     s = Setup.load(EXPERIMENTS / "haptic-teleoperation.yaml", CONFIG_DIR)
     (tmp_path / "config").mkdir()

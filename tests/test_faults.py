@@ -210,8 +210,8 @@ def test_fault_names_are_readable() -> None:
 def test_schedule_in_a_session_delays_tpdos_and_spikes_the_force(tmp_path: Path) -> None:
     """Against the real loop: delayed TPDOs arrive late without a fault; a force spike reaches the F/T reading."""
     from rtcontrol.control.supervisor import State
+    from rtcontrol.runs.session import SimSession
     from rtcontrol.runs.setup import Setup
-    from rtcontrol.runs.sim.session import SimSession
 
     setup = Setup.load(CONFIG / "experiments" / "free-space-precision.yaml", CONFIG)
     (tmp_path / "config").mkdir()

@@ -12,8 +12,8 @@ from rtcontrol.control.supervisor import FaultKind, State
 from rtcontrol.core.clock import SteppedClock
 from rtcontrol.core.errors import KinematicsError
 from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
-from rtcontrol.runs.sim.session import SimSession
 
 FIG9 = CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml"
 

@@ -35,8 +35,7 @@ def test_a_lockstep_cycle_never_goes_on_without_the_simulator_processes_answer(t
 
     from hil_sim.spawn import SimulatorChild
     from rtcontrol.core.errors import RtControlError
-    from rtcontrol.runs import run
-    from rtcontrol.runs.sim import session
+    from rtcontrol.runs import run, session
 
     config = local_config(CONFIG_DIR, tmp_path / "config")
     exp = short_fig9(config, tmp_path, 0.6)

@@ -21,8 +21,8 @@ from pathlib import Path
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
-from rtcontrol.runs.sim.session import SimSession
 from rtcontrol.runtime import rt
 from rtcontrol.runtime.loop import ControlLoop
 

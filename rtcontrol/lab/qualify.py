@@ -39,8 +39,8 @@ import numpy as np
 from rtcontrol.control.supervisor import State
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
-from rtcontrol.runs.sim.session import SimSession
 from rtcontrol.runtime import rt
 
 

@@ -50,13 +50,14 @@ class OpenDevices:
     estop: EStopBoard | None = None
     haptic: HapticBridge | None = None
 
-    def loop_devices(self, drives: seam.LegDrivesPort | None = None,
-                     foreign: seam.ForeignTime | None = None) -> seam.Devices:
+    def loop_devices(self, drives: seam.LegDrivesPort | None = None, foreign: seam.ForeignTime | None = None,
+                     ft: seam.ForceSensorPort | None = None) -> seam.Devices:
         """The loop's view. `drives`: a wrapper around self.drives (the embedded simulator's), `foreign`
-        the time record it writes."""
-        if self.ft is None:
-            raise ValueError("the loop needs the F/T sensor: open_devices(..., ft=True)")
-        return seam.Devices(drives if drives is not None else self.drives, self.ft, self.estop, self.haptic,
+        the time record it writes; `ft`: a stand-in for a process that opened no F/T sensor."""
+        sensor = ft if ft is not None else self.ft
+        if sensor is None:
+            raise ValueError("the loop needs an F/T sensor: open_devices(..., ft=True) or loop_devices(ft=...)")
+        return seam.Devices(drives if drives is not None else self.drives, sensor, self.estop, self.haptic,
                             drive_faults=DRIVE_FAULTS, foreign=foreign if foreign is not None else seam.ForeignTime())
 
     def close(self) -> None:

@@ -31,9 +31,9 @@ from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.runs import metrics
 from rtcontrol.runs.folder import clean_json, run_folder
 from rtcontrol.runs.plot import load_csv, plot_run  # matplotlib itself is imported when a plot is drawn
+from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runs.sim import faults
-from rtcontrol.runs.sim.session import SimSession
 from rtcontrol.runtime import rt
 from rtcontrol.runtime.loop import ControlLoop
 

@@ -296,7 +296,7 @@ def run(opts: DaemonOptions) -> int:
     driver: RtDriver | None = None
     try:
         if opts.sim:
-            from rtcontrol.runs.sim.session import SimSession
+            from rtcontrol.runs.session import SimSession
 
             session = SimSession(setup, None, lockstep=False, telemetry=False)  # simulator steps inline
         else:

@@ -16,8 +16,6 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from drivers.canopen402.driver import LegDrives
-from drivers.estop import EStopBoard
 from drivers.netft.driver import FtSample
 from drivers.wiring import DeviceConfig
 from rtcontrol.control.shaping import RateLimiter
@@ -26,8 +24,8 @@ from rtcontrol.core.clock import MonotonicClock
 from rtcontrol.core.config import load_yaml
 from rtcontrol.lab.drills.hold_law import HoldLaw
 from rtcontrol.model.platform import Platform
-from rtcontrol.runs.devices import DRIVE_FAULTS
-from rtcontrol.runtime.loop import ControlLoop, Devices
+from rtcontrol.runs.devices import open_devices
+from rtcontrol.runtime.loop import ControlLoop
 
 CANOPEN_SDO_TIMEOUT_S = 0.3  # canopen's own default answer timeout
 READY_AFTER_NS = 200_000_000  # `ready` once the drives have been held enabled this long
@@ -51,6 +49,11 @@ class _NoForceSensor:
     def reset_fault(self) -> bool:
         return True
 
+    biasing = False  # never taking bias samples
+
+    def close(self) -> None:
+        pass
+
 
 def hold_drives(config: Path, sim_info: dict[str, object], rate_hz: float, volts: float, ready: Path,
                 startup_s: float) -> int:
@@ -68,14 +71,12 @@ def hold_drives(config: Path, sim_info: dict[str, object], rate_hz: float, volts
     ctl = load_yaml(config / "controller.yaml")
     dt = 1.0 / rate_hz
     clock = MonotonicClock()
-    drives = LegDrives.from_config(devices.can, platform, dt, clock_ns=clock.ns)
     # SDO answers cross the process boundary; in a slow VM canopen's 0.3 s default is too short
-    drives.start(enable=False, timeout_s=startup_s,
-                 sdo_timeout_s=max(CANOPEN_SDO_TIMEOUT_S, min(10.0, startup_s / 10)))
-    estop = EStopBoard(devices.estop) if devices.estop is not None else None
+    opened = open_devices(platform, devices, clock.ns, period_s=dt, ft=False, start_timeout_s=startup_s,
+                          sdo_timeout_s=max(CANOPEN_SDO_TIMEOUT_S, min(10.0, startup_s / 10)))
+    estop = opened.estop
     sup = Supervisor(Limits.from_sections(platform.legs, ctl.section("limits")))
-    loop = ControlLoop(HoldLaw(platform, dt, volts), sup,
-                       Devices(drives, _NoForceSensor(), estop, drive_faults=DRIVE_FAULTS),
+    loop = ControlLoop(HoldLaw(platform, dt, volts), sup, opened.loop_devices(ft=_NoForceSensor()),
                        RateLimiter.from_section(ctl.section("shaping"), dt), lockstep=False, clock=clock)
     loop.wall_clock = clock
     loop.on_event = lambda text: print(f"hold: cycle {loop.cycle}: {text}", file=sys.stderr, flush=True)
@@ -109,7 +110,10 @@ def hold_drives(config: Path, sim_info: dict[str, object], rate_hz: float, volts
             gave_up = True
         return gave_up
 
-    loop.run_wallclock(RUN_CYCLES, until=after_cycle)
+    try:
+        loop.run_wallclock(RUN_CYCLES, until=after_cycle)
+    finally:
+        opened.close()
     return 1
 
 

@@ -34,6 +34,7 @@ class HoldLaw:
         self.force_rate = 0.0
         self.z_out = 0.0
         self.u_fz = 0.0
+        self.force_integral_m = 0.0  # the Law protocol's telemetry field: no force law here
         self.reset(platform.home)
 
     def reset(self, measured_pose: Sequence[float]) -> None:

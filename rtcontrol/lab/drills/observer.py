@@ -14,8 +14,8 @@ import time
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.statemachine import CW_QUICK_STOP
+from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.sim.faults import Fault, Fired
-from rtcontrol.runs.sim.session import SimSession
 
 STILL_M_PER_S = 1e-3  # "platform speed < 1 mm/s": every leg slower than this
 

@@ -19,8 +19,8 @@ from rtcontrol.lab.drills.definitions import Bounds, Drill
 from rtcontrol.lab.drills.observer import STILL_M_PER_S, Observer, ms_between
 from rtcontrol.lab.drills.reset_check import RESET_WINDOW_S, check_reset
 from rtcontrol.lab.drills.special import model_kill, overrun_burst
+from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.sim.faults import FaultInjector
-from rtcontrol.runs.sim.session import SimSession
 
 SETTLE_MAX_S = 0.25  # after the trip: until every amplifier is off and the legs have stopped, at most this
 KILL_WATCH_S = 0.5  # the modelled kill: the simulator runs on without the controller this long at most

@@ -11,36 +11,11 @@ import time
 from typing import Any
 
 from rtcontrol.control.supervisor import State
-from rtcontrol.core.clock import Clock, MonotonicClock
+from rtcontrol.core.clock import MonotonicClock
 from rtcontrol.lab.drills.definitions import Bounds
 from rtcontrol.lab.drills.observer import Observer, ms_between
 from rtcontrol.runtime.loop import ControlLoop
 from rtcontrol.runtime.timer import PeriodicTimer
-
-
-class _SimRt:
-    """A Clock over a simulator clock that has ns()/advance()/t_ns but no sleep_until (hil_sim's SimClock)."""
-
-    def __init__(self, clock: Any) -> None:  # noqa: ANN401 - hil_sim.simulator.SimClock
-        self.clock = clock
-
-    def ns(self) -> int:
-        return self.clock.ns()
-
-    def seconds(self) -> float:
-        return self.clock.ns() * 1e-9
-
-    def advance(self, dt_ns: int) -> None:
-        self.clock.advance(dt_ns)
-
-    def sleep_until(self, deadline_ns: int) -> None:
-        if self.clock.t_ns < deadline_ns:
-            self.clock.t_ns = deadline_ns
-
-
-def stepped(clock: Any) -> Clock:  # noqa: ANN401 - the simulator's clock
-    """The simulator's clock as a Clock, on which sleeping to a deadline sets the time."""
-    return clock if hasattr(clock, "sleep_until") else _SimRt(clock)  # already a core SteppedClock
 
 
 def overrun_burst(loop: ControlLoop, sim_clock: Any, obs: Observer, lockstep: bool) -> None:  # noqa: ANN401
@@ -66,7 +41,7 @@ def overrun_burst(loop: ControlLoop, sim_clock: Any, obs: Observer, lockstep: bo
     try:
         timer_clock = None
         if lockstep:  # run_wallclock's policy on the simulated clock: sleeping = setting the clock
-            timer_clock = stepped(sim_clock)
+            timer_clock = sim_clock  # a SteppedClock: sleeping to a deadline sets the time
             loop.advance_clock = None
 
         def check() -> bool:
@@ -87,7 +62,7 @@ def model_kill(sim: Any, obs: Observer, period_ns: int, cycles: int, lockstep: b
     obs.mark_input(kill_ns, obs.loop.cycle)
     dt = period_ns * 1e-9
     # lockstep: sleeping to the deadline advances the simulated clock one period
-    timer = PeriodicTimer(period_ns, stepped(sim.clock) if lockstep else MonotonicClock())
+    timer = PeriodicTimer(period_ns, sim.clock if lockstep else MonotonicClock())
     late_ns = 0  # wall clock: how late the simulator's own ticks ran (a loaded host delays the emulated drives)
     skipped = 0
     for _ in range(cycles):

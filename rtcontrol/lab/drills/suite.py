@@ -22,8 +22,8 @@ from rtcontrol.lab.drills.definitions import FREE, Drill, drills_for
 from rtcontrol.lab.drills.process import PROCESS_RATE_HZ, run_process_drill
 from rtcontrol.lab.drills.report import DrillReport, check_telemetry, json_value
 from rtcontrol.lab.drills.runner import DrillRunner
+from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
-from rtcontrol.runs.sim.session import SimSession
 from rtcontrol.runtime import rt
 
 WALLCLOCK_RATE_HZ = 500.0  # 250 Hz is held more easily, but the 1 kHz force-law gains then fault on fig9's impact

@@ -1,6 +1,6 @@
 """Gain tuning by particle swarm optimisation on the lockstep simulator (the paper's method), and sweeps.
 
-Every candidate gain set is scored by running scenarios through `rtcontrol.runs.sim.session.SimSession`:
+Every candidate gain set is scored by running scenarios through `rtcontrol.runs.session.SimSession`:
 the real drivers and control loop against the embedded simulator over the real wire protocols, in
 lockstep, so a score depends only on the gains and the config files (the simulated sensor noise
 has its own fixed seed in platform.yaml `simulation.ft_sensor.seed`). The swarm's random numbers

@@ -18,8 +18,8 @@ from rtcontrol.lab.tuning.config import Paths, Scenario
 from rtcontrol.lab.tuning.controller import load_controller, with_gains
 from rtcontrol.model.platform import Platform
 from rtcontrol.runs import metrics
+from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
-from rtcontrol.runs.sim.session import SimSession
 
 if TYPE_CHECKING:
     from rtcontrol.runtime.loop import ControlLoop

@@ -16,9 +16,11 @@ from collections.abc import Sequence
 
 from drivers.canopen402.driver import LegDrives, LegFeedback
 from drivers.netft.driver import NetFTSensor
-from hil_sim.simulator import Simulator
+from hil_sim.simulator import Simulator  # re-exported: rtcontrol.runs.session builds the embedded one
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.runtime.devices import ForeignTime
+
+__all__ = ["EmbeddedSimDrives", "RemoteLockstepDrives", "Simulator"]
 
 LOCKSTEP_ANSWER_S = 30.0  # lockstep, embedded simulator: the F/T datagram it has just sent (loopback UDP)
 

@@ -11,13 +11,12 @@ import multiprocessing
 from collections.abc import Iterator
 from pathlib import Path
 
-from hil_sim.simulator import Simulator
 from rtcontrol.control.supervisor import State, Supervisor
 from rtcontrol.core.clock import MonotonicClock, SteppedClock
 from rtcontrol.runs.devices import OpenDevices, open_devices
 from rtcontrol.runs.folder import write_resolved_config
 from rtcontrol.runs.setup import Setup
-from rtcontrol.runs.sim.devices import EmbeddedSimDrives, RemoteLockstepDrives
+from rtcontrol.runs.sim.devices import EmbeddedSimDrives, RemoteLockstepDrives, Simulator
 from rtcontrol.runtime.devices import ForeignTime, LegDrivesPort
 from rtcontrol.runtime.loop import ControlLoop
 from rtcontrol.runtime.telemetry import TelemetryRing, drain_to_csv
