@@ -37,7 +37,10 @@ def main() -> int:
                         top += 1
                     else:
                         here = lines[node.lineno - 1]
-                        above = lines[node.lineno - 2].strip() if node.lineno > 1 else ""
+                        k = node.lineno - 2  # a comment above a block of imports covers the block
+                        while k > 0 and lines[k].strip().startswith(("from ", "import ")):
+                            k -= 1
+                        above = lines[k].strip() if k >= 0 else ""
                         why = here.split("#", 1)[1].strip() if "#" in here else above.lstrip("# ") if above.startswith(
                             "#") else ""
                         local.append(f"{path.relative_to(ROOT)}:{node.lineno}: {here.strip()}  [{why or 'no comment'}]")

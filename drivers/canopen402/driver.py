@@ -32,6 +32,7 @@ import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.canopen402 import codecs as cc
+from drivers.canopen402.bus import open_buses
 from drivers.canopen402.config import CanConfig
 from drivers.canopen402.statemachine import (
     CW_DISABLE_VOLTAGE,
@@ -219,8 +220,6 @@ class LegDrives:
         cls, cfg: CanConfig, platform, period_s: float, buses: Sequence[can.BusABC] | None = None, **kw  # noqa: ANN001
     ) -> LegDrives:
         """Driver for a CanConfig and a rtcontrol.model.platform.Platform; opens the buses unless given."""
-        from drivers.canopen402.bus import open_buses
-
         return cls(
             buses if buses is not None else open_buses(cfg),
             cfg,

@@ -10,7 +10,7 @@ from pathlib import Path
 
 from rtcontrol.control.control_law import ControlLaw
 from rtcontrol.core.paths import CONFIG_DIR
-from rtcontrol.model.platform import Platform
+from rtcontrol.model.platform import ForwardTracker, Platform
 
 CONFIG = CONFIG_DIR
 
@@ -44,8 +44,6 @@ def bench(calls: int = 2000, config_dir: Path = CONFIG) -> dict[str, float]:
     lengths = [platform.inverse_list(p) for p in poses]
     ik_us = median_us(lambda i: platform.inverse_list(poses[i]), calls)
     # FK as the cycle runs it: warm from the previous cycle's pose and Jacobian (ForwardTracker)
-    from rtcontrol.model.platform import ForwardTracker
-
     tracker = ForwardTracker(platform, poses[0])
     fk_warm_us = median_us(lambda i: tracker.update(lengths[i + 1]), calls)
     # the stateless Platform.forward, warm-started from the previous pose only

@@ -32,15 +32,18 @@ import json
 import shutil
 import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
 
+from drivers.wiring import DeviceConfig
 from rtcontrol.control.supervisor import State
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
+from rtcontrol.runs.sim.process import SimulatorChild, local_config, vcan_missing
 from rtcontrol.runtime import rt
 
 
@@ -81,9 +84,6 @@ def cyclictest(seconds: float, period_us: int, priority: int, cpu: int | None) -
 
 def simulator_config(config_dir: Path, work: Path) -> tuple[Path, str]:
     """The config the two processes use, and the CAN transport: as configured, or localcan."""
-    from drivers.wiring import DeviceConfig
-    from rtcontrol.runs.sim.process import local_config, vcan_missing
-
     buses = DeviceConfig.from_yaml(config_dir / "devices.yaml").can.buses
     if all(b.interface == "socketcan" for b in buses) and vcan_missing([b.channel for b in buses]) is not None:
         return local_config(config_dir, work / "config"), "localcan (no SocketCAN here)"
@@ -111,10 +111,6 @@ def _place_simulator(pid: int, settings: rt.RtSettings, busy_poll: bool) -> list
 
 def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll: bool = False) -> tuple[dict, dict]:
     """(cyclictest with the simulator process up, the loop against it), the same process placement for both."""
-    import tempfile
-
-    from rtcontrol.runs.sim.process import SimulatorChild
-
     with tempfile.TemporaryDirectory(prefix="rtcontrol-qualify-") as tmp:
         cfg, transport = simulator_config(config_dir, Path(tmp))
         exp = cfg / "experiments" / "fig9-sponge-5N.yaml"
