@@ -3,7 +3,6 @@ pipe, and answered once the loop's status block shows their effect (or they time
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import logging
 import os
@@ -14,13 +13,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from rtcontrol.control.experiment import Experiment
 from rtcontrol.control.supervisor import State
 from rtcontrol.core.errors import ConfigError
-from rtcontrol.runs.folder import run_folder, write_resolved_config
-from rtcontrol.runs.setup import check_environment
+from rtcontrol.runs.folder import mark_incomplete, run_folder, write_resolved_config
 from rtcontrol.runtime import ipc
 from rtcontrol.service import canlog
+from rtcontrol.service.loader import BackgroundLoad, Loaded, LoadError
 from rtcontrol.service.peers import Peer, may_command
 from rtcontrol.service.protocol import MOTION_COMMANDS, RequestError, fail, kind_name, ok, parse_request
 from rtcontrol.service.recorder import RunFolders
@@ -77,6 +75,7 @@ class Commands:
         self.can_skipped = can_skipped
         self.pending: list[Pending] = []
         self.seq = 0
+        self.loading: tuple[Client, dict, BackgroundLoad] | None = None  # the `start` whose file is being read
 
     # --- requests -------------------------------------------------------------------------------
     def handle(self, c: Client, line: bytes) -> None:
@@ -100,9 +99,22 @@ class Commands:
             self.reply(c, req, {"ok": False, "code": exc.code, "error": str(exc)})
         except ConfigError as exc:
             self.reply(c, req, {"ok": False, "code": "config", "error": str(exc)})
+        except LoadError as exc:
+            self.reply(c, req, {"ok": False, "code": exc.code, "error": str(exc)})
+        except OSError as exc:
+            self.log.warning("%s from uid %d: %s", req.get("cmd", "?"), c.peer.uid, exc)
+            self.reply(c, req, {"ok": False, "code": "io", "error": f"{req.get('cmd', '?')}: {exc}"})
+        except Exception as exc:  # noqa: BLE001 - no request may take the service (and the e-stop path) down
+            self.log.exception("%s from uid %d failed", req.get("cmd", "?"), c.peer.uid)
+            self.reply(c, req, {"ok": False, "code": "failed", "error": f"internal error: {type(exc).__name__}"})
+
+    def waiting(self, c: Client) -> bool:
+        """Whether `c` still waits for an answer (its connection is not idle)."""
+        return any(p.client is c for p in self.pending) or (self.loading is not None and self.loading[0] is c)
 
     def settle(self, s: ipc.Snapshot, now: float) -> None:
         """Answer the pending commands the loop has now confirmed, refused, or not confirmed in time."""
+        self._settle_load()
         for p in list(self.pending):
             reply = p.judge(s) if int(s["cmd_ack"]) >= p.seq else None
             if reply is None and now > p.deadline:
@@ -115,6 +127,10 @@ class Commands:
 
     def abandon_all(self) -> None:
         """The daemon is exiting: every pending command fails."""
+        if self.loading is not None:
+            c, req, _ = self.loading
+            self.loading = None
+            self.reply(c, req, fail(self.loop.snap, "the daemon is shutting down", code="failed"))
         for p in self.pending:
             if p.abandon is not None:
                 p.abandon()
@@ -130,6 +146,12 @@ class Commands:
         self.ctx.conn.send((self.seq, name, arg))
         self.log.info("%s from uid %d (pid %d)", name, c.peer.uid, c.peer.pid)
         self.pending.append(Pending(c, req, self.seq, time.monotonic() + wait_s, judge, abandon))
+
+    def stop_for(self, why: str) -> None:
+        """The service itself asks the loop for a controlled stop of the run (nobody waits for an answer)."""
+        self.seq += 1
+        self.ctx.conn.send((self.seq, "stop", None))
+        self.log.error("stopping the run: %s", why)
 
     def _need(self, cmd: str, states: tuple[State, ...], hint: str) -> None:
         state = self.loop.state
@@ -182,6 +204,9 @@ class Commands:
 
     def _cmd_stop(self, c: Client, req: dict) -> None:
         self._need("stop", (State.RUNNING, State.STOPPING), "nothing is running")
+        rec = self.runs.recorder
+        if rec is not None and rec.stop_reason is None and self.loop.state is State.RUNNING:
+            rec.stop_reason = f"cut short by a `stop` from uid {c.peer.uid} (pid {c.peer.pid})"
 
         def judge(s: ipc.Snapshot) -> dict | None:
             st = State(int(s["state"]))
@@ -195,29 +220,68 @@ class Commands:
 
     def _cmd_start(self, c: Client, req: dict) -> None:
         path = Path(req["experiment"])
+        if "\0" in req["experiment"]:
+            raise RequestError("invalid", "start: the experiment path contains a NUL character")
         if not path.is_absolute():
             raise RequestError("invalid", "start: the experiment path must be absolute (the CLI resolves it)")
+        self._check_startable()
+        if self.loading is not None:
+            raise RequestError("refused", f"start: another experiment is being loaded ({self.loading[2].path})")
+        # read and validated by a thread: a big or hostile file never holds up the e-stops served here
+        self.loading = (c, req, BackgroundLoad(path, self.cfg.max_experiment_bytes, self.ctx.setup, self.ctx.sim))
+
+    def _check_startable(self) -> None:
         self._need("start", (State.HOLD,), "arm first" if self.loop.state is State.DISABLED else "")
         if int(self.loop.snap["exiting"]):
             raise RequestError("refused", "start: the daemon is shutting down")
+
+    def _settle_load(self) -> None:
+        """The experiment of a `start` has been loaded: start it if the loop is still where it was."""
+        if self.loading is None or not self.loading[2].done:
+            return
+        c, req, job = self.loading
+        self.loading = None
+        if c.sock.fileno() < 0:
+            return  # the client went away while its experiment was loading: nothing to start
+        try:
+            loaded = job.result()
+            if self.loop.stopped:
+                raise RequestError("failed", "the real-time loop is not running")
+            self._check_startable()  # an e-stop (or anything else) that came in meanwhile wins
+            self._start_loaded(c, req, loaded)
+        except LoadError as exc:
+            self.log.warning("refused start of %s from uid %d: %s", job.path, c.peer.uid, exc)
+            self.reply(c, req, {"ok": False, "code": exc.code, "error": str(exc)})
+        except RequestError as exc:
+            self.log.warning("refused start from uid %d: %s", c.peer.uid, exc)
+            self.reply(c, req, {"ok": False, "code": exc.code, "error": str(exc)})
+        except Exception as exc:  # noqa: BLE001 - never take the service down over one start
+            self.log.exception("start from uid %d failed", c.peer.uid)
+            self.reply(c, req, {"ok": False, "code": "failed", "error": f"internal error: {type(exc).__name__}"})
+
+    def _start_loaded(self, c: Client, req: dict, loaded: Loaded) -> None:
         setup = self.ctx.setup
-        exp = Experiment.from_yaml(path)
-        for named, used, what in ((exp.platform_file, setup.platform_file, "platform"),
-                                  (exp.controller_file, setup.controller_file, "controller")):
-            if named is not None and Path(named).resolve() != Path(used).resolve():
-                raise RequestError("config", f"start: {path} names {what} {named}, the daemon runs {used} "
-                                   "(restart the daemon with that configuration)")
-        check_environment(exp, setup.law)
-        warning = None
-        if self.ctx.sim and exp.environment != setup.experiment.environment:
-            warning = (f"the simulator's objects come from the daemon's --sim-environment "
-                       f"({setup.experiment.file}), not from {path}")
+        exp = loaded.experiment
         if self.runs.recorder is not None:
             self.runs.finish(self.loop.snap, self.loop.rt_died)
-        folder = run_folder(Path(self.cfg.runs_dir), exp.name)
-        shutil.copyfile(path, folder / "config" / "experiment.yaml")
-        with contextlib.suppress(Exception):
-            write_resolved_config(folder, dataclasses.replace(setup, experiment=exp), setup.devices)
+        try:
+            folder = run_folder(Path(self.cfg.runs_dir), exp.name)
+        except OSError as exc:
+            raise LoadError("io", f"start: cannot create a run folder in {self.cfg.runs_dir}: "
+                            f"{exc.strerror or exc}") from None
+        try:
+            mark_incomplete(folder, "started: the run has not finished, or its recorder was killed")
+            (folder / "config" / "experiment.yaml").write_bytes(loaded.data)
+            try:
+                write_resolved_config(folder, dataclasses.replace(setup, experiment=exp), setup.devices,
+                                      experiment_bytes=loaded.data)
+            except OSError:
+                raise
+            except Exception:  # noqa: BLE001 - a copy of the daemon's own config is not worth refusing the run
+                self.log.exception("run folder %s: config/ not complete", folder)
+        except OSError as exc:
+            shutil.rmtree(folder, ignore_errors=True)
+            raise LoadError("io", f"start: cannot write the run folder {folder}: {exc.strerror or exc}") from None
         finished_before = int(self.loop.snap["finished_runs"])
         can_rec, can_reason = self.open_can_log(folder)
 
@@ -231,15 +295,19 @@ class Commands:
                                 self.can_skipped)
                 reply = ok(s)
                 reply["run"] = str(folder)
-                if warning:
-                    reply["warning"] = warning
+                if loaded.warning:
+                    reply["warning"] = loaded.warning
                 return reply
             drop_can_log()
             shutil.rmtree(folder, ignore_errors=True)
             return fail(s, f"start refused by the loop (state {State(int(s['state'])).name})")
 
+        def abandon() -> None:
+            drop_can_log()
+            shutil.rmtree(folder, ignore_errors=True)
+
         try:
-            self._send(c, req, "start", exp, 2.0, judge, abandon=drop_can_log)
+            self._send(c, req, "start", exp, 2.0, judge, abandon=abandon)
         except BaseException:
             drop_can_log()
             raise

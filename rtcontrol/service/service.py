@@ -26,6 +26,8 @@ import contextlib
 import faulthandler
 import os
 import signal
+import stat
+import tempfile
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +35,7 @@ from typing import Any
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.core import logs
+from rtcontrol.core.errors import ConfigError
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import TelemetryRing
 from rtcontrol.service import canlog
@@ -70,7 +73,8 @@ class Service:
         motion_gid = self.cfg.gid("motion_group")
         self.notifier = Notifier()
         self.watchdog = WatchdogGate(watchdog_usec() / 2e6)  # ping at half the WatchdogSec
-        self.server = SocketServer(self.cfg, on_drop=lambda c: self.commands.forget(c))
+        self.server = SocketServer(self.cfg, on_drop=lambda c: self.commands.forget(c),
+                                   waiting=lambda c: self.commands.waiting(c), log=self.log)
         self.ring_seen = 0
         self.rate = float(1.0 / ctx.setup.law.dt)
         self.runs = RunFolders(ctx.setup, self.rate, self.log)
@@ -98,6 +102,10 @@ class Service:
             self.loop.rt_died = True
             self.log.error("the real-time process died: finishing the run folder and exiting")
         self._drain()
+        rec = self.runs.recorder
+        if rec is not None and rec.io_error and not rec.stop_sent and not self.loop.stopped:
+            rec.stop_sent = True  # the folder cannot take the run: a controlled stop, the daemon stays up
+            self.commands.stop_for(f"run folder {rec.folder}: {rec.io_error}")
         self.runs.update(s, self.loop.rt_died)
         now = time.monotonic()
         self.commands.settle(s, now)
@@ -154,6 +162,30 @@ class Service:
     def close(self) -> None:
         self.server.close()
         self.notifier.close()
+
+
+def preflight(cfg: ServiceConfig) -> None:
+    """Before the fork (the daemon exits 2 with the reason): the socket path is free or a socket, and the
+    runs folder exists (created if need be) and takes a file."""
+    path = Path(cfg.socket)
+    with contextlib.suppress(FileNotFoundError):
+        st = os.lstat(path)
+        if not stat.S_ISSOCK(st.st_mode):
+            raise ConfigError(cfg.file, "socket", "something that is not a socket is at this path; the daemon will "
+                              "not remove it (remove it yourself, or give another --socket)", str(path))
+    runs = Path(cfg.runs_dir)
+    try:
+        runs.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".rtcontrol-write-test-", dir=runs)
+        try:
+            os.write(fd, b"x")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(cfg.file, "runs_dir", f"the runs folder is not writable ({exc.strerror or exc})",
+                          str(runs)) from None
 
 
 def _leave_the_loop_alone(rt_cpu: int | None) -> None:
