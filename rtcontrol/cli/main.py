@@ -70,6 +70,22 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_summarize(args: argparse.Namespace) -> int:
+    from rtcontrol.runs.folder import INCOMPLETE  # lazy: start-up cost (numpy, the run modules)
+    from rtcontrol.runs.run import summarize_interrupted
+
+    folder = Path(args.run)
+    if not (folder / "telemetry.csv").is_file():
+        raise RtControlError(f"summarize: {folder} is not a run folder (no telemetry.csv)")
+    if (folder / "summary.json").exists() and not (folder / INCOMPLETE).exists() and not args.force:
+        print(f"{folder}: already summarized (summary.json; --force rewrites it from telemetry.csv)",
+              file=sys.stderr)
+        return 0
+    summary = summarize_interrupted(folder)
+    print_summary(summary, folder, args.json)
+    return 0
+
+
 def _cmd_qualify(args: argparse.Namespace) -> int:
     from rtcontrol.lab import qualify  # lazy: start-up cost (the loop, the simulator)
 
@@ -127,6 +143,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("plot", help="(re)draw plot.png of a run folder")
     p.add_argument("run", help="run folder")
     p.set_defaults(func=_cmd_plot)
+
+    p = sub.add_parser("summarize", help="write summary.json of an interrupted run folder from its telemetry.csv")
+    p.add_argument("run", help="run folder (one marked `incomplete`: its recorder was killed)")
+    p.add_argument("--force", action="store_true", help="rewrite summary.json even if the run was summarized")
+    p.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
+    p.set_defaults(func=_cmd_summarize)
 
     p = sub.add_parser("check-config", help="validate every configuration file the daemon reads")
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")

@@ -29,9 +29,27 @@ def run_folder(out: Path, name: str) -> Path:
     return folder
 
 
-def write_resolved_config(folder: Path, s: Setup, devices: DeviceConfig) -> None:
+INCOMPLETE = "incomplete"  # in a run folder from its start until its summary.json is written
+
+
+def mark_incomplete(folder: Path, why: str) -> None:
+    """Say in the folder that its run has not finished (yet): removed once summary.json is written, so a
+    folder left by a killed recorder (SIGKILL, power loss, a full disk) says so; `rtcontrol summarize`."""
+    (folder / INCOMPLETE).write_text(why.rstrip("\n") + "\n")
+
+
+def mark_complete(folder: Path) -> None:
+    """summary.json is written: the folder is finished."""
+    (folder / INCOMPLETE).unlink(missing_ok=True)
+
+
+def write_resolved_config(folder: Path, s: Setup, devices: DeviceConfig, experiment_bytes: bytes | None = None) -> None:
+    """config/: the four files (the experiment's `experiment_bytes` when given: the bytes that were validated)."""
     cfg = folder / "config"
-    shutil.copyfile(s.experiment.file, cfg / "experiment.yaml")
+    if experiment_bytes is None:
+        shutil.copyfile(s.experiment.file, cfg / "experiment.yaml")
+    else:
+        (cfg / "experiment.yaml").write_bytes(experiment_bytes)
     shutil.copyfile(s.platform_file, cfg / "platform.yaml")
     shutil.copyfile(s.controller_file, cfg / "controller.yaml")
     shutil.copyfile(s.devices_file, cfg / "devices.yaml")

@@ -19,6 +19,9 @@ Definitions (t = time since the run started, from the telemetry's t_s column):
 * timing.* — percentiles of the per-cycle wake-up latency (actual wake-up minus deadline) and
   compute time (wake-up to commands sent and record written); deadline_misses counts periods
   skipped because a cycle overran.
+* whole_run.* — over every recorded cycle of the run (the stop, a fault and what followed included):
+  force_max_N / force_min_N, the z range, the largest drive command, the cycles with a fault flagged
+  and the states the run went through. The metrics above keep their RUNNING window (`metrics_window`).
 """
 
 from __future__ import annotations
@@ -26,6 +29,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from rtcontrol.control.supervisor import State
 
 
 def _pct(values: np.ndarray) -> dict[str, float]:
@@ -88,3 +93,41 @@ def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: f
         "cycles": int(t.size),
     }
     return out
+
+
+WINDOW_LABEL = ("force, contact, position, orientation, timing: the RUNNING cycles (t from the start); "
+                "whole_run: every recorded cycle of the run, its stop and what followed included")
+
+
+def whole_run(cols: dict[str, np.ndarray]) -> dict:
+    """Peaks and safety figures over every row of the run's telemetry (summary.json `whole_run`).
+
+    The metrics above look at the RUNNING cycles only; a fault, a stop or what the platform did after
+    them (a force still rising with the brakes on) shows here.
+    """
+    t = cols["t_s"]
+    if t.size == 0:
+        return {"cycles": 0}
+    force = cols["force_N"]
+    finite = np.isfinite(force)
+    volts = np.stack([cols[f"volt_{i}"] for i in range(1, 7)], axis=1)
+    states = [State(v).name if v in State._value2member_map_ else str(v)
+              for v in dict.fromkeys(cols["state"].astype(int).tolist())]
+    faults = cols["fault"]
+
+    def peak(values: np.ndarray, fn) -> float | None:  # noqa: ANN001 - np.max / np.min
+        v = values[np.isfinite(values)]
+        return round(float(fn(v)), 6) if v.size else None
+
+    return {
+        "cycles": int(t.size),
+        "duration_s": round(float(t[-1] - t[0]), 6),
+        "force_max_N": peak(force, np.max),
+        "force_min_N": peak(force, np.min),
+        "force_nonfinite_cycles": int(np.count_nonzero(~finite)),
+        "z_min_mm": peak(cols["meas_z"] * 1e3, np.min),
+        "z_max_mm": peak(cols["meas_z"] * 1e3, np.max),
+        "volt_abs_max": peak(np.abs(volts).max(axis=1), np.max),
+        "fault_cycles": int(np.count_nonzero(faults != 0)),
+        "states": states,  # in the order first seen
+    }

@@ -29,7 +29,7 @@ from rtcontrol.control.supervisor import State
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.runs import metrics
-from rtcontrol.runs.folder import clean_json, run_folder
+from rtcontrol.runs.folder import INCOMPLETE, clean_json, mark_complete, mark_incomplete, run_folder
 from rtcontrol.runs.plot import load_csv, plot_run  # matplotlib itself is imported when a plot is drawn
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runs.sim import faults
@@ -65,6 +65,8 @@ def run_experiment(
     if not sim and sim_info is None:
         raise RtControlError("runs on the real platform go through `rtcontrol daemon`; use --sim here")
     folder = run_folder(Path(out), s.experiment.name)
+    mark_incomplete(folder, "started: the run has not finished, or its process was killed "
+                            "(`rtcontrol summarize FOLDER` summarizes what telemetry.csv holds)")
     cycles = int(round(s.experiment.duration_s / s.law.dt))
     session = SimSession(s, folder, lockstep=lockstep, progress=progress, remote_info=sim_info)
     host = None
@@ -89,6 +91,7 @@ def run_experiment(
         obj = s.experiment.environment.get("object", {}) if isinstance(s.experiment.environment, dict) else {}
         plot_run(load_csv(folder / "telemetry.csv"), folder / "plot.png", s.experiment.name,
                  float(s.platform.home[2]), obj.get("z_mm") if isinstance(obj, dict) else None)
+    mark_complete(folder)
     return RunResult(folder, summary)
 
 
@@ -119,12 +122,88 @@ def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
     summary = {"name": s.experiment.name, "experiment": str(s.experiment.file)}
     summary.update(metrics.summarize(sel, s.law.force_law.contact_threshold))
     summary["timing"]["mode"] = "lockstep" if loop is None or loop.lockstep else "wallclock"  # as the daemon says
+    summary["metrics_window"] = metrics.WINDOW_LABEL
+    summary["whole_run"] = metrics.whole_run(cols)
     sup = loop.sup if loop is not None else None
+    events = [e.as_dict() for e in sup.events] if sup else []
+    completed = bool(loop is not None and loop.finished_runs > 0)
+    final = sup.state.name if sup else "UNKNOWN"
+    reason = None
+    if final in ("FAULT", "ESTOP"):
+        reason = f"{final.lower().replace('estop', 'e-stop')}: " + ", ".join(dict.fromkeys(
+            str(e.get("kind")) for e in events))
+    elif not completed:
+        reason = "the run did not reach its end"
     summary["safety"] = {
-        "final_state": sup.state.name if sup else "UNKNOWN",
-        "events": [e.as_dict() for e in sup.events] if sup else [],
-        "completed": bool(loop is not None and loop.finished_runs > 0),
+        "final_state": final,
+        "events": events,
+        "completed": completed,
+        "end_reason": reason,
     }
     summary["reference"] = {"force_N": s.experiment.force_N}
     (folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
+    return summary
+
+
+def summarize_interrupted(folder: Path, contact_threshold: float | None = None) -> dict:
+    """summary.json for a run folder whose recorder was killed (SIGKILL, power loss): from telemetry.csv as
+    far as it got (a half-written last line is left out), its config/ and the `incomplete` marker.
+
+    `completed` is false and `end_reason` says the run was interrupted; the metrics are computed as for a
+    finished run. Removes the marker once the summary is written.
+    """
+    import io
+
+    import numpy as np
+
+    from rtcontrol.control.supervisor import FaultKind
+
+    folder = Path(folder)
+    text = (folder / "telemetry.csv").read_text(errors="replace")
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]  # the row being written when the process died
+    data = np.genfromtxt(io.StringIO(text), delimiter=",", names=True, invalid_raise=False)
+    if data.dtype.names is None or data.size == 0:
+        raise RtControlError(f"{folder}: telemetry.csv holds no rows to summarize")
+    data = data.reshape(-1)
+    cols = {name: np.asarray(data[name], dtype=float) for name in data.dtype.names}
+    cfg = folder / "config"
+    name, exp_file, force_ref = folder.name, str(cfg / "experiment.yaml"), None
+    threshold = contact_threshold
+    try:
+        s = Setup.load(cfg / "experiment.yaml", cfg)
+        name, force_ref = s.experiment.name, s.experiment.force_N
+        if threshold is None:
+            threshold = s.law.force_law.contact_threshold
+    except Exception:  # noqa: BLE001 - a folder whose config no longer loads is still summarized
+        pass
+    running = cols["state"] == int(State.RUNNING)
+    sel = {k: v[running] for k, v in cols.items()} if running.any() else dict(cols)
+    if sel["t_s"].size:
+        sel["t_s"] = sel["t_s"] - sel["t_s"][0]
+    summary: dict = {"name": name, "experiment": exp_file}
+    summary.update(metrics.summarize(sel, 0.5 if threshold is None else threshold))
+    summary["metrics_window"] = metrics.WINDOW_LABEL
+    summary["whole_run"] = metrics.whole_run(cols)
+    events = []
+    faults = cols["fault"].astype(int)
+    for i in np.nonzero((faults != 0) & (np.concatenate([[0], faults[:-1]]) != faults))[0]:
+        k = int(faults[i])
+        events.append({"kind": FaultKind(k).name if k in FaultKind._value2member_map_ else str(k),
+                       "cycle": int(cols["cycle"][i])})
+    marker = folder / INCOMPLETE
+    why = marker.read_text().strip() if marker.exists() else "no summary.json was written"
+    last = int(cols["state"][-1])
+    summary["safety"] = {
+        "final_state": State(last).name if last in State._value2member_map_ else str(last),
+        "events": events,
+        "completed": False,
+        "end_reason": f"interrupted: the recorder stopped before the run ended ({why})",
+        "summarized_from_telemetry": True,
+    }
+    summary["reference"] = {"force_N": force_ref}
+    summary["rows"] = int(cols["t_s"].size)
+    summary["cycles"] = [int(cols["cycle"][0]), int(cols["cycle"][-1])]
+    (folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
+    mark_complete(folder)
     return summary

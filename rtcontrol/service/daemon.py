@@ -267,6 +267,7 @@ def run(opts: DaemonOptions) -> int:
     svc_cfg = service.ServiceConfig.load(opts.config_dir)
     svc_cfg = svc_cfg.override(opts.socket_path, opts.runs_dir)
     svc_cfg.check_runtime()
+    service.preflight(svc_cfg)  # the socket path and the runs folder, before anything starts
     rate = 1.0 / setup.law.dt
     status = ipc.StatusBlock()
     ring = TelemetryRing(capacity=1 << 15)

@@ -3,6 +3,7 @@ summary.json and plot.png when the run ends (or from the rows it left, if the re
 
 from __future__ import annotations
 
+import contextlib
 import json
 import logging
 import os
@@ -15,7 +16,7 @@ import numpy as np
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.runs import metrics
-from rtcontrol.runs.folder import clean_json
+from rtcontrol.runs.folder import clean_json, mark_complete
 from rtcontrol.runs.plot import load_csv, plot_run
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import FIELDS, format_row
@@ -47,10 +48,27 @@ class RunRecorder:
         self.tail = int(self.TAIL_S * rate_hz)
         self.last_cycle = -1
         self.rows = 0
-        self.csv = (folder / "telemetry.csv").open("w", buffering=1 << 16)
-        self.csv.write(",".join(FIELDS) + "\n")
+        self.stop_reason: str | None = None  # why the run was cut short (a `stop`, SIGTERM), if it was
+        self.io_error: str | None = None  # the run folder could not be written (disk full, read-only)
+        self.stop_sent = False  # the service asked the loop to stop because of io_error
+        self.csv: Any = None
+        try:
+            self.csv = (folder / "telemetry.csv").open("w", buffering=1 << 16)
+            self.csv.write(",".join(FIELDS) + "\n")
+        except OSError as exc:
+            self._failed(exc)
+
+    def _failed(self, exc: OSError) -> None:
+        """Writing the folder failed: record nothing more (what is on disk stays), and say why."""
+        if self.io_error is None:
+            self.io_error = f"{exc.strerror or exc} writing {self.folder / 'telemetry.csv'}"
+        if self.csv is not None:
+            with contextlib.suppress(OSError, ValueError):
+                self.csv.close()
 
     def feed(self, rows: list[tuple[float, ...]]) -> None:
+        if self.io_error is not None:
+            return
         lines = []
         for r in rows:
             c = int(r[0])
@@ -59,19 +77,26 @@ class RunRecorder:
             lines.append(format_row(r))
             self.last_cycle = c
         if lines:
-            self.csv.write("\n".join(lines) + "\n")
-            self.csv.flush()
+            try:
+                self.csv.write("\n".join(lines) + "\n")
+                self.csv.flush()
+            except OSError as exc:
+                self._failed(exc)
+                return
             self.rows += len(lines)
 
     @property
     def complete(self) -> bool:
-        return self.end is not None and self.last_cycle >= self.end + self.tail
+        return self.end is not None and (self.io_error is not None or self.last_cycle >= self.end + self.tail)
 
     def close(self) -> None:
-        if not self.csv.closed:
-            self.csv.flush()
-            os.fsync(self.csv.fileno())
-            self.csv.close()
+        if self.csv is not None and not self.csv.closed:
+            try:
+                self.csv.flush()
+                os.fsync(self.csv.fileno())
+                self.csv.close()
+            except OSError as exc:
+                self._failed(exc)
 
     def finish_can_log(self) -> dict[str, Any]:
         """Stop the CAN recording (idempotent); summary.json's `can_log` entry."""
@@ -83,12 +108,29 @@ class RunRecorder:
         return entry
 
 
+def end_reason(rec: RunRecorder, final: str, events: list[dict], rt_died: bool) -> str | None:
+    """Why the run did not run its course (summary.json `safety.end_reason`), or None if it did."""
+    if rt_died:
+        return "the real-time process died during the run"
+    if rec.io_error:
+        return f"the run folder could not be written ({rec.io_error}): stopped; telemetry.csv holds what was recorded"
+    if final in ("FAULT", "ESTOP"):
+        kinds = ", ".join(dict.fromkeys(e["kind"] for e in events)) or "latched"
+        return f"{final.lower().replace('estop', 'e-stop')}: {kinds}"
+    if rec.stop_reason:
+        return rec.stop_reason
+    if rec.end is None:
+        return "the run had not ended when its folder was finished"
+    return None
+
+
 def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: bool, plot: bool = True) -> dict:
     """summary.json (+ plot.png) from the run's telemetry.csv and the last status the loop left."""
     exp = rec.experiment
     can_entry = rec.finish_can_log()  # first: the frames up to the end of the run, not the plot's time
     summary: dict[str, Any] = {"name": exp.name, "experiment": str(exp.file)}
     cols = load_csv(rec.folder / "telemetry.csv") if rec.rows else {}
+    summary["metrics_window"] = metrics.WINDOW_LABEL
     if rec.rows and cols and cols["t_s"].size:
         running = cols["state"] == int(State.RUNNING)
         sel = {k: v[running] for k, v in cols.items()} if running.any() else dict(cols)
@@ -97,20 +139,27 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
         summary.update(metrics.summarize(sel, setup.law.force_law.contact_threshold))
         summary["timing"]["mode"] = "wallclock"
         summary["timing"]["deadline_misses"] = int(np.max(cols["missed_total"]) - np.min(cols["missed_total"]))
+        summary["whole_run"] = metrics.whole_run(cols)
     events = [{"kind": kind_name(k), "cycle": c, "value": v, "limit": lim, "index": i}
               for k, c, v, lim, i in snap.events if c >= rec.t0]
     final = State(int(snap["state"])).name
+    reason = end_reason(rec, final, events, rt_died)
     summary["safety"] = {
         "final_state": final,
         "events": events,
-        "completed": bool(int(snap["finished_runs"]) > rec.finished_before and rec.end is not None),
+        "completed": bool(int(snap["finished_runs"]) > rec.finished_before and rec.end is not None
+                          and reason is None),
+        "end_reason": reason,
         "daemon_died": rt_died,
     }
+    if rec.io_error:
+        summary["safety"]["io_error"] = rec.io_error
     summary["reference"] = {"force_N": exp.force_N}
     summary["rows"] = rec.rows
     summary["can_log"] = can_entry
     summary["cycles"] = [rec.t0, rec.last_cycle]
     (rec.folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
+    mark_complete(rec.folder)
     if plot and rec.rows > 1:
         obj = exp.environment.get("object", {}) if isinstance(exp.environment, dict) else {}
         try:
@@ -157,6 +206,8 @@ class RunFolders:
             return
         if rec.end is None and int(s["run_token"]) == rec.token and int(s["run_end_cycle"]) >= rec.t0:
             rec.end = int(s["run_end_cycle"])
+        if rec.end is None and int(s["exiting"]) and rec.stop_reason is None:
+            rec.stop_reason = "the daemon shut down (SIGTERM) during the run"
         if rec.complete or rt_died or int(s["exiting"]) >= 2:
             self.finish(s, rt_died, background=not (rt_died or int(s["exiting"]) >= 2))
 
@@ -165,14 +216,27 @@ class RunFolders:
         rec, self.recorder = self.recorder, None
         if rec is None:
             return
+        if rec.end is None and int(snap["exiting"]) and rec.stop_reason is None:
+            rec.stop_reason = "the daemon shut down (SIGTERM) during the run"
         rec.close()
         self.log.info("run %s: %d rows in %s", rec.experiment.name, rec.rows, rec.folder)
         if background:
-            t = threading.Thread(target=write_summary, args=(rec, self.setup, snap, rt_died), daemon=True)
+            t = threading.Thread(target=self._write_summary, args=(rec, snap, rt_died), daemon=True)
             t.start()
             self.finishers.append(t)
         else:
+            self._write_summary(rec, snap, rt_died)
+
+    def _write_summary(self, rec: RunRecorder, snap: ipc.Snapshot, rt_died: bool) -> None:
+        try:
             write_summary(rec, self.setup, snap, rt_died)
+        except OSError as exc:  # a full or read-only disk: the folder keeps its `incomplete` marker
+            rec.finish_can_log()
+            self.log.error("run %s: summary.json not written (%s); the folder stays marked incomplete",
+                           rec.folder, exc.strerror or exc)
+        except Exception:  # noqa: BLE001 - a bad telemetry file must not take the service down
+            rec.finish_can_log()
+            self.log.exception("run %s: summary.json not written; the folder stays marked incomplete", rec.folder)
 
     def join(self, timeout_s: float) -> None:
         for t in self.finishers:
