@@ -76,7 +76,8 @@ class Daemon:
     (e.g. ["--sim-info", FILE]); returns once it is ready (devices up) or fails with its log."""
 
     def __init__(self, base: Path, env: dict[str, str] | None = None, *, cfg: Path | None = None,
-                 devices: list[str] | None = None, ready_s: float = 90) -> None:
+                 devices: list[str] | None = None, ready_s: float = 90,
+                 preexec_fn: Callable[[], None] | None = None) -> None:
         self.base = base
         self.cfg = cfg if cfg is not None else _make_config(base)
         self.sock = str(base / "control.sock")
@@ -85,7 +86,8 @@ class Daemon:
         self.proc = subprocess.Popen(
             [sys.executable, "-m", "rtcontrol.cli", "daemon", *(devices or ["--sim"]), "--config", str(self.cfg),
              "--socket", self.sock, "--runs", str(self.runs)],
-            stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}, cwd=ROOT)
+            stdout=self.log, stderr=subprocess.STDOUT, env={**os.environ, **(env or {})}, cwd=ROOT,
+            preexec_fn=preexec_fn)
         try:
             wait_for(lambda: os.path.exists(self.sock) and self.try_status().get("ready"), ready_s, "daemon ready",
                      self)
@@ -108,7 +110,8 @@ class Daemon:
             return {}
 
     def logtext(self) -> str:
-        self.log.flush()
+        if not self.log.closed:
+            self.log.flush()
         return (self.base / "daemon.log").read_text()
 
     def arm(self) -> None:

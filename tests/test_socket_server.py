@@ -6,6 +6,7 @@ Behaviour only: no assertion on speed; every wait is a bounded loop of polls.
 
 from __future__ import annotations
 
+import contextlib
 import errno
 import json
 import os
@@ -64,14 +65,31 @@ def _connect(path: Path) -> socket.socket:
     return s
 
 
+def _reply(h: Harness, s: socket.socket) -> bytes:
+    """The first reply line on `s`, polling the server meanwhile."""
+    s.setblocking(False)
+    buf = b""
+
+    def got() -> bool:
+        nonlocal buf
+        with contextlib.suppress(BlockingIOError):
+            buf += s.recv(65536)
+        return b"\n" in buf
+
+    h.until(got, "a reply")
+    return buf.split(b"\n", 1)[0]
+
+
 def _estops(h: Harness) -> int:
     return sum(1 for _, line in h.lines if b'"estop"' in line)
 
 
-def test_every_pending_connection_is_accepted_in_one_wake_up(sock_path: Path) -> None:
+def test_pending_connections_are_accepted_in_batches_not_one_per_wake_up(sock_path: Path) -> None:
     h = Harness(sock_path, max_connections=512, max_connections_per_user=512)
     try:
         socks = [_connect(sock_path) for _ in range(300)]  # more than the old backlog of 16
+        h.poll()
+        assert len(h.server.clients) == 256  # a batch per wake-up: then the lines and the tick run
         h.poll()
         assert len(h.server.clients) == 300
         for s in socks:
@@ -93,8 +111,7 @@ def test_a_flood_over_the_limits_still_lets_an_estop_through(sock_path: Path) ->
         other.sendall(b'{"cmd": "status"}\n')
         h.until(lambda: _estops(h) == 1, "the estop over the limit")
         assert json.loads(e.recv(65536))["id"] == 1
-        other.settimeout(30)
-        busy = json.loads(other.recv(65536))
+        busy = json.loads(_reply(h, other))
         assert busy["ok"] is False and busy["code"] == "busy" and "estop" in busy["error"]
         assert not any(b"status" in line for _, line in h.lines)  # only an e-stop is served over the limit
         for s in (*idle, e, other):

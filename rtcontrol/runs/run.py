@@ -156,7 +156,11 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
 
     import numpy as np
 
+    from rtcontrol.control.control_law import ControlLaw
+    from rtcontrol.control.experiment import Experiment
     from rtcontrol.control.supervisor import FaultKind
+    from rtcontrol.core.config import load_yaml
+    from rtcontrol.model.platform import Platform
 
     folder = Path(folder)
     text = (folder / "telemetry.csv").read_text(errors="replace")
@@ -170,11 +174,12 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
     cfg = folder / "config"
     name, exp_file, force_ref = folder.name, str(cfg / "experiment.yaml"), None
     threshold = contact_threshold
-    try:
-        s = Setup.load(cfg / "experiment.yaml", cfg)
-        name, force_ref = s.experiment.name, s.experiment.force_N
+    try:  # the folder's own copies (not Setup.load: the drives' EDS is not copied into a run folder)
+        exp = Experiment.from_yaml(cfg / "experiment.yaml")
+        name, force_ref = exp.name, exp.force_N
         if threshold is None:
-            threshold = s.law.force_law.contact_threshold
+            law = ControlLaw.from_section(Platform.from_yaml(cfg / "platform.yaml"), load_yaml(cfg / "controller.yaml"))
+            threshold = law.force_law.contact_threshold
     except Exception:  # noqa: BLE001 - a folder whose config no longer loads is still summarized
         pass
     running = cols["state"] == int(State.RUNNING)

@@ -23,7 +23,7 @@ EXIT_OK, EXIT_REFUSED, EXIT_USAGE, EXIT_UNREACHABLE = 0, 1, 2, 3
 DEFAULT_TIMEOUT_S = 15.0
 CONNECT_RETRY_S = 10.0  # at most this long (and never past the timeout) retrying a full backlog
 REFUSED_RETRY_S = 0.5
-_BACKOFF_S = (0.002, 0.005, 0.01, 0.02, 0.05, 0.1)
+_BACKOFF_S = (0.001, 0.002, 0.005, 0.01, 0.02)  # short: a flood competes for the freed backlog slots
 
 
 class Unreachable(RtControlError):

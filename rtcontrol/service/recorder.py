@@ -108,8 +108,12 @@ class RunRecorder:
         return entry
 
 
-def end_reason(rec: RunRecorder, final: str, events: list[dict], rt_died: bool) -> str | None:
-    """Why the run did not run its course (summary.json `safety.end_reason`), or None if it did."""
+def end_reason(rec: RunRecorder, final: str, events: list[dict], rt_died: bool,
+               ran_s: float | None, dt: float) -> str | None:
+    """Why the run did not run its course (summary.json `safety.end_reason`), or None if it did.
+
+    `ran_s`: the RUNNING time telemetry.csv shows; a run that reached the experiment's duration ran its
+    course, whatever came after (a `stop` or SIGTERM in its STOPPING phase)."""
     if rt_died:
         return "the real-time process died during the run"
     if rec.io_error:
@@ -117,10 +121,10 @@ def end_reason(rec: RunRecorder, final: str, events: list[dict], rt_died: bool) 
     if final in ("FAULT", "ESTOP"):
         kinds = ", ".join(dict.fromkeys(e["kind"] for e in events)) or "latched"
         return f"{final.lower().replace('estop', 'e-stop')}: {kinds}"
-    if rec.stop_reason:
-        return rec.stop_reason
     if rec.end is None:
-        return "the run had not ended when its folder was finished"
+        return rec.stop_reason or "the run had not ended when its folder was finished"
+    if ran_s is not None and ran_s < float(rec.experiment.duration_s) - 1.5 * dt:
+        return rec.stop_reason or f"cut short after {ran_s:.3f} s of {rec.experiment.duration_s:g} s"
     return None
 
 
@@ -143,7 +147,11 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
     events = [{"kind": kind_name(k), "cycle": c, "value": v, "limit": lim, "index": i}
               for k, c, v, lim, i in snap.events if c >= rec.t0]
     final = State(int(snap["state"])).name
-    reason = end_reason(rec, final, events, rt_died)
+    ran_s = None
+    if cols and cols["t_s"].size:
+        run_t = cols["t_s"][cols["state"] == int(State.RUNNING)]
+        ran_s = float(run_t[-1] - run_t[0]) + setup.law.dt if run_t.size else 0.0
+    reason = end_reason(rec, final, events, rt_died, ran_s, setup.law.dt)
     summary["safety"] = {
         "final_state": final,
         "events": events,
@@ -204,10 +212,10 @@ class RunFolders:
         rec = self.recorder
         if rec is None:
             return
+        if rec.end is None and int(s["exiting"]) and rec.stop_reason is None:
+            rec.stop_reason = "the daemon shut down (SIGTERM) during the run"  # before the end it may bring
         if rec.end is None and int(s["run_token"]) == rec.token and int(s["run_end_cycle"]) >= rec.t0:
             rec.end = int(s["run_end_cycle"])
-        if rec.end is None and int(s["exiting"]) and rec.stop_reason is None:
-            rec.stop_reason = "the daemon shut down (SIGTERM) during the run"
         if rec.complete or rt_died or int(s["exiting"]) >= 2:
             self.finish(s, rt_died, background=not (rt_died or int(s["exiting"]) >= 2))
 

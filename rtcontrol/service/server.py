@@ -40,7 +40,7 @@ from rtcontrol.service.config import ServiceConfig
 from rtcontrol.service.peers import Peer, peer_credentials
 
 BACKLOG = 4096  # the kernel caps it at net.core.somaxconn; a flood waits there, not in our memory
-ACCEPTS_PER_WAKE = 1024
+ACCEPTS_PER_WAKE = 256  # then the lines and the tick (an e-stop's confirmation) run
 LINES_PER_WAKE = 8  # per connection: one client's pipeline cannot hold the others (and an e-stop) back
 OVERFLOW_GRACE_S = 2.0  # an over-limit connection has this long to send its `estop`
 MAX_OVERFLOW = 64  # over-limit connections at once (each is short-lived: one e-stop line)
@@ -88,6 +88,7 @@ class SocketServer:
         self.server: socket.socket | None = None
         self.clients: dict[int, Client] = {}
         self.per_uid: Counter[int] = Counter()
+        self.overflow: dict[int, Client] = {}  # over-limit connections by fd, oldest first (insertion order)
         self.backlogged: set[Client] = set()
         self.spare_fd: int | None = None
         self.accept_paused_until = 0.0
@@ -197,7 +198,8 @@ class SocketServer:
                     self.log.warning("control socket: accept failed (%s); backing off", exc)
                     self._pause_accepting()
                     return
-            self._admit(conn)
+            if self._admit(conn):
+                return  # an e-stop came in: handle it now, accept the rest at the next wake-up
 
     def _accept_without_descriptors(self, exc: OSError) -> socket.socket | None:
         """accept() ran out of descriptors: make room, or give up the spare one to take this connection."""
@@ -225,43 +227,50 @@ class SocketServer:
                 self.sel.unregister(self.server)
             self.accept_paused_until = time.monotonic() + ACCEPT_BACKOFF_S
 
-    def _admit(self, conn: socket.socket) -> None:
+    def _admit(self, conn: socket.socket) -> bool:
+        """Take one accepted connection; True if it brought an e-stop line (handle it before accepting more)."""
         conn.setblocking(False)
         try:
             peer = peer_credentials(conn)
+            first = conn.recv(65536)  # the client usually sent its line before we accepted
+        except BlockingIOError:
+            first = None
         except OSError:
             conn.close()
-            return
-        overflow = (len(self.clients) - self._overflow_count() >= self.max_total
+            return False
+        if first == b"":  # gone already (a flood of connect-and-close): no registration, no bookkeeping
+            conn.close()
+            return False
+        overflow = (len(self.clients) - len(self.overflow) >= self.max_total
                     or self.per_uid[peer.uid] >= self.cfg.max_connections_per_user)
-        if overflow and self._overflow_count() >= MAX_OVERFLOW and not self._evict_overflow():
+        if overflow and len(self.overflow) >= MAX_OVERFLOW and not self._evict_overflow():
             self.counters["refused"] += 1
             _send_busy(conn, "too many connections waiting; try again")
             conn.close()
-            return
+            return False
         c = Client(conn, peer, overflow=overflow)
         self.clients[conn.fileno()] = c
         if not overflow:
             self.per_uid[peer.uid] += 1
         else:
+            self.overflow[conn.fileno()] = c
             self.counters["overflow"] += 1
         self.sel.register(conn, selectors.EVENT_READ, c)
-        self._read(c)  # the client usually sent its line before we accepted: take it in this wake-up
+        if first:
+            c.buf += first
+            self.backlogged.add(c)
         self._take_spare()
-
-    def _overflow_count(self) -> int:
-        return sum(1 for c in self.clients.values() if c.overflow)
+        return bool(first) and b"estop" in first
 
     def _evict_overflow(self) -> bool:
         """Close the oldest over-limit connection that has sent nothing yet and waits for nothing; False if none.
 
         One that holds a line is kept: it may be the e-stop, handled once this wake-up's accepts are done."""
-        olds = [c for c in self.clients.values() if c.overflow and not c.served and not self.waiting(c)
-                and b"\n" not in c.buf]
-        if not olds:
-            return False
-        self.drop(min(olds, key=lambda c: c.last_active))
-        return True
+        for c in self.overflow.values():  # oldest first: usually the first one goes
+            if not c.served and b"\n" not in c.buf and not self.waiting(c):
+                self.drop(c)
+                return True
+        return False
 
     def _evict_one(self, now: float) -> None:
         """Close the longest-idle connection of the user holding the most (descriptors ran out)."""
@@ -393,7 +402,9 @@ class SocketServer:
         fd = c.sock.fileno()
         if fd >= 0 and self.clients.get(fd) is c:
             del self.clients[fd]
-            if not c.overflow:
+            if c.overflow:
+                self.overflow.pop(fd, None)
+            else:
                 self.per_uid[c.peer.uid] -= 1
                 if self.per_uid[c.peer.uid] <= 0:
                     del self.per_uid[c.peer.uid]
