@@ -7,6 +7,7 @@ drains what is queued before it writes, so every count below is exact without wa
 from __future__ import annotations
 
 import json
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -178,3 +179,61 @@ def test_the_service_opens_a_started_recorder_or_says_why_not(tmp_path: Path) ->
     svc.can_buses = [BusConfig("can0", "socketcan", "nosuchcan9", 1_000_000)]  # no such interface anywhere
     rec, reason = svc._open_can_log(tmp_path)
     assert rec is None and reason.startswith("could not open the buses") and "can0" in reason
+
+
+class StallingBus:
+    """A bus whose reader thread is held up once for `stall_s` when `trigger` is set: a reader thread that a
+    busy machine does not schedule, while the other buses' readers go on."""
+
+    def __init__(self, bus: can.BusABC, stall_s: float) -> None:
+        self.bus = bus
+        self.stall_s = stall_s
+        self.trigger = threading.Event()
+        self.stalled = threading.Event()
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        if self.trigger.is_set() and not self.stalled.is_set():
+            self.stalled.set()
+            time.sleep(self.stall_s)
+        return self.bus.recv(timeout)
+
+
+def test_a_stalled_reader_does_not_break_the_time_order_across_buses(tmp_path: Path, virtual_pair) -> None:
+    """The file is merged by timestamp with a watermark per bus, not by arrival: frames of a bus whose reader
+    lags (here 0.6 s, past the old 0.2 s hold-back) still go in before the other buses' later frames."""
+    listeners, tx = virtual_pair
+    stalling = StallingBus(listeners[0][1], stall_s=0.6)
+    path = tmp_path / "can.log"
+    rec = canlog.CanRecorder(path, [("can0", stalling), listeners[1]]).start()  # type: ignore[list-item]
+    frames = {0: _frames(60, 0), 1: _frames(60, 1)}
+    for i in range(60):
+        if i == 10:
+            stalling.trigger.set()
+        for b in (0, 1):
+            tx[b].send(frames[b][i])
+        time.sleep(0.02)
+    assert stalling.stalled.wait(30)
+    entry = rec.stop()
+    assert entry["frames"] == 120 and "late" not in entry, entry
+    got = list(can.LogReader(str(path)))
+    stamps = [m.timestamp for m in got]
+    assert stamps == sorted(stamps)
+    assert [m.channel for m in got].count("can0") == 60
+
+
+def test_a_frame_later_than_the_reorder_window_is_written_and_counted(tmp_path: Path, virtual_pair) -> None:
+    listeners, tx = virtual_pair
+    stalling = StallingBus(listeners[0][1], stall_s=1.0)
+    rec = canlog.CanRecorder(tmp_path / "can.log", [("can0", stalling), listeners[1]], hold_s=0.2,  # type: ignore[list-item]
+                             flush_s=0.02).start()
+    stalling.trigger.set()
+    time.sleep(0.1)  # can0's reader is stalled now
+    tx[0].send(_frames(1, 0)[0])
+    time.sleep(0.05)
+    tx[1].send(_frames(1, 1)[0])
+    deadline = time.monotonic() + 30
+    while rec.frames < 1:  # can1's frame goes out once held for hold_s, without waiting for can0
+        assert time.monotonic() < deadline
+        time.sleep(0.02)
+    entry = rec.stop()
+    assert entry["frames"] == 2 and entry["late"] == 1, entry

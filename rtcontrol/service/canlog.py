@@ -10,10 +10,15 @@ call. Other interfaces are not recorded from another process (`not_recordable`).
     ...
     entry = rec.stop()  # idempotent; everything received until then is in the file, flushed
 
-One thread per bus blocks in `recv()`; the frames go through a short hold-back queue ordered by
-their timestamp (`hold_s`) and a writer thread writes them with python-can's Logger (`.log`:
-candump -L lines), so the file is in time order across buses with the kernel's timestamps (wall
-clock, SO_TIMESTAMPNS) untouched. The channel written is the config's bus name (can0, can1, ...),
+One thread per bus drains its socket every `poll_s`; a writer thread merges the buses' frames by
+their timestamp (the kernel's receive time, wall clock, SO_TIMESTAMPNS, untouched) and writes them
+with python-can's Logger (`.log`: candump -L lines). The file is in time order across buses by
+construction: each reader publishes a watermark (the wall-clock time at which it began a drain that
+emptied its socket, less `WATERMARK_MARGIN_S` for the kernel's queueing), so every frame stamped
+before it has been read; the writer writes only the frames stamped before the lowest watermark of
+all buses. A reader that stalls (a busy machine) holds the others' frames back, for at most `hold_s`
+(the bounded reorder window); a frame later than that is still written, and counted (`late`).
+The channel written is the config's bus name (can0, can1, ...),
 as the simulator's log of `rtcontrol run --sim` does. `dropped` counts the frames the kernel could
 not queue on the recorder's sockets (their receive buffer was full: SO_MEMINFO's drop counter);
 0 where the bus has no socket (python-can's `virtual`, whose queue does not drop).
@@ -24,6 +29,7 @@ from __future__ import annotations
 import contextlib
 import heapq
 import itertools
+import math
 import socket
 import struct
 import threading
@@ -39,6 +45,9 @@ from drivers.canopen402.bus import open_bus
 _SO_MEMINFO = getattr(socket, "SO_MEMINFO", 55)  # Linux >= 4.6: u32 sk_meminfo[], [8] = drops
 _SO_RCVBUFFORCE = getattr(socket, "SO_RCVBUFFORCE", 33)
 _MEMINFO_DROPS = 8
+# A frame's kernel timestamp is taken before the frame is queued on our socket; on a loaded machine the
+# softirq doing the queueing can lag by milliseconds. Frames stamped within this of a drain may still come.
+WATERMARK_MARGIN_S = 0.05
 RCVBUF_BYTES = 4 << 20  # per socket: room for ~1 s of a full 1 Mbit/s bus if the service process stalls
 
 WHY_NOT = {
@@ -61,7 +70,7 @@ class CanRecorder:
     """Records `buses` ((name written in the log, open python-can bus) pairs) to `path`."""
 
     def __init__(self, path: str | Path, buses: Sequence[tuple[str, can.BusABC]], *, own_buses: bool = False,
-                 hold_s: float = 0.2, flush_s: float = 0.1, poll_s: float = 0.01) -> None:
+                 hold_s: float = 2.0, flush_s: float = 0.1, poll_s: float = 0.01) -> None:
         self.path = Path(path)
         self.buses = list(buses)
         self.own_buses = own_buses
@@ -69,8 +78,11 @@ class CanRecorder:
         self.flush_s = flush_s
         self.poll_s = poll_s
         self.frames = 0  # written to the file
+        self.late = 0  # written after a later-stamped frame: their bus's reader stalled beyond hold_s
         self.errors: list[str] = []
         self._heap: list[tuple[float, int, float, can.Message]] = []
+        self._marks = {name: -math.inf for name, _ in self.buses}  # per bus: every frame stamped before is read
+        self._last_written = -math.inf
         self._seq = itertools.count()
         self._lock = threading.Lock()
         self._stopping = threading.Event()
@@ -137,7 +149,7 @@ class CanRecorder:
                     while (msg := bus.recv(0.0)) is not None:
                         self._push(name, [msg])
             self._dropped_final = self.dropped
-            self._write(until=None)
+            self._write(final=True)
             self._writer.stop()  # flushes and closes
         else:
             self._dropped_final = self.dropped
@@ -153,6 +165,8 @@ class CanRecorder:
                                "buses": self.names}
         if self.errors:
             out["errors"] = list(self.errors)
+        if self.late:
+            out["late"] = self.late
         return out
 
     # --- threads ----------------------------------------------------------------------------
@@ -166,37 +180,51 @@ class CanRecorder:
     def _read(self, name: str, bus: can.BusABC) -> None:
         # Polls every poll_s and takes everything queued: a wake-up per poll, not per frame (blocking in recv(),
         # woken per frame, cost 20 us of CPU per frame here against 14 polling); the socket buffers meanwhile.
-        while not self._stopping.wait(self.poll_s):
-            batch: list[can.Message] = []
-            try:
-                while (msg := bus.recv(0.0)) is not None:
-                    batch.append(msg)
-                    if len(batch) >= 1024:
+        try:
+            while not self._stopping.wait(self.poll_s):
+                mark = time.time() - WATERMARK_MARGIN_S  # before the drain: what was stamped earlier is queued
+                batch: list[can.Message] = []
+                try:
+                    while (msg := bus.recv(0.0)) is not None:
+                        batch.append(msg)
+                        if len(batch) >= 1024:
+                            self._push(name, batch)
+                            batch = []
+                except (can.CanError, OSError, ValueError) as exc:
+                    if not self._stopping.is_set():
+                        self.errors.append(f"{name}: {exc}")
+                    return
+                finally:
+                    if batch:
                         self._push(name, batch)
-                        batch = []
-            except (can.CanError, OSError, ValueError) as exc:
-                if not self._stopping.is_set():
-                    self.errors.append(f"{name}: {exc}")
-                return
-            finally:
-                if batch:
-                    self._push(name, batch)
+                with self._lock:
+                    self._marks[name] = mark
+        finally:
+            with self._lock:  # a bus that reads no more holds nobody back
+                self._marks[name] = math.inf
 
     def _write_loop(self) -> None:
         while not self._stopping.wait(self.flush_s):
-            self._write(until=time.monotonic() - self.hold_s)
+            self._write(final=False)
 
-    def _write(self, until: float | None) -> None:
-        """Write (timestamp order) the frames held since before `until` (monotonic; None: all), then flush."""
+    def _write(self, final: bool) -> None:
+        """Write, in timestamp order, the frames stamped before every bus's watermark (and any held longer
+        than hold_s); `final`: everything. Then flush."""
         out = []
         with self._lock:
             heap = self._heap
-            while heap and (until is None or heap[0][2] <= until):
+            upto = math.inf if final else min(self._marks.values(), default=math.inf)
+            overdue = time.monotonic() - self.hold_s
+            while heap and (heap[0][0] <= upto or heap[0][2] <= overdue):
                 out.append(heapq.heappop(heap)[3])
         if not out:
             return
         w = self._writer
         for msg in out:
+            if msg.timestamp < self._last_written:
+                self.late += 1
+            else:
+                self._last_written = msg.timestamp
             w.on_message_received(msg)
         w.file.flush()
         self.frames += len(out)
