@@ -406,7 +406,7 @@ def _summarize(folder: Path) -> subprocess.CompletedProcess:
                           capture_output=True, text=True, timeout=300, cwd=ROOT)
 
 
-def test_sigkill_of_the_daemon_leaves_a_marked_folder_that_summarize_finishes(base: Path) -> None:
+def test_sigkill_of_the_daemon_leaves_a_marked_folder_that_the_next_start_summarizes(base: Path) -> None:
     d = Daemon(base)
     try:
         d.arm()
@@ -422,13 +422,18 @@ def test_sigkill_of_the_daemon_leaves_a_marked_folder_that_summarize_finishes(ba
     finally:
         d.stop()
     assert (run / "incomplete").exists() and not (run / "summary.json").exists()
-    r = _summarize(run)
-    assert r.returncode == 0, r.stderr
-    s = json.loads(r.stdout)
+    (base / "daemon.log").rename(base / "daemon-1.log")
+    d = Daemon(base, cfg=d.cfg)  # the next start summarizes what the killed one left
+    try:
+        wait_for(lambda: (run / "summary.json").exists(), 120, "the interrupted run summarized at start", d)
+    finally:
+        d.stop()
+    s = json.loads((run / "summary.json").read_text())
     assert s["safety"]["completed"] is False and "interrupted" in s["safety"]["end_reason"], s["safety"]
     assert s["rows"] > 0 and s["name"] == "slow" and s["whole_run"]["cycles"] == s["rows"]
-    assert json.loads((run / "summary.json").read_text()) == s
     assert not (run / "incomplete").exists()
+    r = _summarize(run)  # already summarized: left as it is
+    assert r.returncode == 0 and "already summarized" in r.stderr
 
 
 def test_sigkill_of_run_sim_leaves_a_marked_folder_that_summarize_finishes(base: Path) -> None:

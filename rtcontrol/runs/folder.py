@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import shutil
 import time
 from pathlib import Path
@@ -35,7 +36,18 @@ INCOMPLETE = "incomplete"  # in a run folder from its start until its summary.js
 def mark_incomplete(folder: Path, why: str) -> None:
     """Say in the folder that its run has not finished (yet): removed once summary.json is written, so a
     folder left by a killed recorder (SIGKILL, power loss, a full disk) says so; `rtcontrol summarize`."""
-    (folder / INCOMPLETE).write_text(why.rstrip("\n") + "\n")
+    (folder / INCOMPLETE).write_text(f"{why.rstrip()}\npid: {os.getpid()}\n")
+
+
+def incomplete_owner(folder: Path) -> int | None:
+    """The pid that marked `folder` incomplete (its recorder), or None if unmarked or unknown."""
+    try:
+        for line in (folder / INCOMPLETE).read_text().splitlines():
+            if line.startswith("pid: "):
+                return int(line[5:])
+    except (OSError, ValueError):
+        pass
+    return None
 
 
 def mark_complete(folder: Path) -> None:

@@ -197,7 +197,7 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
         events.append({"kind": FaultKind(k).name if k in FaultKind._value2member_map_ else str(k),
                        "cycle": int(cols["cycle"][i])})
     marker = folder / INCOMPLETE
-    why = marker.read_text().strip() if marker.exists() else "no summary.json was written"
+    why = marker.read_text().splitlines()[0].strip() if marker.exists() else "no summary.json was written"
     last = int(cols["state"][-1])
     summary["safety"] = {
         "final_state": State(last).name if last in State._value2member_map_ else str(last),

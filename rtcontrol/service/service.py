@@ -24,10 +24,12 @@ from __future__ import annotations
 
 import contextlib
 import faulthandler
+import logging
 import os
 import signal
 import stat
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -36,6 +38,8 @@ from typing import Any
 from rtcontrol.control.supervisor import State
 from rtcontrol.core import logs
 from rtcontrol.core.errors import ConfigError
+from rtcontrol.runs.folder import INCOMPLETE, incomplete_owner
+from rtcontrol.runs.run import summarize_interrupted
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import TelemetryRing
 from rtcontrol.service import canlog
@@ -143,6 +147,8 @@ class Service:
         self.log.info("control socket %s (mode %04o), runs in %s", self.cfg.socket, self.cfg.socket_mode,
                       self.cfg.runs_dir)
         self.log.info("%s", can_log_line(self.can_buses, self.can_skipped))
+        threading.Thread(target=summarize_left_incomplete, args=(Path(self.cfg.runs_dir), self.log),
+                         name="summarize-incomplete", daemon=True).start()
         while True:
             self.server.poll(_TICK_S, self.commands.handle)
             self.tick()
@@ -162,6 +168,34 @@ class Service:
     def close(self) -> None:
         self.server.close()
         self.notifier.close()
+
+
+def summarize_left_incomplete(runs_dir: Path, log: logging.Logger) -> None:
+    """At start-up: the run folders a killed daemon left marked `incomplete` get their summary from their
+    telemetry (as `rtcontrol summarize` writes it), unless the process that marked one is still alive."""
+    for marker in sorted(runs_dir.glob(f"*/{INCOMPLETE}")):
+        folder = marker.parent
+        owner = incomplete_owner(folder)
+        if owner is not None and owner != os.getpid() and _alive(owner):
+            continue  # someone is recording it (rtcontrol run --sim --out into this folder)
+        try:
+            summarize_interrupted(folder)
+            log.warning("run %s was interrupted (its recorder was killed): summarized from its telemetry", folder)
+        except Exception as exc:  # noqa: BLE001 - a broken old folder must not stop the daemon
+            log.warning("run %s is marked incomplete and could not be summarized: %s", folder, exc)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie (killed, not yet reaped) records nothing
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def preflight(cfg: ServiceConfig) -> None:
