@@ -1,0 +1,64 @@
+"""summary.json's whole-run figures (issue 17 item 12): the peaks cover every recorded cycle, the fault and
+what followed included, while the RUNNING-window metrics keep their meaning; and an interrupted folder
+is summarized from what its telemetry holds."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+
+from rtcontrol.control.supervisor import FaultKind, State
+from rtcontrol.runs import metrics
+from rtcontrol.runs.folder import INCOMPLETE, incomplete_owner, mark_complete, mark_incomplete
+from rtcontrol.runs.run import summarize_interrupted
+from rtcontrol.runtime.telemetry import FIELDS, format_row
+
+
+def _rows(n_run: int = 200, n_after: int = 100) -> list[tuple[float, ...]]:
+    """A run that presses to 29 N while RUNNING, trips, and then holds 48.5 N with the brakes on."""
+    rows = []
+    for i in range(n_run + n_after):
+        r = dict.fromkeys(FIELDS, 0.0)
+        r["cycle"], r["t_s"] = float(i), i * 0.004
+        running = i < n_run
+        r["state"] = float(State.RUNNING if running else State.FAULT)
+        r["force_N"] = 29.0 * i / n_run if running else 48.5
+        r["force_ref_N"] = 25.0
+        r["fault"] = 0.0 if running else float(FaultKind.CONTACT_FORCE)
+        r["meas_z"] = 0.31
+        rows.append(tuple(r[k] for k in FIELDS))
+    return rows
+
+
+def _cols(rows: list[tuple[float, ...]]) -> dict[str, np.ndarray]:
+    a = np.array(rows)
+    return {k: a[:, i] for i, k in enumerate(FIELDS)}
+
+
+def test_whole_run_peaks_include_the_fault_and_after_the_window_metrics_do_not() -> None:
+    cols = _cols(_rows())
+    running = cols["state"] == int(State.RUNNING)
+    window = metrics.summarize({k: v[running] for k, v in cols.items()}, 0.5)
+    whole = metrics.whole_run(cols)
+    assert window["force"]["max_N"] < 29.1  # the RUNNING window, as before
+    assert whole["force_max_N"] == 48.5 and whole["cycles"] == 300
+    assert whole["states"] == ["RUNNING", "FAULT"] and whole["fault_cycles"] == 100
+    assert "RUNNING" in metrics.WINDOW_LABEL
+
+
+def test_an_interrupted_folder_is_summarized_from_its_telemetry(tmp_path: Path) -> None:
+    run = tmp_path / "run"
+    (run / "config").mkdir(parents=True)
+    mark_incomplete(run, "started")
+    assert incomplete_owner(run) is not None
+    text = ",".join(FIELDS) + "\n" + "\n".join(format_row(r) for r in _rows()) + "\n"
+    (run / "telemetry.csv").write_text(text + "299,1.19,5,0,0")  # a row cut by SIGKILL
+    s = summarize_interrupted(run, contact_threshold=0.5)
+    assert s["rows"] == 300 and s["whole_run"]["force_max_N"] == 48.5
+    assert s["safety"]["completed"] is False and s["safety"]["end_reason"].startswith("interrupted")
+    assert s["safety"]["final_state"] == "FAULT" and s["safety"]["events"][0]["kind"] == "CONTACT_FORCE"
+    assert json.loads((run / "summary.json").read_text()) == s
+    assert not (run / INCOMPLETE).exists()
+    mark_complete(run)  # idempotent
