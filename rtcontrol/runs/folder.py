@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import shutil
 import time
 from pathlib import Path
@@ -29,9 +30,38 @@ def run_folder(out: Path, name: str) -> Path:
     return folder
 
 
-def write_resolved_config(folder: Path, s: Setup, devices: DeviceConfig) -> None:
+INCOMPLETE = "incomplete"  # in a run folder from its start until its summary.json is written
+
+
+def mark_incomplete(folder: Path, why: str) -> None:
+    """Say in the folder that its run has not finished (yet): removed once summary.json is written, so a
+    folder left by a killed recorder (SIGKILL, power loss, a full disk) says so; `rtcontrol summarize`."""
+    (folder / INCOMPLETE).write_text(f"{why.rstrip()}\npid: {os.getpid()}\n")
+
+
+def incomplete_owner(folder: Path) -> int | None:
+    """The pid that marked `folder` incomplete (its recorder), or None if unmarked or unknown."""
+    try:
+        for line in (folder / INCOMPLETE).read_text().splitlines():
+            if line.startswith("pid: "):
+                return int(line[5:])
+    except (OSError, ValueError):
+        pass
+    return None
+
+
+def mark_complete(folder: Path) -> None:
+    """summary.json is written: the folder is finished."""
+    (folder / INCOMPLETE).unlink(missing_ok=True)
+
+
+def write_resolved_config(folder: Path, s: Setup, devices: DeviceConfig, experiment_bytes: bytes | None = None) -> None:
+    """config/: the four files (the experiment's `experiment_bytes` when given: the bytes that were validated)."""
     cfg = folder / "config"
-    shutil.copyfile(s.experiment.file, cfg / "experiment.yaml")
+    if experiment_bytes is None:
+        shutil.copyfile(s.experiment.file, cfg / "experiment.yaml")
+    else:
+        (cfg / "experiment.yaml").write_bytes(experiment_bytes)
     shutil.copyfile(s.platform_file, cfg / "platform.yaml")
     shutil.copyfile(s.controller_file, cfg / "controller.yaml")
     shutil.copyfile(s.devices_file, cfg / "devices.yaml")

@@ -24,8 +24,12 @@ from __future__ import annotations
 
 import contextlib
 import faulthandler
+import logging
 import os
 import signal
+import stat
+import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -33,6 +37,9 @@ from typing import Any
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.core import logs
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.runs.folder import INCOMPLETE, incomplete_owner
+from rtcontrol.runs.run import summarize_interrupted
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import TelemetryRing
 from rtcontrol.service import canlog
@@ -70,7 +77,8 @@ class Service:
         motion_gid = self.cfg.gid("motion_group")
         self.notifier = Notifier()
         self.watchdog = WatchdogGate(watchdog_usec() / 2e6)  # ping at half the WatchdogSec
-        self.server = SocketServer(self.cfg, on_drop=lambda c: self.commands.forget(c))
+        self.server = SocketServer(self.cfg, on_drop=lambda c: self.commands.forget(c),
+                                   waiting=lambda c: self.commands.waiting(c), log=self.log)
         self.ring_seen = 0
         self.rate = float(1.0 / ctx.setup.law.dt)
         self.runs = RunFolders(ctx.setup, self.rate, self.log)
@@ -98,6 +106,10 @@ class Service:
             self.loop.rt_died = True
             self.log.error("the real-time process died: finishing the run folder and exiting")
         self._drain()
+        rec = self.runs.recorder
+        if rec is not None and rec.io_error and not rec.stop_sent and not self.loop.stopped:
+            rec.stop_sent = True  # the folder cannot take the run: a controlled stop, the daemon stays up
+            self.commands.stop_for(f"run folder {rec.folder}: {rec.io_error}")
         self.runs.update(s, self.loop.rt_died)
         now = time.monotonic()
         self.commands.settle(s, now)
@@ -135,6 +147,8 @@ class Service:
         self.log.info("control socket %s (mode %04o), runs in %s", self.cfg.socket, self.cfg.socket_mode,
                       self.cfg.runs_dir)
         self.log.info("%s", can_log_line(self.can_buses, self.can_skipped))
+        threading.Thread(target=summarize_left_incomplete, args=(Path(self.cfg.runs_dir), self.log),
+                         name="summarize-incomplete", daemon=True).start()
         while True:
             self.server.poll(_TICK_S, self.commands.handle)
             self.tick()
@@ -154,6 +168,58 @@ class Service:
     def close(self) -> None:
         self.server.close()
         self.notifier.close()
+
+
+def summarize_left_incomplete(runs_dir: Path, log: logging.Logger) -> None:
+    """At start-up: the run folders a killed daemon left marked `incomplete` get their summary from their
+    telemetry (as `rtcontrol summarize` writes it), unless the process that marked one is still alive."""
+    for marker in sorted(runs_dir.glob(f"*/{INCOMPLETE}")):
+        folder = marker.parent
+        owner = incomplete_owner(folder)
+        if owner is not None and owner != os.getpid() and _alive(owner):
+            continue  # someone is recording it (rtcontrol run --sim --out into this folder)
+        try:
+            summarize_interrupted(folder)
+            log.warning("run %s was interrupted (its recorder was killed): summarized from its telemetry", folder)
+        except Exception as exc:  # noqa: BLE001 - a broken old folder must not stop the daemon
+            log.warning("run %s is marked incomplete and could not be summarized: %s", folder, exc)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:  # a zombie (killed, not yet reaped) records nothing
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
+
+
+def preflight(cfg: ServiceConfig) -> None:
+    """Before the fork (the daemon exits 2 with the reason): the socket path is free or a socket, and the
+    runs folder exists (created if need be) and takes a file."""
+    path = Path(cfg.socket)
+    with contextlib.suppress(FileNotFoundError):
+        st = os.lstat(path)
+        if not stat.S_ISSOCK(st.st_mode):
+            raise ConfigError(cfg.file, "socket", "something that is not a socket is at this path; the daemon will "
+                              "not remove it (remove it yourself, or give another --socket)", str(path))
+    runs = Path(cfg.runs_dir)
+    try:
+        runs.mkdir(parents=True, exist_ok=True)
+        fd, probe = tempfile.mkstemp(prefix=".rtcontrol-write-test-", dir=runs)
+        try:
+            os.write(fd, b"x")
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+            os.unlink(probe)
+    except OSError as exc:
+        raise ConfigError(cfg.file, "runs_dir", f"the runs folder is not writable ({exc.strerror or exc})",
+                          str(runs)) from None
 
 
 def _leave_the_loop_alone(rt_cpu: int | None) -> None:
