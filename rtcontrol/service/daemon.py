@@ -21,6 +21,7 @@ If the service process dies, the daemon stops and disarms the same way and exits
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import multiprocessing
 import os
@@ -29,12 +30,17 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from rtcontrol.control.supervisor import State
+from rtcontrol.control.supervisor import State, Supervisor
 from rtcontrol.core import logs
+from rtcontrol.core.clock import MonotonicClock
+from rtcontrol.core.errors import ConfigError, RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.devices import open_devices
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import ipc, rt
+from rtcontrol.runtime.loop import ControlLoop
 from rtcontrol.runtime.telemetry import INDEX, TelemetryRing
+from rtcontrol.service import service
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 _RUN_STATES = (State.RUNNING, State.STOPPING)
@@ -55,10 +61,6 @@ class DaemonOptions:
 
 def load_sim_info(path: Path) -> dict:
     """The addresses `hil-sim serve --info FILE` wrote (CAN channels, F/T host/port, ptys), checked."""
-    import json
-
-    from rtcontrol.core.errors import ConfigError
-
     try:
         info = json.loads(Path(path).read_text())
     except OSError as exc:
@@ -84,11 +86,6 @@ class HardwareSession:
     """The loop against the real devices of devices.yaml (SimSession's counterpart without a simulator)."""
 
     def __init__(self, s: Setup) -> None:
-        from rtcontrol.control.supervisor import Supervisor
-        from rtcontrol.core.clock import MonotonicClock
-        from rtcontrol.runs.devices import open_devices
-        from rtcontrol.runtime.loop import ControlLoop
-
         self.setup = s
         self.devices = s.devices
         clock = MonotonicClock()
@@ -245,8 +242,6 @@ class RtDriver:
 
 
 def run(opts: DaemonOptions) -> int:
-    from rtcontrol.service import service
-
     log = logs.setup("rtcontrol.rt")
     setup = Setup.load(opts.environment, opts.config_dir)
     if opts.sim_info is not None:  # the real platform's path, at the simulator process's addresses
@@ -254,8 +249,6 @@ def run(opts: DaemonOptions) -> int:
         served = {b.get("name") for b in info.get("can", [])}
         unserved = [b.name for b in setup.devices.can.buses if b.name not in served]
         if unserved:
-            from rtcontrol.core.errors import ConfigError
-
             raise ConfigError(str(opts.sim_info), "can", f"the simulator process serves no bus named "
                               f"{', '.join(unserved)} of {setup.devices.file}", sorted(n for n in served if n))
         setup = dataclasses.replace(setup, devices=setup.devices.with_addresses(info))
@@ -297,6 +290,7 @@ def run(opts: DaemonOptions) -> int:
     driver: RtDriver | None = None
     try:
         if opts.sim:
+            # the simulator (plant, emulators, numpy) only for --sim: the real platform's daemon never loads it
             from rtcontrol.runs.session import SimSession
 
             session = SimSession(setup, None, lockstep=False, telemetry=False)  # simulator steps inline
@@ -372,8 +366,6 @@ def _wait_child(pid: int, timeout_s: float) -> None:
 def main(config_dir: str | Path = CONFIG_DIR, sim: bool = False, environment: str | None = None,
          socket_path: str | None = None, runs_dir: str | None = None, sim_info: str | None = None) -> int:
     if sim and sim_info:
-        from rtcontrol.core.errors import RtControlError
-
         raise RtControlError("daemon: --sim (the embedded simulator) and --sim-info (a simulator process) "
                              "exclude each other")
     cdir = Path(config_dir)
