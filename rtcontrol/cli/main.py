@@ -71,7 +71,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 
 def _cmd_summarize(args: argparse.Namespace) -> int:
-    from rtcontrol.runs.folder import INCOMPLETE  # lazy: start-up cost (numpy, the run modules)
+    # lazy: start-up cost (numpy, the run modules)
+    from rtcontrol.runs.folder import INCOMPLETE
     from rtcontrol.runs.run import summarize_interrupted
 
     folder = Path(args.run)

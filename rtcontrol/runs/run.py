@@ -21,13 +21,20 @@ disarm.
 
 from __future__ import annotations
 
+import io
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
-from rtcontrol.control.supervisor import State
+import numpy as np
+
+from rtcontrol.control.control_law import ControlLaw
+from rtcontrol.control.experiment import Experiment
+from rtcontrol.control.supervisor import FaultKind, State
+from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.model.platform import Platform
 from rtcontrol.runs import metrics
 from rtcontrol.runs.folder import INCOMPLETE, clean_json, mark_complete, mark_incomplete, run_folder
 from rtcontrol.runs.plot import load_csv, plot_run  # matplotlib itself is imported when a plot is drawn
@@ -152,16 +159,6 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
     `completed` is false and `end_reason` says the run was interrupted; the metrics are computed as for a
     finished run. Removes the marker once the summary is written.
     """
-    import io
-
-    import numpy as np
-
-    from rtcontrol.control.control_law import ControlLaw
-    from rtcontrol.control.experiment import Experiment
-    from rtcontrol.control.supervisor import FaultKind
-    from rtcontrol.core.config import load_yaml
-    from rtcontrol.model.platform import Platform
-
     folder = Path(folder)
     text = (folder / "telemetry.csv").read_text(errors="replace")
     if text and not text.endswith("\n"):
