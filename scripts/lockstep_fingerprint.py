@@ -7,6 +7,9 @@ Used to show that a change is behaviour-neutral: run it before and after and dif
     .venv/bin/python scripts/lockstep_fingerprint.py > after.txt
     diff before.txt after.txt && echo identical
 
+`--skip whole_run --skip safety.end_reason` leaves out summary keys that a later change added, so the
+rest can still be compared with an older run.
+
 The only columns/keys dropped are the ones that measure the host's clock in a lockstep run
 (`compute_us` per cycle, `timing.compute_us` in the summary); every other byte is hashed.
 """
@@ -38,9 +41,18 @@ def _telemetry_digest(path: Path) -> tuple[str, int]:
     return hashlib.sha256(out.getvalue().encode()).hexdigest()[:16], len(rows) - 1
 
 
+SKIP: list[str] = []  # --skip KEY (dotted, repeatable): summary keys a later change added, left out of the hash
+
+
 def _summary_digest(path: Path) -> str:
     summary = json.loads(path.read_text())
     summary.get("timing", {}).pop("compute_us", None)
+    for dotted in SKIP:
+        *parents, last = dotted.split(".")
+        node = summary
+        for key in parents:
+            node = node.get(key, {})
+        node.pop(last, None)
     # the experiment's path names the checkout's folder: compare it relative to the checkout
     summary["experiment"] = str(Path(summary["experiment"]).resolve().relative_to(ROOT))
     return hashlib.sha256(json.dumps(summary, sort_keys=True).encode()).hexdigest()[:16]
@@ -48,8 +60,15 @@ def _summary_digest(path: Path) -> str:
 
 def main() -> int:
     global ROOT
-    if sys.argv[1:2] == ["--root"]:  # another checkout (its modules first on PYTHONPATH)
-        ROOT = Path(sys.argv[2]).resolve()
+    args = sys.argv[1:]
+    while args:
+        if args[0] == "--root" and len(args) > 1:  # another checkout (its modules first on PYTHONPATH)
+            ROOT = Path(args[1]).resolve()
+        elif args[0] == "--skip" and len(args) > 1:
+            SKIP.append(args[1])
+        else:
+            raise SystemExit(f"usage: {sys.argv[0]} [--root CHECKOUT] [--skip SUMMARY.KEY ...]")
+        args = args[2:]
     experiments = sorted((ROOT / "config" / "experiments").glob("*.yaml"))
     failed = 0
     with tempfile.TemporaryDirectory() as tmp:
