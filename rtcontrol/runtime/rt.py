@@ -1,9 +1,8 @@
-"""Real-time host setup and absolute-deadline sleeping for the control process.
+"""Real-time host setup for the control process (absolute-deadline sleeping is rtcontrol.core.clock's).
 
 Each knob is applied when permitted and reported when not (a clear warning, never a crash):
 SCHED_FIFO priority, mlockall, CPU affinity, gc.freeze + gc.disable, and holding
-/dev/cpu_dma_latency at 0 (as cyclictest does). `sleep_until(deadline_ns)` calls libc
-`clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME)` so periods never accumulate drift.
+/dev/cpu_dma_latency at 0 (as cyclictest does).
 """
 
 from __future__ import annotations
@@ -11,40 +10,13 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
-import errno
 import gc
 import os
 import struct
-import time
 from dataclasses import dataclass, field
 
-CLOCK_MONOTONIC = 1
-TIMER_ABSTIME = 1
 MCL_CURRENT, MCL_FUTURE = 1, 2
-
-
-class _Timespec(ctypes.Structure):
-    _fields_ = [("tv_sec", ctypes.c_long), ("tv_nsec", ctypes.c_long)]
-
-
 _libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-_clock_nanosleep = _libc.clock_nanosleep
-_clock_nanosleep.argtypes = [ctypes.c_int, ctypes.c_int, ctypes.POINTER(_Timespec), ctypes.POINTER(_Timespec)]
-_clock_nanosleep.restype = ctypes.c_int
-_ts = _Timespec()  # preallocated: sleep_until allocates nothing
-_ts_ref = ctypes.byref(_ts)
-
-
-def now_ns() -> int:
-    """CLOCK_MONOTONIC in ns (the same clock clock_nanosleep sleeps on)."""
-    return time.clock_gettime_ns(time.CLOCK_MONOTONIC)
-
-
-def sleep_until(deadline_ns: int) -> None:
-    """Sleep until CLOCK_MONOTONIC reaches deadline_ns (absolute; EINTR resumes the same deadline)."""
-    _ts.tv_sec, _ts.tv_nsec = divmod(deadline_ns, 1_000_000_000)
-    while _clock_nanosleep(CLOCK_MONOTONIC, TIMER_ABSTIME, _ts_ref, None) == errno.EINTR:
-        pass
 
 
 @dataclass
