@@ -38,6 +38,7 @@ from typing import Any
 from rtcontrol.control.supervisor import State
 from rtcontrol.core import logs
 from rtcontrol.core.errors import ConfigError
+from rtcontrol.core.procs import pid_alive
 from rtcontrol.runs.folder import INCOMPLETE, incomplete_owner
 from rtcontrol.runs.run import summarize_interrupted
 from rtcontrol.runtime import ipc
@@ -176,26 +177,13 @@ def summarize_left_incomplete(runs_dir: Path, log: logging.Logger) -> None:
     for marker in sorted(runs_dir.glob(f"*/{INCOMPLETE}")):
         folder = marker.parent
         owner = incomplete_owner(folder)
-        if owner is not None and owner != os.getpid() and _alive(owner):
+        if owner is not None and owner != os.getpid() and pid_alive(owner):
             continue  # someone is recording it (rtcontrol run --sim --out into this folder)
         try:
             summarize_interrupted(folder)
             log.warning("run %s was interrupted (its recorder was killed): summarized from its telemetry", folder)
         except Exception as exc:  # noqa: BLE001 - a broken old folder must not stop the daemon
             log.warning("run %s is marked incomplete and could not be summarized: %s", folder, exc)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:  # a zombie (killed, not yet reaped) records nothing
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return True
 
 
 def preflight(cfg: ServiceConfig) -> None:

@@ -67,16 +67,3 @@ def wait_for(what: str, cond: Callable[[], bool], timeout_s: float, procs: list[
 
 class DrillSetupError(RuntimeError):
     """The drill could not bring the two processes to the kill (the fault was never injected)."""
-
-
-def pid_alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    # a zombie still answers kill(0): it has exited
-    with contextlib.suppress(OSError):
-        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    return False

@@ -45,8 +45,9 @@ from typing import Any
 
 from drivers.canopen402.config import CanConfig, load_can_config
 from drivers.canopen402.statemachine import State402
+from rtcontrol.core.procs import pid_alive
 from rtcontrol.lab.drills.channel import cross_process_interface
-from rtcontrol.lab.drills.children import ChildProcess, DrillSetupError, pid_alive, wait_for
+from rtcontrol.lab.drills.children import ChildProcess, DrillSetupError, wait_for
 from rtcontrol.lab.drills.configs import DAEMON_FIFO_PRIORITY, SIM_FIFO_PRIORITY, experiment_copy, make_configs
 from rtcontrol.lab.drills.definitions import TARGET_MS, Drill
 from rtcontrol.lab.drills.kill_judge import LATE_LIMIT_MS, REACTION_SLACK_MS, check_run_folder, judge
