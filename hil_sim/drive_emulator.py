@@ -24,6 +24,7 @@ from pathlib import Path
 
 import can
 import canopen
+from canopen.sdo import SdoAbortedError
 
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
@@ -37,6 +38,9 @@ from drivers.canopen402.statemachine import (
 
 EMCY_PARAMETER = 0x6320  # CiA 402 "parameter error": PDO configuration the drive cannot run
 QUICK_STOP_STANDSTILL_M_PER_S = 1e-3  # below this a quick stop counts as complete
+# Without a SYNC-timed TPDO carrying the statusword (event-driven or SDO-only masters), the least time
+# Quick stop active lasts, so a master polling or waiting for the state change sees it.
+QUICK_STOP_MIN_DWELL_S = 0.05
 TIMER_MARGIN_S = 1e-4  # idle_s() wakes this long after a timer is due (tick() fires strictly after it)
 
 
@@ -144,8 +148,9 @@ class EmulatedDrive:
         self.controlword = 0
         self.command_mV = 0
         self._pending: tuple[int, int] | None = None
-        self.error_code = 0
-        self.error_register = 0
+        self.error_code = 0  # 0x603F: the newest active error (0 when none)
+        self.error_register = 0  # 0x1001: OR of the active errors' bits
+        self._errors: dict[int, int] = {}  # active error code -> its 0x1001 bits, in order of onset
         self._injected: int | None = None
         self.heartbeat_silenced = False  # test hook: stop producing heartbeats
         self._hb_period = 0.0
@@ -154,13 +159,35 @@ class EmulatedDrive:
         self._watch_timeout = 0.0
         self._last_ctrl_hb: float | None = None
         self.controller_heartbeat_lost = False
-        self._tpdo_cob = 0
-        self._rpdo_cob = 0
+        self._qs_option = 2  # 0x605A, read from the OD below
+        self._qs_since = 0.0  # clock time Quick stop active was entered
+        self._qs_reported = False  # a TPDO or SDO upload has shown Quick stop active
+        self._speed = 0.0  # |leg velocity| at the last sample, m/s
+        # PDO set-up taken at NMT start (_configure_pdos). The project's cyclic layout keeps its
+        # precompiled structs (fast); any other valid mapping goes through the object dictionary.
+        self._tpdo_cob = -1  # -1: TPDO1 disabled
+        self._rpdo_cob = -1
         self._tpdo_every = 1
+        self._tpdo_type = 1
+        self._tpdo_fast = True
+        self._rpdo_fast = True
+        self._rpdo_sync = True
+        self._tpdo_map: tuple[tuple[int, int], ...] = ()
+        self._rpdo_map: tuple[tuple[int, int, int], ...] = ()  # (index, sub, bytes)
+        self._rpdo_len = cc.RPDO1_DLC
+        self._rpdo_raw: bytes | None = None  # a synchronous generic RPDO waiting for the SYNC
+        self._tpdo_event = False  # transmission type 254/255: sent on change and by the event timer
+        self._tpdo_timer_s = 0.0
+        self._tpdo_inhibit_s = 0.0
+        self._tpdo_last = b""
+        self._tpdo_next_timer = math.inf
+        self._tpdo_last_sent = -math.inf
+        self._sw_sync = True  # the statusword goes out in a synchronous TPDO
         self._rpdo_len_error = False
         self.counts = 0
         self.velocity_counts_per_s = 0
         self._tpdo_msg = can.Message(arbitration_id=0, data=bytearray(cc.TPDO1_DLC), is_extended_id=False)
+        self._qs_option = self._value(0x605A)
         self.reset_communication()
 
     # --- NMT ------------------------------------------------------------------------------------
@@ -176,8 +203,10 @@ class EmulatedDrive:
             problem = self._configure_pdos()
             if problem is None:
                 self.nmt_state = cc.NMT_STATE_OPERATIONAL
+                self._clear_error(EMCY_PARAMETER)
+                self._tpdo_last = b""  # an event-driven TPDO goes out once on entering OPERATIONAL
             else:
-                self._emcy(EMCY_PARAMETER, problem)
+                self._raise_error(EMCY_PARAMETER, problem)
         elif command == cc.NMT_STOP:
             self.nmt_state = cc.NMT_STATE_STOPPED
         elif command == cc.NMT_PRE_OPERATIONAL:
@@ -187,6 +216,10 @@ class EmulatedDrive:
                 self.node.data_store.clear()
                 self.state = State402.SWITCH_ON_DISABLED
                 self.mode = 0
+                self._errors.clear()
+                self._injected = None
+                self._update_error_register()
+                self._qs_option = self._value(0x605A)
             else:
                 for index in [i for i in self.node.data_store if 0x1000 <= i < 0x2000]:
                     del self.node.data_store[index]
@@ -199,21 +232,94 @@ class EmulatedDrive:
             obj = obj[sub]
         return obj.decode_raw(self.node.get_data(index, sub))
 
+    def _map_entries(self, mapping: int, count: int | None = None) -> list[int]:
+        n = self._value(mapping, 0) if count is None else count
+        return [self._value(mapping, k) for k in range(1, n + 1)]
+
+    def _check_entry(self, entry: int, receive: bool) -> int:
+        """Bytes of one mapping entry; SdoAbortedError 0x06040041 if the object cannot be mapped."""
+        index, sub, bits = entry >> 16, (entry >> 8) & 0xFF, entry & 0xFF
+        od = self.node.object_dictionary
+        obj = od.get(index)
+        if obj is not None and not isinstance(obj, canopen.objectdictionary.ODVariable):
+            obj = obj.get(sub) if sub in obj else None
+        elif obj is not None and sub != 0:
+            obj = None
+        if (
+            obj is None
+            or not obj.pdo_mappable
+            or bits != len(obj)
+            or bits % 8
+            or not (obj.writable if receive else obj.readable)
+        ):
+            raise SdoAbortedError(0x06040041)  # object cannot be mapped to the PDO
+        return bits // 8
+
+    def _check_mapping(self, entries: Sequence[int], receive: bool) -> int:
+        """Total bytes of a mapping; aborts as CiA 301 says (0x06040041 / 0x06040042 over 8 bytes)."""
+        size = sum(self._check_entry(e, receive) for e in entries)
+        if size > 8:
+            raise SdoAbortedError(0x06040042)  # number and length of mapped objects exceed the PDO
+        return size
+
     def _configure_pdos(self) -> bytes | None:
-        """Check the PDO configuration on NMT start; the emulator runs only the cyclic layout."""
-        rpdo_map = tuple(self._value(0x1600, k) for k in range(1, self._value(0x1600, 0) + 1))
-        tpdo_map = tuple(self._value(0x1A00, k) for k in range(1, self._value(0x1A00, 0) + 1))
+        """Take the PDO configuration on NMT start: any valid mapping runs, as do disabled PDOs."""
+        try:
+            rpdo_map = self._map_entries(0x1600)
+            tpdo_map = self._map_entries(0x1A00)
+            self._check_mapping(rpdo_map, receive=True)
+            self._check_mapping(tpdo_map, receive=False)
+        except (SdoAbortedError, KeyError):
+            return b"MAP"
         rpdo_cob, tpdo_cob = self._value(0x1400, 1), self._value(0x1800, 1)
-        tpdo_type = self._value(0x1800, 2)
-        if rpdo_map != cc.RPDO1_MAPPING or rpdo_cob & 0x80000000:
+        rpdo_type, tpdo_type = self._value(0x1400, 2), self._value(0x1800, 2)
+        tpdo_on, rpdo_on = not tpdo_cob & 0x80000000, not rpdo_cob & 0x80000000
+        # Synchronous (0..240) and event-driven (254, 255) PDOs run; RTR-only (252, 253) and the
+        # reserved types do not: a parameter error, as a drive without them reports it.
+        if rpdo_on and not (rpdo_type <= 240 or rpdo_type >= 254):
             return b"RPDO1"
-        if tpdo_map != cc.TPDO1_MAPPING or tpdo_cob & 0x80000000 or not 1 <= tpdo_type <= 240:
+        if tpdo_on and not (tpdo_type <= 240 or tpdo_type >= 254):
             return b"TPDO1"
-        self._rpdo_cob = rpdo_cob & 0x7FF
-        self._tpdo_cob = tpdo_cob & 0x7FF
-        self._tpdo_every = tpdo_type
-        self._tpdo_msg.arbitration_id = self._tpdo_cob
+        self._rpdo_cob = rpdo_cob & 0x7FF if rpdo_on else -1
+        self._rpdo_fast = tuple(rpdo_map) == cc.RPDO1_MAPPING and rpdo_type <= 240
+        self._rpdo_sync = rpdo_type <= 240
+        self._rpdo_map = tuple((e >> 16, (e >> 8) & 0xFF, (e & 0xFF) // 8) for e in rpdo_map)
+        self._rpdo_len = sum(n for _, _, n in self._rpdo_map)
+        self._tpdo_cob = tpdo_cob & 0x7FF if tpdo_on else -1
+        self._tpdo_type = tpdo_type
+        self._tpdo_every = max(1, tpdo_type) if tpdo_type <= 240 else 1
+        self._tpdo_fast = tuple(tpdo_map) == cc.TPDO1_MAPPING and 1 <= tpdo_type <= 240
+        self._tpdo_map = tuple((e >> 16, (e >> 8) & 0xFF) for e in tpdo_map)
+        self._tpdo_event = tpdo_on and tpdo_type >= 254
+        self._tpdo_timer_s = self._value(0x1800, 5) / 1000.0 if self._tpdo_event else 0.0
+        self._tpdo_inhibit_s = self._value(0x1800, 3) * 1e-4 if self._tpdo_event else 0.0
+        self._tpdo_next_timer = math.inf
+        self._sw_sync = tpdo_on and tpdo_type <= 240 and (0x6041, 0) in self._tpdo_map
+        self._tpdo_msg.arbitration_id = max(0, self._tpdo_cob)
         return None
+
+    # --- errors (0x1001, 0x603F, EMCY) --------------------------------------------------------
+    def _update_error_register(self) -> None:
+        bits = 0
+        for b in self._errors.values():
+            bits |= b
+        self.error_register = bits
+        self.error_code = next(reversed(self._errors)) if self._errors else 0
+
+    def _raise_error(self, code: int, extra: bytes = b"") -> None:
+        """An error occurs: 0x1001 and 0x603F follow it, then the EMCY (CiA 301 §7.2.7)."""
+        self._errors.pop(code, None)
+        self._errors[code] = cc.error_register_for(code)
+        self._update_error_register()
+        self._emcy(code, extra)
+
+    def _clear_error(self, code: int) -> None:
+        """The error's cause is gone; when no error is left, EMCY 0x0000 'error reset' says so."""
+        if self._errors.pop(code, None) is None:
+            return
+        self._update_error_register()
+        if not self._errors:
+            self._emcy(0x0000)
 
     # --- SDO hooks ------------------------------------------------------------------------------
     def _on_sdo_read(self, index: int, subindex: int, od: object) -> int | None:
@@ -237,6 +343,18 @@ class EmulatedDrive:
             self.mode = value
         elif index == cc.OBJ_TARGET_VOLTAGE:
             self.command_mV = value
+        elif index == 0x605A:
+            if not 0 <= value <= 8:  # CiA 402 codes; this drive has no manufacturer-specific ones
+                raise SdoAbortedError(0x06090031 if value > 8 else 0x06090032)
+            self._qs_option = value
+        elif index in (0x1600, 0x1A00):
+            receive = index == 0x1600
+            if subindex == 0:
+                if value > max(self.node.object_dictionary[index].subindices):
+                    raise SdoAbortedError(0x06040042)
+                self._check_mapping(self._map_entries(index, value), receive)
+            elif value:
+                self._check_entry(value, receive)
         elif index == 0x1017:
             self._hb_period = value / 1000.0
             self._next_hb = self.clock()
@@ -266,14 +384,26 @@ class EmulatedDrive:
         if self.state == State402.FAULT:
             if rising_reset and self._cause_cleared():
                 self.state = State402.SWITCH_ON_DISABLED
-                self.error_code = 0
-                self.error_register = 0
                 self._injected = None
-                self._emcy(0x0000)
+                self._clear_fault()
             return
         if cw & 0x80:
             return  # fault reset outside Fault: no transition
-        self.state = next_state(self.state, cw, powered=self.powered)
+        old = self.state
+        new = next_state(old, cw, powered=self.powered)
+        if old == State402.QUICK_STOP_ACTIVE and new == State402.OPERATION_ENABLED and self._qs_option < 5:
+            new = old  # transition 16 exists for option codes 5-8 only (CiA 402)
+        if new == State402.QUICK_STOP_ACTIVE and old != new:
+            self._qs_since = self.clock()
+            self._qs_reported = False
+        self.state = new
+
+    def _clear_fault(self) -> None:
+        for code in [c for c in self._errors if c not in (EMCY_PARAMETER, cc.EMCY_PDO_LENGTH)]:
+            self._errors.pop(code)
+        self._update_error_register()
+        if not self._errors:
+            self._emcy(0x0000)
 
     def _cause_cleared(self) -> bool:
         return self.powered and not self.controller_heartbeat_lost
@@ -283,9 +413,7 @@ class EmulatedDrive:
         if self.state == State402.FAULT and self.error_code == code:
             return
         self.state = State402.FAULT
-        self.error_code = code
-        self.error_register = cc.error_register_for(code)
-        self._emcy(code)
+        self._raise_error(code)
 
     def inject_fault(self, code: int) -> None:
         self._injected = code
@@ -298,7 +426,11 @@ class EmulatedDrive:
 
     @property
     def amplifier_enabled(self) -> bool:
-        return self.powered and self.state in (State402.OPERATION_ENABLED, State402.QUICK_STOP_ACTIVE)
+        if not self.powered:
+            return False
+        if self.state == State402.QUICK_STOP_ACTIVE:
+            return self._qs_option != 0  # 0: disable drive function, the motor coasts
+        return self.state == State402.OPERATION_ENABLED
 
     @property
     def voltage(self) -> float:
@@ -307,23 +439,53 @@ class EmulatedDrive:
             return self.command_mV / 1000.0
         return 0.0
 
+    def _quick_stop_done(self) -> None:
+        """Options 0-4: Switch on disabled once stopped (transition 12); 5-8 stay (CiA 402 0x605A)."""
+        if self._qs_option <= 4:
+            self.state = State402.SWITCH_ON_DISABLED
+
     # --- cyclic ---------------------------------------------------------------------------------
     def on_rpdo(self, data: bytes | bytearray) -> None:
         if self.nmt_state != cc.NMT_STATE_OPERATIONAL:
             return
-        if len(data) != cc.RPDO1_DLC:
+        if len(data) != self._rpdo_len:
             self.counters.rpdo_malformed += 1
             if not self._rpdo_len_error:  # one EMCY per streak of bad frames
                 self._rpdo_len_error = True
-                self._emcy(cc.EMCY_PDO_LENGTH, bytes([len(data)]))
+                self._raise_error(cc.EMCY_PDO_LENGTH, bytes([len(data)]))
             return
-        self._rpdo_len_error = False
+        if self._rpdo_len_error:
+            self._rpdo_len_error = False
+            self._clear_error(cc.EMCY_PDO_LENGTH)
         self.counters.rpdos += 1
-        self._pending = cc.RPDO1.unpack(data)
+        if self._rpdo_fast:
+            self._pending = cc.RPDO1.unpack(data)
+        elif self._rpdo_sync:
+            self._rpdo_raw = bytes(data)
+        else:
+            self._write_mapped(data)  # event-driven RPDO: applied on reception
+
+    def _write_mapped(self, data: bytes | bytearray) -> None:
+        """Apply a generic RPDO through the object dictionary (the SDO write hooks act on it)."""
+        offset = 0
+        for index, sub, n in self._rpdo_map:
+            with contextlib.suppress(SdoAbortedError):
+                self.node.set_data(index, sub, bytes(data[offset : offset + n]))
+            offset += n
+
+    def _pack_mapped(self) -> bytes:
+        return b"".join(self.node.get_data(index, sub) for index, sub in self._tpdo_map)
+
+    def _send_tpdo(self, data: bytes | bytearray) -> None:
+        self._send(self._tpdo_cob, bytes(data))
+        self.counters.tpdos_sent += 1
+        if self.state == State402.QUICK_STOP_ACTIVE and (0x6041, 0) in self._tpdo_map:
+            self._qs_reported = True
 
     def sample(self, length: float, velocity: float, metres_per_count: float, length_min: float) -> None:
         self.counts = round((length - length_min) / metres_per_count)
         self.velocity_counts_per_s = round(velocity / metres_per_count)
+        self._speed = abs(velocity)
 
     def _velocity_raw(self) -> int:
         raw = round(self.velocity_counts_per_s / cc.VELOCITY_UNIT_COUNTS_PER_S)
@@ -334,19 +496,38 @@ class EmulatedDrive:
         if self.nmt_state != cc.NMT_STATE_OPERATIONAL:
             return
         self.counters.syncs += 1
-        if self.counters.syncs % self._tpdo_every == 0:
-            cc.TPDO1.pack_into(self._tpdo_msg.data, 0, self.statusword, self.counts, self._velocity_raw())
-            self._send_msg(self._tpdo_msg)
-            self.counters.tpdos_sent += 1
+        if self._tpdo_cob >= 0 and self._tpdo_type <= 240:
+            if self._tpdo_fast:
+                if self.counters.syncs % self._tpdo_every == 0:
+                    cc.TPDO1.pack_into(self._tpdo_msg.data, 0, self.statusword, self.counts, self._velocity_raw())
+                    self._send_msg(self._tpdo_msg)
+                    self.counters.tpdos_sent += 1
+                    if self.state == State402.QUICK_STOP_ACTIVE:
+                        self._qs_reported = True
+            else:
+                data = self._pack_mapped()
+                if self._tpdo_type == 0:  # synchronous acyclic: at a SYNC, when a value changed
+                    if data != self._tpdo_last:
+                        self._tpdo_last = data
+                        self._send_tpdo(data)
+                elif self.counters.syncs % self._tpdo_every == 0:
+                    self._send_tpdo(data)
         if self._pending is not None:
             cw, mv = self._pending
             self._pending = None
             self.command_mV = mv
             self.apply_controlword(cw)
-        if self.state == State402.QUICK_STOP_ACTIVE and abs(velocity) < QUICK_STOP_STANDSTILL_M_PER_S:
-            option = self._value(0x605A)
-            if option not in (5, 6, 7, 8):  # 5-8: stay in Quick stop active
-                self.state = State402.SWITCH_ON_DISABLED
+        elif self._rpdo_raw is not None:
+            raw, self._rpdo_raw = self._rpdo_raw, None
+            self._write_mapped(raw)
+        # Leave Quick stop active only once a TPDO has shown it (the latch above may have just entered it).
+        if (
+            self._sw_sync
+            and self._qs_reported
+            and self.state == State402.QUICK_STOP_ACTIVE
+            and abs(velocity) < QUICK_STOP_STANDSTILL_M_PER_S
+        ):
+            self._quick_stop_done()
 
     def on_heartbeat(self, producer: int, now: float) -> None:
         if producer == self._watch_node and self._watch_timeout > 0:
@@ -354,7 +535,7 @@ class EmulatedDrive:
             self.controller_heartbeat_lost = False
 
     def tick(self, now: float) -> None:
-        """Time-driven services: heartbeat producer and the 0x1016 consumer."""
+        """Time-driven services: heartbeat producer, the 0x1016 consumer, event-driven TPDOs."""
         if self._hb_period > 0 and now >= self._next_hb:
             self._next_hb = max(self._next_hb + self._hb_period, now)
             if not self.heartbeat_silenced:
@@ -366,12 +547,38 @@ class EmulatedDrive:
         ):
             self.controller_heartbeat_lost = True
             self.fault(cc.EMCY_HEARTBEAT)
+        if (
+            not self._sw_sync
+            and self.state == State402.QUICK_STOP_ACTIVE
+            and self._speed < QUICK_STOP_STANDSTILL_M_PER_S
+            and now - self._qs_since >= QUICK_STOP_MIN_DWELL_S
+        ):
+            # No SYNC-timed statusword to wait for: stay long enough for a poll or an event TPDO to see it.
+            self._quick_stop_done()
+        if self._tpdo_event and self.nmt_state == cc.NMT_STATE_OPERATIONAL:
+            self._event_tpdo(now)
+
+    def _event_tpdo(self, now: float) -> None:
+        """Transmission type 254/255: on a change of a mapped value (not within the inhibit time), and
+        every event-timer period."""
+        if now - self._tpdo_last_sent < self._tpdo_inhibit_s:
+            return
+        data = self._pack_mapped()
+        if data != self._tpdo_last or now >= self._tpdo_next_timer:
+            self._tpdo_last = data
+            self._tpdo_last_sent = now
+            self._tpdo_next_timer = now + self._tpdo_timer_s if self._tpdo_timer_s > 0 else math.inf
+            self._send_tpdo(data)
 
     def next_due(self) -> float:
         """The clock time at which tick() next has work: its heartbeat, or the 0x1016 consumer's timeout."""
         due = self._next_hb if self._hb_period > 0 else math.inf
         if self._last_ctrl_hb is not None and not self.controller_heartbeat_lost:
             due = min(due, self._last_ctrl_hb + self._watch_timeout)
+        if self._tpdo_event and self.nmt_state == cc.NMT_STATE_OPERATIONAL:
+            due = min(due, self._tpdo_next_timer)
+        if not self._sw_sync and self.state == State402.QUICK_STOP_ACTIVE:
+            due = min(due, self._qs_since + QUICK_STOP_MIN_DWELL_S)
         return due
 
     # --- frames out -----------------------------------------------------------------------------
@@ -422,6 +629,8 @@ class DriveEmulator:
             self._by_bus[b].append(d)
             self._sdo[b][cc.COB_SDO_RX + node] = d
         self.by_leg = {d.leg: d for d in self.drives}
+        # The plant's legs (a platform has six); a test may emulate fewer drives than legs.
+        self._n_legs = max(len(plant.leg_lengths()), max(self.by_leg, default=-1) + 1)
         self._sync_counts = [0] * len(self.buses)
         self.steps = 0
         # Wall clock across processes (hil-sim serve): answer a SYNC at once with the sample taken at
@@ -462,8 +671,8 @@ class DriveEmulator:
     def set_amplifier_power(self, on: bool, legs: Sequence[int] | None = None) -> None:
         """The e-stop circuit's contactor: cut (or restore) amplifier power."""
         with self._lock:
-            for leg in range(6) if legs is None else legs:
-                self.by_leg[leg].set_power(on)
+            for d in self.drives if legs is None else [self.by_leg[leg] for leg in legs]:
+                d.set_power(on)
             self._apply_outputs()
 
     def inject_fault(self, leg: int, code: int = cc.EMCY_OVERCURRENT) -> None:
@@ -529,6 +738,8 @@ class DriveEmulator:
         elif cid in self._sdo[b]:
             d = self._sdo[b][cid]
             d.counters.sdo_requests += 1
+            if d.nmt_state == cc.NMT_STATE_STOPPED:
+                return  # CiA 301: a stopped node answers NMT (and produces heartbeats) only
             if len(data) == 8:
                 d.node.sdo.on_request(cid, data, msg.timestamp)
         elif cc.COB_HEARTBEAT < cid <= cc.COB_HEARTBEAT + 127 and len(data) >= 1:
@@ -580,7 +791,7 @@ class DriveEmulator:
             d.sample(lengths[d.leg], velocities[d.leg], self.metres_per_count, self.length_min)
 
     def _apply_outputs(self) -> None:
-        volts = [0.0] * 6
+        volts = [0.0] * self._n_legs
         for d in self.drives:
             volts[d.leg] = d.voltage
             self.plant.set_amplifier_enabled(d.leg, d.amplifier_enabled)

@@ -457,3 +457,62 @@ def test_blocking_collect_sleeps_again_after_a_frame_that_is_not_a_tpdo(cfg, pla
         for p in peers:
             p.shutdown()
         drives.close()
+
+
+# --- quick stop option codes (0x605A, CiA 402) ----------------------------------------------------
+
+
+def _rig_with_option(cfg, platform, option):  # noqa: ANN001, ANN202
+    import dataclasses
+
+    rig = LockstepRig(dataclasses.replace(cfg, quick_stop_option=option), platform)
+    rig.bring_up()
+    return rig
+
+
+def test_quick_stop_at_standstill_is_reported_for_one_sync_then_switch_on_disabled(rig):
+    run(rig, 3)
+    assert max(abs(v) for v in rig.plant.leg_velocities()) < 1e-3  # standstill
+    rig.drives.quick_stop()
+    states = [list(run(rig, 1).state) for _ in range(4)]
+    QS, SOD = State402.QUICK_STOP_ACTIVE, State402.SWITCH_ON_DISABLED
+    # written at k, latched at SYNC k+1 after its TPDO, shown by TPDO k+2, left after it (option 2)
+    assert states == [[OE] * 6, [QS] * 6, [SOD] * 6, [SOD] * 6]
+    assert rig.drives.drain_events() == []
+
+
+def test_option_6_stays_in_quick_stop_active_and_transition_16_re_enables(cfg, platform):
+    rig = _rig_with_option(cfg, platform, 6)
+    try:
+        run(rig, 3)
+        rig.drives.quick_stop()
+        fb = run(rig, 50)
+        assert all(s is State402.QUICK_STOP_ACTIVE for s in fb.state)
+        rig.drives.enable()
+        assert run(rig, 3).all_enabled  # transition 16 (option codes 5-8)
+    finally:
+        rig.close()
+
+
+def test_option_2_has_no_transition_16(rig):
+    run(rig, 200, [6.0] * 6)
+    rig.drives.quick_stop()
+    run(rig, 2)
+    rig.drives.enable()  # Enable operation while the legs still brake: no transition 16 for codes 1-4
+    fb = rig.step()
+    assert all(s is State402.QUICK_STOP_ACTIVE for s in fb.state)
+    seen = set()
+    for _ in range(300):
+        seen.update(rig.step().state)
+    assert State402.SWITCH_ON_DISABLED in seen and rig.step().all_enabled  # stopped, then walked back up
+
+
+def test_quick_stop_option_outside_cia_402_codes_is_refused_over_sdo(cfg, platform):
+    import dataclasses
+
+    rig = LockstepRig(dataclasses.replace(cfg, quick_stop_option=99), platform)
+    try:
+        with pytest.raises(DriveStartError, match="quick stop option"):
+            rig.bring_up()
+    finally:
+        rig.close()
