@@ -35,6 +35,12 @@ from http.server import BaseHTTPRequestHandler, ThreadingHTTPServer
 from drivers.netft import rdt
 from hil_sim.interfaces import INJECT_KINDS, WrenchSource
 
+# Rated range of the ATI Gamma SI-130-10 (N, N m): cfgmr / calmr of the pages.
+GAMMA_SI_130_10_RATING = (130.0, 130.0, 400.0, 10.0, 10.0, 10.0)
+# Unit codes of the Net F/T manual (TCP cal-info / config.cgi): force 2 = N, torque 3 = N-m.
+FORCE_UNIT_N = 2
+TORQUE_UNIT_NM = 3
+
 
 class NetFTEmulator:
     def __init__(
@@ -52,6 +58,9 @@ class NetFTEmulator:
         offset: Sequence[float] = (0.0,) * 6,
         buffer_size: int = 1,
         seed: int = 0,
+        max_rating: Sequence[float] = GAMMA_SI_130_10_RATING,
+        calibration_serial: str = "FT00000",
+        config_name: str = "emulated",
     ) -> None:
         if source is None:
             self._source: Callable[[], Sequence[float]] = lambda: (0.0,) * 6
@@ -67,6 +76,11 @@ class NetFTEmulator:
         self.noise = (noise_N,) * 3 + (noise_Nm,) * 3
         self.offset = tuple(float(v) for v in offset)
         self.buffer_size = buffer_size
+        if len(max_rating) != 6:
+            raise ValueError("max_rating has 6 components (Fx Fy Fz Tx Ty Tz)")
+        self.max_rating = tuple(float(v) for v in max_rating)
+        self.calibration_serial = calibration_serial
+        self.config_name = config_name
         self._rng = random.Random(seed)
         self._lock = threading.RLock()
 
@@ -120,26 +134,80 @@ class NetFTEmulator:
         return f"http://{host}:{port}/netftapi2.xml"
 
     # --- HTTP -----------------------------------------------------------------------------------
+    @property
+    def calibration_url(self) -> str:
+        return self.http_url.replace("netftapi2.xml", "netftcalapi.xml")
+
+    @staticmethod
+    def _number(v: float) -> str:
+        """As the box writes its numbers: integers without a decimal point."""
+        return str(int(v)) if float(v).is_integer() else f"{v:g}"
+
+    def _list(self, values: Sequence[float]) -> str:
+        return ";".join(self._number(v) for v in values)  # the box separates array elements with ';'
+
     def netftapi2_xml(self) -> str:
+        """The active configuration's page, element names and formats as a Net F/T box (firmware 2.x)
+        writes them: hex status words, ';'-separated arrays, 'Enabled'/'Disabled', unit strings."""
         rate = int(round(self.rate_hz))
-        return (
-            '<?xml version="1.0" encoding="utf-8"?>\n<netft>'
-            "<prodname>rtcontrol Net F/T emulator</prodname><setcfgsel>0</setcfgsel><cfgcalsel>0</cfgcalsel>"
-            f"<cfgnam>emulated</cfgnam><cfgcpf>{self.cpf:g}</cfgcpf><cfgcpt>{self.cpt:g}</cfgcpt>"
-            "<scfgfu>N</scfgfu><scfgtu>Nm</scfgtu>"
-            f"<comrdtrate>{rate}</comrdtrate><comrdte>1</comrdte><comrdtbsiz>{self.buffer_size}</comrdtbsiz>"
-            f"<runstat>{self.status:08X}</runstat><runrate>{rate}</runrate>"
-            "</netft>\n"
+        with self._lock:
+            status = self.status
+            bias = [round(self._bias[i] * (self.cpf if i < 3 else self.cpt)) for i in range(6)]
+        host = self.address[0]
+        fields = (
+            ("prodname", "rtcontrol Net F/T emulator"),
+            ("runstat", f"0x{status:08X}"),
+            ("runrate", rate),  # the internal sample rate: here every publish() is one sample
+            ("runmcb", "0x00000000"),  # monitor condition latch: none
+            ("cfgnam", self.config_name),
+            ("cfgcalsel", 0),
+            ("cfgcalsn", self.calibration_serial),
+            ("cfgfu", FORCE_UNIT_N),
+            ("cfgtu", TORQUE_UNIT_NM),
+            ("scfgfu", "N"),
+            ("scfgtu", "Nm"),
+            ("cfgtfx", self._list((0,) * 6)),  # tool transform: none
+            ("scfgtdu", "mm"),
+            ("scfgtau", "degrees"),
+            ("cfgcpf", self._number(self.cpf)),
+            ("cfgcpt", self._number(self.cpt)),
+            ("cfgmr", self._list(self.max_rating)),
+            ("setcfgsel", 0),
+            ("setpke", 0),
+            ("setmce", 0),
+            ("setbias", self._list(bias)),
+            ("setuserfilter", 0),  # no low-pass on the box
+            ("netip", host),
+            ("comrdte", "Enabled"),
+            ("comrdtrate", rate),
+            ("comrdtbsiz", self.buffer_size),
         )
+        body = "".join(f"<{k}>{v}</{k}>" for k, v in fields)
+        return f'<?xml version="1.0"?>\n<netft>{body}</netft>\n'
+
+    def netftcalapi_xml(self) -> str:
+        """The selected calibration's page (root netftCalibration): ATI's demo reads calsn, other
+        clients calcpf/calcpt and the unit strings scalfu/scaltu."""
+        fields = (
+            ("calsn", self.calibration_serial),
+            ("calcpf", self._number(self.cpf)),
+            ("calcpt", self._number(self.cpt)),
+            ("scalfu", "N"),
+            ("scaltu", "Nm"),
+        )
+        body = "".join(f"<{k}>{v}</{k}>" for k, v in fields)
+        return f'<?xml version="1.0"?>\n<netftCalibration>{body}</netftCalibration>\n'
 
     def _start_http(self, host: str, port: int) -> None:
         emulator = self
 
         class Handler(BaseHTTPRequestHandler):
             def do_GET(self) -> None:  # noqa: N802 - http.server's naming
-                path = self.path.split("?", 1)[0]
-                if path in ("/netftapi2.xml", "/netftapi2.xml/"):
-                    body = emulator.netftapi2_xml().encode()
+                path = self.path.split("?", 1)[0].rstrip("/")
+                pages = {"/netftapi2.xml": emulator.netftapi2_xml, "/netftcalapi.xml": emulator.netftcalapi_xml}
+                page = pages.get(path)
+                if page is not None:  # one configuration and one calibration: every ?index= gets them
+                    body = page().encode()
                     self.send_response(200)
                     self.send_header("Content-Type", "text/xml")
                 else:
