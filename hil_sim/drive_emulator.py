@@ -161,7 +161,7 @@ class EmulatedDrive:
         self.controller_heartbeat_lost = False
         self._qs_option = 2  # 0x605A, read from the OD below
         self._qs_since = 0.0  # clock time Quick stop active was entered
-        self._qs_reported = False  # a TPDO or SDO upload has shown Quick stop active
+        self._qs_reported = False  # a TPDO has shown Quick stop active
         self._speed = 0.0  # |leg velocity| at the last sample, m/s
         # PDO set-up taken at NMT start (_configure_pdos). The project's cyclic layout keeps its
         # precompiled structs (fast); any other valid mapping goes through the object dictionary.

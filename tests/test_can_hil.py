@@ -516,3 +516,17 @@ def test_quick_stop_option_outside_cia_402_codes_is_refused_over_sdo(cfg, platfo
             rig.bring_up()
     finally:
         rig.close()
+
+
+def test_rpdo_length_error_emcy_carries_the_register_and_is_reset_by_a_good_rpdo(rig):
+    run(rig, 2)
+    ch = rig.cfg.buses[0].channel
+    with can.Bus(interface=rig.cfg.buses[0].interface, channel=ch) as rogue:
+        rogue.send(can.Message(arbitration_id=0x201, data=b"\x0f", is_extended_id=False))
+        rig.emulator.poll()
+    drive = rig.emulator.by_leg[0]
+    assert drive.error_code == cc.EMCY_PDO_LENGTH and drive.error_register == 0x11  # generic + communication
+    run(rig, 2)  # the driver's next RPDO has the right length
+    assert drive.error_code == 0 and drive.error_register == 0
+    log = [(r.code, r.register) for r in rig.drives.health().emcy_log if r.leg == 0]
+    assert log == [(cc.EMCY_PDO_LENGTH, 0x11), (0x0000, 0x00)]
