@@ -49,6 +49,7 @@ class Bench:
         )
         self.emulator.start_thread()
         self.network = canopen.Network()
+        self.network.NOTIFIER_CYCLE = 0.05  # so disconnect() stops its notifier thread at once
         self.network.connect(interface="virtual", channel=channel)
 
     def node(self, node_id: int = 1) -> BaseNode402:
@@ -76,10 +77,21 @@ def bench(platform):
     b.close()
 
 
+def reset(node: BaseNode402) -> None:
+    """NMT reset communication and its boot-up (asked again if the boot-up came before we listened)."""
+    for attempt in range(3):
+        node.nmt.state = "RESET COMMUNICATION"
+        try:
+            node.nmt.wait_for_bootup(2)
+            return
+        except canopen.nmt.NmtError:
+            if attempt == 2:
+                raise
+
+
 def boot(node: BaseNode402) -> None:
     """The CiA 301 start of a node whose configuration we do not touch: reset, boot-up, PDOs over SDO."""
-    node.nmt.state = "RESET COMMUNICATION"
-    node.nmt.wait_for_bootup(5)
+    reset(node)
     node.setup_402_state_machine()  # reads the TPDO/RPDO configuration the drive has (EDS defaults)
 
 
@@ -115,8 +127,7 @@ def test_base_node_402_recipe_with_the_eds_defaults_reaches_operation_enabled(be
 
 def test_pdos_disabled_sdo_only_operation(bench):
     node = bench.node()
-    node.nmt.state = "RESET COMMUNICATION"
-    node.nmt.wait_for_bootup(5)
+    reset(node)
     node.tpdo.read()
     node.rpdo.read()
     node.tpdo[1].enabled = False
@@ -133,14 +144,13 @@ def test_pdos_disabled_sdo_only_operation(bench):
 
 def test_quick_stop_active_is_seen_in_a_sync_tpdo(bench):
     node = bench.node()
-    node.nmt.state = "RESET COMMUNICATION"
-    node.nmt.wait_for_bootup(5)
+    reset(node)
     node.tpdo.read()
     node.tpdo[1].trans_type = 1  # statusword every SYNC
     node.tpdo.save()
     node.setup_402_state_machine()
     node.sdo[0x605A].raw = 2
-    bench.network.sync.start(0.01)
+    bench.network.sync.start(0.05)  # Quick stop active shows for one period
     try:
         node.nmt.state = "OPERATIONAL"
         node.state = "OPERATION ENABLED"
@@ -168,8 +178,7 @@ def test_emcy_sets_error_register_and_error_code_and_is_reset(bench):
 
 def test_unsupported_pdo_configuration_is_a_parameter_error_until_fixed(bench):
     node = bench.node()
-    node.nmt.state = "RESET COMMUNICATION"
-    node.nmt.wait_for_bootup(5)
+    reset(node)
     node.sdo[0x1800][2].raw = 252  # RTR-only: this drive has no RTR service
     node.nmt.state = "OPERATIONAL"
     assert wait_until(lambda: node.emcy.active)
