@@ -155,3 +155,19 @@ def test_repeated_overruns_are_a_fault(session: SimSession, monkeypatch: pytest.
     assert done == limit
     assert loop.missed_total == 2 * limit  # whole periods skipped, never caught up in a burst
     assert math.isclose(loop.sup.active.value, limit)
+
+
+@pytest.mark.parametrize("order", [("estop", "reset"), ("reset", "estop")])
+def test_estop_wins_over_a_reset_in_the_same_cycle(session: SimSession, order: tuple[str, str]) -> None:
+    """Issue 17 item 5: a reset queued in the cycle of a software e-stop must not discard it."""
+    loop, sim = session.loop, session.simulator
+    sim.drives.inject_fault(3)  # a latched protective stop that a reset could clear
+    run_until(loop, lambda: loop.sup.state is State.FAULT, 50)
+    loop.run_lockstep(300)
+    for name in order:
+        loop.command(name)
+    loop.run_lockstep(50)
+    assert loop.sup.state is State.ESTOP and loop.sup.active.kind is FaultKind.ESTOP_SOFTWARE
+    loop.command("reset")  # a later, deliberate reset clears it (nothing pressed)
+    loop.run_lockstep(50)
+    assert loop.sup.state is State.DISABLED

@@ -109,6 +109,7 @@ class ControlLoop:
         self._stop_cycle = -1
         self._enable_cycle = 0
         self._software_estop = False
+        self._estop_cycle = -1  # the cycle whose commands last asked for a software e-stop
         self._haptic_ref = [0.0] * 6
         self.wakeup_latency_us = math.nan
         self.compute_us = 0.0
@@ -133,6 +134,7 @@ class ControlLoop:
             sup = self.sup
             if name == "estop":
                 self._software_estop = True
+                self._estop_cycle = self.cycle  # a reset in this same cycle must not discard it
             elif name == "arm":
                 estop = self.dev.estop
                 if estop is not None and estop.pressed:
@@ -162,6 +164,9 @@ class ControlLoop:
         """Clear a latched FAULT/ESTOP if the causes are gone. Never moves: drives stay disabled."""
         sup = self.sup
         if sup.state not in (State.FAULT, State.ESTOP):
+            return
+        if self._estop_cycle == self.cycle:  # an e-stop always wins over a reset of the same cycle
+            self._notify("reset refused: a software e-stop arrived in the same cycle")
             return
         estop, ft = self.dev.estop, self.dev.ft
         cleared = True
