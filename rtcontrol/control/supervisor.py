@@ -93,11 +93,17 @@ class Limits:
     feedback_timeout_periods: int
     enable_timeout_s: float
     stop_speed: float  # m/s: STOPPING ends (-> HOLD) once every leg is slower than this
+    # issue 17: the other five F/T axes and the encoders (defaults when controller.yaml omits them)
+    max_pull: float = 60.0  # N, the tool pulled up along base z (the +z max_force's other sign)
+    max_lateral_force: float = 60.0  # N, |Fx| and |Fy| in the plate frame
+    max_torque: float = 5.0  # N m, |Tx| |Ty| |Tz| in the plate frame (half the Gamma's 10 N m range)
+    encoder_jump: float = 0.2e-3  # m a leg may move in a cycle beyond what its speed explains
 
     @classmethod
     def from_sections(cls, legs: object, s: Section) -> Limits:
         s.reject_unknown({"workspace", "max_force_N", "tracking_error_mm", "overruns_in_a_row",
-                          "feedback_timeout_periods", "enable_timeout_s", "stop_speed_mm_per_s"})
+                          "feedback_timeout_periods", "enable_timeout_s", "stop_speed_mm_per_s",
+                          "max_pull_N", "max_lateral_force_N", "max_torque_Nm", "encoder_jump_mm"})
         w = s.section("workspace")
         w.reject_unknown({"x_mm", "y_mm", "z_mm", "roll_deg", "pitch_deg", "yaw_deg"})
         lo, hi = [], []
@@ -120,6 +126,10 @@ class Limits:
             feedback_timeout_periods=s.integer("feedback_timeout_periods", 3, ge=1),
             enable_timeout_s=s.number("enable_timeout_s", 2.0, gt=0),
             stop_speed=s.number("stop_speed_mm_per_s", 1.0, gt=0) / 1000.0,
+            max_pull=s.number("max_pull_N", 60.0, gt=0),
+            max_lateral_force=s.number("max_lateral_force_N", 60.0, gt=0),
+            max_torque=s.number("max_torque_Nm", 5.0, gt=0),
+            encoder_jump=s.number("encoder_jump_mm", 0.2, gt=0) / 1000.0,
         )
 
 
