@@ -40,7 +40,8 @@ KINDS: dict[str, frozenset[str]] = {
     "haptic_corrupt": frozenset({"frames"}),
     "haptic_stop": frozenset({"duration_s"}),
     "object_appears": frozenset({"z_mm", "stiffness_N_per_m", "damping_N_s_per_m", "x_mm", "y_mm"}),
-    "force_spike": frozenset({"fx_N", "fy_N", "fz_N", "duration_s"}),
+    "force_spike": frozenset({"fx_N", "fy_N", "fz_N", "tx_Nm", "ty_Nm", "tz_Nm", "duration_s"}),
+    "encoder_jump": frozenset({"leg", "mm"}),
 }
 
 
@@ -131,6 +132,13 @@ def _parse_params(kind: str, s: Section) -> dict[str, Any]:
         p["object"] = ContactObject.from_section(Section({k: v for k, v in s.data.items() if k in keys}, s.file,
                                                          s.prefix))
     elif kind == "force_spike":
-        p["wrench"] = (s.number("fx_N", 0.0), s.number("fy_N", 0.0), s.number("fz_N", 0.0), 0.0, 0.0, 0.0)
+        p["wrench"] = (s.number("fx_N", 0.0), s.number("fy_N", 0.0), s.number("fz_N", 0.0),
+                       s.number("tx_Nm", 0.0), s.number("ty_Nm", 0.0), s.number("tz_Nm", 0.0))
         p["duration_s"] = s.number("duration_s", gt=0)
+    elif kind == "encoder_jump":
+        p["leg"] = _leg(s)
+        mm = s.number("mm")
+        if mm == 0:
+            raise s.error("mm", "must be non-zero (the jump of the leg's reported position)", mm)
+        p["offset_m"] = mm / 1000.0
     return p

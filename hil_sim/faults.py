@@ -15,7 +15,8 @@ An experiment (or a drill) lists its faults; times count from when the schedule 
       - {t_s: 2.0, kind: estop_heartbeat_loss, duration_s: 0.2}
       - {t_s: 2.1, kind: haptic_garbage, bytes: 64}
       - {t_s: 2.5, kind: object_appears, z_mm: 3.0, stiffness_N_per_m: 4700}
-      - {t_s: 3.0, kind: force_spike, fz_N: -20.0, duration_s: 0.05}
+      - {t_s: 3.0, kind: force_spike, fz_N: -20.0, duration_s: 0.05}   # also fx_N fy_N, tx_Nm ty_Nm tz_Nm
+      - {t_s: 3.5, kind: encoder_jump, leg: 2, mm: 2.0}          # the leg's reported position jumps, stays off
 
 The schedule's schema (parsing and validation: Fault, parse_faults, load_faults, the kinds and
 their keys in KINDS) is hil_sim.fault_schema, light enough for loading a run's configuration; this
@@ -140,6 +141,7 @@ class FaultInjector:
         self.sim = sim
         self.fired: list[Fired] = []
         self.gates: dict[int, DriveFrameGate] = {}
+        self.encoder_offsets: dict[int, float] = {}  # leg -> m added to its reported position
         self.on_fire: Callable[[Fired], None] | None = None
 
     def schedule(self, faults: list[Fault], t0_s: float | None = None) -> None:
@@ -202,6 +204,8 @@ class FaultInjector:
             self._later(p, sim.haptic.resume_stream, f)
         elif k == "object_appears":
             add_object(sim.plant, p["object"])
+        elif k == "encoder_jump":
+            self.encoder_jump(p["leg"], p["offset_m"])
         elif k == "force_spike":
             sim.plant.set_external_wrench(p["wrench"])
             self._later(p, lambda: sim.plant.set_external_wrench((0.0,) * 6), f)
@@ -215,6 +219,22 @@ class FaultInjector:
     def _later(self, p: dict[str, Any], undo: Callable[[], None], f: Fault) -> None:
         if "duration_s" in p:
             self.sim.at(self.sim.plant.time + p["duration_s"], undo, f"end of {f.name}")
+
+    def encoder_jump(self, leg: int, offset_m: float) -> None:
+        """Leg `leg`'s reported position (0x6064) jumps by offset_m and stays off (a slipped count, a glitch).
+
+        The emulated drive's own `sample` is wrapped on the instance: the plant and the velocity it
+        reports are untouched, only the position it sends. clear() takes the offset out again.
+        """
+        drive = self.sim.drives.by_leg[leg]
+        total = self.encoder_offsets.get(leg, 0.0) + offset_m
+        self.encoder_offsets[leg] = total
+        real = type(drive).sample.__get__(drive)
+
+        def sample(length: float, velocity: float, metres_per_count: float, length_min: float) -> None:
+            real(length + total, velocity, metres_per_count, length_min)
+
+        drive.sample = sample
 
     def gate(self, leg: int) -> DriveFrameGate:
         """The frame gate of leg `leg` (0..5), installed in place of its drive's bus on first use."""
@@ -254,6 +274,9 @@ class FaultInjector:
         sim.estop.resume_heartbeat()
         sim.haptic.resume_stream()
         sim.plant.set_external_wrench((0.0,) * 6)
+        for leg in self.encoder_offsets:
+            vars(sim.drives.by_leg[leg]).pop("sample", None)  # the class's sample again
+        self.encoder_offsets.clear()
 
     def restore(self) -> None:
         """Take the gates out again (each drive gets its own bus back)."""

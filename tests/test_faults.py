@@ -55,7 +55,8 @@ def test_schedule_errors_name_file_key_and_value(item: object, key: str, text: s
 
 
 def test_every_kind_parses_with_its_defaults() -> None:
-    needs = {"leg": 1, "delay_ms": 1, "records": 2, "duration_s": 0.1, "z_mm": 1.0, "stiffness_N_per_m": 100.0}
+    needs = {"leg": 1, "delay_ms": 1, "records": 2, "duration_s": 0.1, "z_mm": 1.0, "stiffness_N_per_m": 100.0,
+             "mm": 2.0}
     for kind, keys in KINDS.items():
         item = {"t_s": 0.0, "kind": kind, **{k: v for k, v in needs.items() if k in keys}}
         if kind != "force_spike" and kind not in ("drive_heartbeat_loss", "ft_status", "ft_stall", "haptic_stop",
@@ -238,3 +239,30 @@ def test_schedule_in_a_session_delays_tpdos_and_spikes_the_force(tmp_path: Path)
         assert "after_write" not in vars(sim) and sim.drives.by_leg[1].bus is gate.bus  # hooks taken out
     finally:
         session.close()
+
+
+def test_encoder_jump_offsets_only_the_reported_position_and_clears() -> None:
+    """Issue 17 item 4's input: leg 3's 0x6064 jumps 2 mm and stays off; the plant and the others do not."""
+    from unittest.mock import MagicMock
+
+    with pytest.raises(ConfigError, match=r"faults\[0\]\.mm"):
+        parse_faults([{"t_s": 0.0, "kind": "encoder_jump", "leg": 3, "mm": 0}], "exp.yaml")
+    (f,) = parse_faults([{"t_s": 0.0, "kind": "encoder_jump", "leg": 3, "mm": 2.0}], "exp.yaml")
+    assert f.params == {"leg": 2, "offset_m": 0.002}
+    platform = Platform.from_yaml(CONFIG / "platform.yaml")
+    rig = LockstepRig(load_can_config(CONFIG / "devices.yaml"), platform)
+    rig.bring_up()
+    try:
+        before = list(rig.step().length_m)
+        injector = FaultInjector(MagicMock(drives=rig.emulator, clock=rig.clock, steps=0))  # F/T, boards: mocks
+        injector.apply(f)
+        rig.step()
+        after = list(rig.step().length_m)
+        assert after[2] - before[2] == pytest.approx(0.002, abs=2e-6)
+        assert [after[i] - before[i] for i in (0, 1, 3, 4, 5)] == pytest.approx([0.0] * 5, abs=2e-6)
+        assert rig.plant.leg_lengths()[2] == pytest.approx(before[2], abs=2e-6)
+        injector.clear()
+        rig.step()
+        assert rig.step().length_m[2] == pytest.approx(before[2], abs=2e-6)
+    finally:
+        rig.close()
