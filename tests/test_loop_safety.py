@@ -171,3 +171,161 @@ def test_estop_wins_over_a_reset_in_the_same_cycle(session: SimSession, order: t
     loop.command("reset")  # a later, deliberate reset clears it (nothing pressed)
     loop.run_lockstep(50)
     assert loop.sup.state is State.DISABLED
+
+
+# --- issue 17 items 2-4 and 6: every measurement and command finite, six F/T axes, encoders, stalls ---
+def law_state(loop) -> list[float]:  # noqa: ANN001
+    law = loop.law
+    return [law.force_law.integral, law.impedance.z, law.impedance.z_dot, law.force_rate, law.u_fz,
+            *law.command_pose, *law.measured_pose, *law.servo.integral]
+
+
+def rearm_and_hold(session: SimSession) -> None:
+    loop = session.loop
+    loop.command("reset")
+    loop.run_lockstep(50)
+    assert loop.sup.state is State.DISABLED
+    loop.command("arm")
+    run_until(loop, lambda: loop.sup.state is State.HOLD, 3000)
+    loop.run_lockstep(100)
+    assert loop.sup.state is State.HOLD and all(math.isfinite(v) for v in loop.volts)
+
+
+def test_nan_ft_sample_trips_in_the_same_cycle_and_the_law_stays_finite(session: SimSession) -> None:
+    from rtcontrol.lab.drills.special import NonFiniteFt
+
+    loop = session.loop
+    in_force_control(session)
+    real = loop.dev.ft
+    loop.dev.ft = NonFiniteFt(real, 5)
+    cycle = loop.cycle + 1
+    loop.step()
+    assert loop.sup.state is State.FAULT
+    a = loop.sup.active
+    assert a.kind is FaultKind.NON_FINITE_FT and a.cycle == cycle and a.index == 0
+    assert all(cw == CW_QUICK_STOP for cw in last_controlwords(session))
+    loop.run_lockstep(300)
+    assert all(math.isfinite(v) for v in law_state(loop))
+    loop.dev.ft = real
+    rearm_and_hold(session)
+
+
+def test_nan_leg_length_trips_and_never_reaches_fk(session: SimSession, monkeypatch: pytest.MonkeyPatch) -> None:
+    loop = session.loop
+    in_force_control(session)
+    drives = loop.dev.drives
+    real = drives.collect
+
+    def collect(deadline=None):  # noqa: ANN001, ANN202
+        fb = real(deadline)
+        fb.length_m[2] = math.nan
+        return fb
+
+    monkeypatch.setattr(drives, "collect", collect)
+    loop.step()
+    assert loop.sup.active.kind is FaultKind.NON_FINITE_LEG and loop.sup.active.index == 2
+    loop.run_lockstep(100)
+    assert all(math.isfinite(v) for v in loop.law.measured_pose)
+    monkeypatch.setattr(drives, "collect", real)
+    rearm_and_hold(session)
+
+
+def test_nan_fk_pose_trips_and_the_law_keeps_the_last_good_pose(session: SimSession,
+                                                                 monkeypatch: pytest.MonkeyPatch) -> None:
+    loop = session.loop
+    in_force_control(session)
+    before = list(loop.law.measured_pose)
+    monkeypatch.setattr(loop.law.fk, "update", lambda lengths: [math.nan] * 6)
+    loop.step()
+    assert loop.sup.active.kind is FaultKind.NON_FINITE_POSE
+    assert loop.law.measured_pose == before
+    assert all(cw == CW_QUICK_STOP for cw in last_controlwords(session))
+
+
+def test_nan_command_is_never_written(session: SimSession, monkeypatch: pytest.MonkeyPatch) -> None:
+    loop, sim = session.loop, session.simulator
+    in_force_control(session)
+    real = loop.law.step
+
+    def step(*args):  # noqa: ANN002, ANN202
+        out = list(real(*args))
+        out[4] = math.inf
+        return out
+
+    monkeypatch.setattr(loop.law, "step", step)
+    loop.step()
+    assert loop.sup.active.kind is FaultKind.NON_FINITE_COMMAND and loop.sup.active.index == 4
+    assert list(loop.volts) == [0.0] * 6
+    assert all(cw == CW_QUICK_STOP for cw in last_controlwords(session))  # the quick stop in this cycle
+    assert all(pending[1] == 0 for pending in (d._pending for d in sim.drives.drives))  # noqa: SLF001
+    monkeypatch.setattr(loop.law, "step", real)
+    loop.run_lockstep(300)
+    rearm_and_hold(session)
+
+
+def wrench_fault(session: SimSession, fault: dict, phase: str = "force") -> object:
+    from hil_sim.faults import FaultInjector, parse_faults
+
+    loop = session.loop
+    if phase == "force":
+        in_force_control(session)
+    else:
+        loop.run_lockstep(50)
+    FaultInjector(session.simulator).schedule(parse_faults([{"t_s": 0.0, **fault}]))
+    run_until(loop, lambda: loop.sup.state is State.FAULT, 30)
+    return loop.sup.active
+
+
+@pytest.mark.parametrize(("fault", "kind", "index"), [
+    ({"kind": "force_spike", "fz_N": 500.0, "duration_s": 0.05}, FaultKind.FT_OVER_RANGE, 2),  # a +500 N pull
+    ({"kind": "force_spike", "fz_N": 100.0, "duration_s": 0.05}, FaultKind.PULL_FORCE, 2),
+    ({"kind": "force_spike", "fx_N": 1000.0, "duration_s": 0.05}, FaultKind.FT_OVER_RANGE, 0),
+    ({"kind": "force_spike", "fy_N": -100.0, "duration_s": 0.05}, FaultKind.LATERAL_FORCE, 1),
+    ({"kind": "force_spike", "tz_Nm": 20.0, "duration_s": 0.05}, FaultKind.FT_OVER_RANGE, 5),
+    ({"kind": "force_spike", "tz_Nm": -7.0, "duration_s": 0.05}, FaultKind.TORQUE_LIMIT, 5),
+])
+def test_every_ft_axis_is_supervised(session: SimSession, fault: dict, kind: FaultKind, index: int) -> None:
+    event = wrench_fault(session, fault)
+    assert event.kind is kind and event.index == index
+
+
+def test_a_2mm_encoder_jump_while_holding_trips_with_its_leg(session: SimSession) -> None:
+    from hil_sim.faults import FaultInjector, parse_faults
+
+    loop, sim = session.loop, session.simulator
+    loop.run_lockstep(50)
+    assert loop.sup.state is State.HOLD
+    z0 = sim.plant.pose()[2]
+    FaultInjector(sim).schedule(parse_faults([{"t_s": 0.0, "kind": "encoder_jump", "leg": 4, "mm": 2.0}]))
+    cycle = loop.cycle + 1
+    run_until(loop, lambda: loop.sup.state is State.FAULT, 5)
+    a = loop.sup.active
+    assert a.kind is FaultKind.ENCODER_JUMP and a.index == 3 and a.cycle == cycle
+    loop.run_lockstep(100)
+    assert abs(sim.plant.pose()[2] - z0) < 20e-6  # the servo never chased it
+
+
+def test_an_encoder_jump_in_a_move_trips_too(session: SimSession) -> None:
+    event = wrench_fault(session, {"kind": "encoder_jump", "leg": 1, "mm": -1.0})
+    assert event.kind is FaultKind.ENCODER_JUMP and event.index == 0
+
+
+def test_a_stall_longer_than_the_feedback_timeout_is_a_fault(session: SimSession,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
+    """A 3 s stall of one cycle: before, one overrun and RUNNING went on."""
+    loop = session.loop
+    in_force_control(session)
+    clock = SteppedClock(start_ns=10**12)
+    real_step = loop.step
+    stalls = [3.0]
+
+    def step() -> None:
+        real_step()
+        clock.advance(loop.period_ns // 2 + (int(stalls.pop() * 1e9) if stalls else 0))
+
+    monkeypatch.setattr(loop, "step", step)
+    loop.lockstep = False
+    loop.run_wallclock(10, until=lambda: loop.sup.state is State.FAULT, clock=clock)
+    a = loop.sup.active
+    assert loop.sup.state is State.FAULT and a.kind is FaultKind.REALTIME_STALL
+    assert a.value == 3001 and a.limit == session.setup.limits.feedback_timeout_periods

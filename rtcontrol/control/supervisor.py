@@ -54,6 +54,17 @@ class FaultKind(IntEnum):
     FK_NOT_CONVERGED = 35
     DEADLINE_OVERRUNS = 40  # too many consecutive missed deadlines
     ENABLE_TIMEOUT = 41  # drives did not reach Operation enabled in time
+    # Appended (issue 17); telemetry records these values, so new kinds go at the end.
+    NON_FINITE_FT = 60  # a NaN/inf F/T value; index 0-5 the raw sensor axis, 6-11 the filtered wrench, 12 fz_base
+    NON_FINITE_LEG = 61  # a NaN/inf leg feedback; index = leg (length), 6 + leg (velocity)
+    NON_FINITE_POSE = 62  # the FK pose came out NaN/inf; index = pose component
+    NON_FINITE_COMMAND = 63  # the law's output volts; index = leg (never written: zeros and a quick stop)
+    FT_OVER_RANGE = 64  # a raw F/T axis at the sensor's range (saturated); index = axis 0-5
+    PULL_FORCE = 65  # the tool pulled up (base z) beyond max_pull_N
+    LATERAL_FORCE = 66  # plate-frame x or y force beyond max_lateral_force_N; index = axis 0/1
+    TORQUE_LIMIT = 67  # plate-frame torque beyond max_torque_Nm; index = axis 3-5
+    ENCODER_JUMP = 68  # a leg moved further in one cycle than its speed allows; index = leg
+    REALTIME_STALL = 69  # a cycle's gap since the previous one exceeded the feedback timeout
 
 
 ESTOP_KINDS = frozenset(
@@ -255,3 +266,136 @@ class Supervisor:
     def _go(self, state: State) -> None:
         self.state = state
         self.transitions += 1
+
+
+# --- issue 17: what is measured and commanded, checked every cycle -------------------------------
+FT_RANGE_FRACTION = 0.98  # a raw F/T value this close to the sensor's range counts as saturated
+
+
+def first_non_finite(values: Sequence[float]) -> int:
+    """Index of the first NaN/inf in `values`, -1 when all are finite.
+
+    One sum and one isfinite when they are (the per-cycle case): a NaN or an inf anywhere makes the
+    sum non-finite. Only a sum of huge finite values overflows to inf; the scan then finds nothing.
+    """
+    if math.isfinite(sum(values)):
+        return -1
+    for i, v in enumerate(values):
+        if not math.isfinite(v):
+            return i
+    return -1
+
+
+class MeasurementChecks:
+    """The checks beside the supervisor's limits: finiteness, the other F/T axes, encoder jumps, stalls.
+
+    Each trips a named fault on `sup` in the cycle it sees the cause (libfranka checks every command
+    it sends likewise). The encoder check keeps each leg's last fresh sample (preallocated).
+    `ft_range`: the sensor's range per axis (platform.yaml ft_sensor range_N + range_Nm), None: unknown.
+    """
+
+    def __init__(self, sup: Supervisor, ft_range: Sequence[float] | None = None) -> None:
+        self.sup = sup
+        rng = ft_range if ft_range is not None else (math.inf,) * 6
+        self.ft_saturated = tuple(float(r) * FT_RANGE_FRACTION for r in rng)
+        self._length = [math.nan] * 6  # each leg's last fresh sample: length, rate, loop clock (ns)
+        self._rate = [0.0] * 6
+        self._ns = [0] * 6
+
+    def ft_finite(self, cycle: int, sensor: Sequence[float], wrench: Sequence[float], fz_base: float) -> bool:
+        i = first_non_finite(sensor)
+        if i < 0:
+            i = first_non_finite(wrench)
+            if i >= 0:
+                i += 6
+            elif not math.isfinite(fz_base):
+                i = 12
+        if i < 0:
+            return True
+        value = sensor[i] if i < 6 else wrench[i - 6] if i < 12 else fz_base
+        return not self.sup.trip(FaultKind.NON_FINITE_FT, cycle, value, 0.0, i)
+
+    def legs_finite(self, cycle: int, lengths: Sequence[float], rates: Sequence[float]) -> bool:
+        i = first_non_finite(lengths)
+        if i >= 0:
+            return not self.sup.trip(FaultKind.NON_FINITE_LEG, cycle, lengths[i], 0.0, i)
+        i = first_non_finite(rates)
+        if i >= 0:
+            return not self.sup.trip(FaultKind.NON_FINITE_LEG, cycle, rates[i], 0.0, 6 + i)
+        return True
+
+    def pose_finite(self, cycle: int, pose: Sequence[float]) -> bool:
+        i = first_non_finite(pose)
+        return i < 0 or not self.sup.trip(FaultKind.NON_FINITE_POSE, cycle, pose[i], 0.0, i)
+
+    def command_finite(self, cycle: int, volts: Sequence[float]) -> bool:
+        i = first_non_finite(volts)
+        return i < 0 or not self.sup.trip(FaultKind.NON_FINITE_COMMAND, cycle, volts[i], 0.0, i)
+
+    def wrench(self, cycle: int, sensor: Sequence[float], wrench: Sequence[float], fz_base: float) -> bool:
+        """Saturation of each raw axis (both signs), then pull, lateral force and torques against the limits.
+
+        The +z contact force is Supervisor.check_motion's; this is every other axis and sign.
+        """
+        sat, trip = self.ft_saturated, self.sup.trip
+        for i in range(6):
+            v, h = sensor[i], sat[i]
+            if v >= h or v <= -h:
+                return not trip(FaultKind.FT_OVER_RANGE, cycle, v, h, i)
+        lim = self.sup.limits
+        if fz_base > lim.max_pull:
+            return not trip(FaultKind.PULL_FORCE, cycle, fz_base, lim.max_pull, 2)
+        h = lim.max_lateral_force
+        for i in (0, 1):
+            v = wrench[i]
+            if v > h or v < -h:
+                return not trip(FaultKind.LATERAL_FORCE, cycle, v, h, i)
+        h = lim.max_torque
+        for i in (3, 4, 5):
+            v = wrench[i]
+            if v > h or v < -h:
+                return not trip(FaultKind.TORQUE_LIMIT, cycle, v, h, i)
+        return True
+
+    def encoders(self, cycle: int, now_ns: int, lengths: Sequence[float], rates: Sequence[float],
+                 fresh: Sequence[bool], check: bool) -> bool:
+        """Each fresh leg's change since its last fresh sample against the speed it reported.
+
+        Allowed: min(max(|rate then|, |rate now|), leg velocity limit) x the time between the two
+        samples + limits.encoder_jump. So a jump while holding (rates ~0) is caught at encoder_jump,
+        and no reported speed admits more than the legs can physically do. `check`: trip (the
+        enabled states); the samples are kept in every state so the first enabled cycle has one.
+        """
+        lim = self.sup.limits
+        vmax, slack = lim.leg_velocity, lim.encoder_jump
+        last_l, last_v, last_t = self._length, self._rate, self._ns
+        ok = True
+        for i in range(6):
+            if not fresh[i]:
+                continue
+            length, rate = lengths[i], rates[i]
+            d = length - last_l[i]  # NaN before the first sample: no trip
+            if check and ok and (d > slack or d < -slack):  # within the slack: allowed at any speed
+                speed = abs(rate)
+                v0 = abs(last_v[i])
+                if v0 > speed:
+                    speed = v0
+                if speed > vmax:
+                    speed = vmax
+                allowed = speed * (now_ns - last_t[i]) * 1e-9 + slack
+                if d > allowed or d < -allowed:
+                    ok = not self.sup.trip(FaultKind.ENCODER_JUMP, cycle, d, allowed, i)
+            last_l[i] = length
+            last_v[i] = rate
+            last_t[i] = now_ns
+        return ok
+
+    def stall(self, cycle: int, missed_periods: int) -> bool:
+        """A cycle whose gap since the previous one (missed + 1 periods) exceeds the feedback timeout.
+
+        The feedback timeouts count cycles, so a stalled process sees none of them expire: a 3 s
+        stall would otherwise be one overrun and RUNNING would resume on 3 s old decisions.
+        """
+        limit = self.sup.limits.feedback_timeout_periods
+        gap = missed_periods + 1
+        return gap <= limit or not self.sup.trip(FaultKind.REALTIME_STALL, cycle, float(gap), float(limit))

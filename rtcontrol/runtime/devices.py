@@ -1,7 +1,7 @@
 """What the loop uses of each device: the read/write seam, as typed Protocols (no driver imported here).
 
     LegDrivesPort    send_sync -> collect (DriveFeedback) ... write(volts); state targets; events
-    ForceSensorPort  read -> FtReading (force along base z, age, fault)
+    ForceSensorPort  read -> FtReading (force along base z, the six axes raw and filtered, age, fault)
     EStopPort        poll -> reason_bits (ESTOP_* below), pressed, reset
     HapticPort       step -> the operator's pose offset (mm, degrees) with force feedback out
 
@@ -92,6 +92,10 @@ class FtReading(Protocol):
     @property
     def fz_base(self) -> float: ...  # force along the base z axis (N), the tool pushed down is negative
     @property
+    def sensor(self) -> Sequence[float]: ...  # sensor frame, calibrated and biased, unfiltered (N, N m)
+    @property
+    def wrench(self) -> Sequence[float]: ...  # plate frame, gravity-compensated, filtered (N, N m)
+    @property
     def age(self) -> int: ...  # control periods since the last new record
     @property
     def fault(self) -> int: ...  # FT_OK, FT_TIMEOUT or FT_STATUS
@@ -160,6 +164,7 @@ class _Nothing:
     state: tuple[Named, ...] = ()
     all_fresh = all_enabled = False
     fz_base = 0.0
+    sensor = wrench = (0.0,) * 6
     age = fault = status = 0
 
 

@@ -5,9 +5,10 @@
             ft.read(), estop.poll()     newest F/T sample, e-stop board
             operator commands           queued by command(), applied here
             -> MeasuredState            one preallocated snapshot, refilled in place
-    update  supervise                   e-stop, drive/F/T faults, FK, limits  (rtcontrol.control.supervisor)
+    update  supervise                   e-stop, drive/F/T faults, FK, limits  (rtcontrol.control.supervisor);
+                                        every input finite, the six F/T axes, encoder jumps (MeasurementChecks)
             state actions + the law     FK, force law, impedance, fuzzy gain, IK, leg servos (a `Law`)
-            -> six volts
+            -> six volts, checked finite (else zeros and a quick stop in this cycle)
     write   drives.write(volts)         RPDOs [+ haptic force feedback]
     record  one fixed-size telemetry record into the shared-memory ring
 
@@ -19,7 +20,8 @@ not the controller's comes back in `Devices.foreign` and is left out of compute_
 
 Wall-clock mode sleeps to absolute deadlines (clock_nanosleep TIMER_ABSTIME); a cycle that
 overruns skips whole periods (counted; never caught up in a burst) and `overruns_in_a_row`
-consecutive overruns are a fault. Lockstep mode runs the same cycle without sleeping on a
+consecutive overruns are a fault, and so is one cycle whose gap exceeds the feedback timeout (a
+stall: the timeouts count cycles, so they cannot see it). Lockstep mode runs the same cycle without sleeping on a
 stepped clock, advanced one period at the start of each cycle, so runs are deterministic and
 machine-speed independent.
 
@@ -38,13 +40,15 @@ from typing import cast
 
 from rtcontrol.control.experiment import Experiment, ReferenceTrack
 from rtcontrol.control.shaping import RateLimiter
-from rtcontrol.control.supervisor import FaultKind, State, Supervisor
+from rtcontrol.control.supervisor import FaultKind, MeasurementChecks, State, Supervisor, first_non_finite
 from rtcontrol.core.clock import Clock, MonotonicClock
 from rtcontrol.core.errors import KinematicsError
 from rtcontrol.runtime.devices import ESTOP_BUTTON, ESTOP_RELAY_OPEN, FT_STATUS, Devices, MeasuredState, Named
 from rtcontrol.runtime.law import Law
 from rtcontrol.runtime.telemetry import INDEX, TelemetryRing
 from rtcontrol.runtime.timer import PeriodicTimer
+
+isfinite = math.isfinite
 
 _I = INDEX
 # the record layout _record writes by offset (checked against telemetry.FIELDS at import)
@@ -77,6 +81,10 @@ class ControlLoop:
         self.law = law
         self.platform = law.platform
         self.sup = supervisor
+        ft_mount = law.platform.ft_sensor
+        # finiteness, the F/T axes besides +z, encoder jumps, stalls (issue 17)
+        self.checks = MeasurementChecks(supervisor, None if ft_mount is None else
+                                        (*ft_mount.range_N, *ft_mount.range_Nm))
         self.dev = devices
         self.shaper = shaper
         self.ring = ring
@@ -238,18 +246,15 @@ class ControlLoop:
             sup.trip(FaultKind.ESTOP_SOFTWARE, k, 1.0, 0.0)
         for ev in drives.drain_events():  # rare: a dict lookup per event
             sup.trip(self._drive_faults.get(ev.kind, FaultKind.DRIVE_FAULT), k, float(ev.code), 0.0, ev.leg)
-        if sup.state in _ENERGISED:
+        energised = sup.state in _ENERGISED
+        if energised:
             if ft.fault == FT_STATUS:
                 sup.trip(FaultKind.FT_STATUS, k, float(ft.status), 0.0)
             elif ft.age >= sup.limits.feedback_timeout_periods:
                 sup.trip(FaultKind.FT_TIMEOUT, k, float(ft.age), float(sup.limits.feedback_timeout_periods))
-        fk_ok = True
-        if fb.all_fresh:
-            try:
-                law.estimate_pose(fb.length_m)
-            except KinematicsError as exc:
-                fk_ok = False
-                sup.trip(FaultKind.FK_NOT_CONVERGED, k, exc.residual, law.platform.fk_tolerance)
+        fk_ok = self._check_measurements(m, energised)
+        if fb.all_fresh and fk_ok:
+            fk_ok = self._estimate_pose(k, fb.length_m)
         mp = law.measured_pose
         off, home = self.offset, self.home
         for i in range(6):
@@ -313,11 +318,52 @@ class ControlLoop:
                 sup.stopped()
                 self.finished_runs += 1
                 self._notify("HOLD: run finished")
+        if volts is not self.zeros and first_non_finite(volts) >= 0:
+            volts = self._non_finite_command(k, volts)
         if volts is not self.zeros and not entered and sup.state in _STOPPED:
             volts = self.zeros
         self.volts = volts
         self.force_ref = force_ref if force_ref is not None else 0.0
         return volts
+
+    def _check_measurements(self, m: MeasuredState, energised: bool) -> bool:
+        """This cycle's F/T sample and leg feedback: finite (every state), the F/T's other axes and the
+        encoders (enabled states). False when the legs must not go into FK (non-finite)."""
+        checks, ft, fb, k = self.checks, m.ft, m.drives, m.cycle
+        lengths, rates = fb.length_m, fb.velocity_m_per_s
+        # one sum is non-finite if any of its terms is: the scan for which one only when it is
+        if isfinite(sum(ft.sensor) + sum(ft.wrench) + ft.fz_base + sum(lengths) + sum(rates)):
+            ft_ok = legs_ok = True
+        else:
+            ft_ok = checks.ft_finite(k, ft.sensor, ft.wrench, ft.fz_base)
+            legs_ok = checks.legs_finite(k, lengths, rates)
+        if legs_ok:
+            checks.encoders(k, m.now_ns, lengths, rates, fb.fresh, energised)
+        if ft_ok and energised:
+            checks.wrench(k, ft.sensor, ft.wrench, ft.fz_base)
+        return legs_ok
+
+    def _estimate_pose(self, k: int, lengths: Sequence[float]) -> bool:
+        """FK of this cycle's legs; a failed or non-finite pose trips and leaves the law on the last good one."""
+        law = self.law
+        before = law.measured_pose  # FK returns a new list: this one stays the last good estimate
+        try:
+            pose = law.estimate_pose(lengths)
+        except KinematicsError as exc:
+            self.sup.trip(FaultKind.FK_NOT_CONVERGED, k, exc.residual, law.platform.fk_tolerance)
+            return False
+        if self.checks.pose_finite(k, pose):
+            return True
+        # never leave NaN in the law (its FK warm start, the F/T's orientation): re-seed it at the last good pose
+        law.reset(before if first_non_finite(before) < 0 else self.hold_pose)
+        return False
+
+    def _non_finite_command(self, k: int, volts: Sequence[float]) -> Sequence[float]:
+        """The law produced NaN/inf volts: trip, write zeros and put the quick stop in this cycle's RPDOs
+        (the FAULT state's own entry repeats it next cycle). The driver's NaN->0 mV stays a last resort."""
+        self.checks.command_finite(k, volts)
+        self.dev.drives.quick_stop()
+        return self.zeros
 
     def _haptic_target(self, now: int, target: list[float], force: float) -> list[float]:
         # the object pushes the platform down: the operator feels that force along -z
@@ -416,6 +462,8 @@ class ControlLoop:
             self._missed_this_cycle = missed > 0
             if missed:  # overran into the next period(s): skipped, the command held
                 self.missed_total += missed
+                if self.sup.state in _ARMED:  # longer than the feedback timeouts: nothing measured is current
+                    self.checks.stall(self.cycle, missed)
                 self.overruns_in_a_row += 1
                 if self.overruns_in_a_row >= limit:
                     self.sup.trip(FaultKind.DEADLINE_OVERRUNS, self.cycle, self.overruns_in_a_row, limit)

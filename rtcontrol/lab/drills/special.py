@@ -1,8 +1,11 @@
-"""The in-process drills whose input is not a simulator fault: the overrun burst and the modelled kill.
+"""The in-process drills whose input is not a simulator fault: overruns, a stall, a NaN sample, the modelled kill.
 
 `overrun_burst` makes every cycle take 2.5 periods and runs the loop's own wall-clock policy (the
 one periodic timer) until the supervisor trips; in lockstep on the simulator's clock, where sleeping
-sets the time. `model_kill` stops the controller dead and keeps the simulator running without it.
+sets the time. `stall` does the same with one cycle that takes longer than the feedback timeouts.
+`NonFiniteFt` hands the loop NaN F/T samples (the RDT wire carries int32 counts, so a NaN can only
+come from the controller's side: calibration, bias, frames, the filter). `model_kill` stops the
+controller dead and keeps the simulator running without it.
 """
 
 from __future__ import annotations
@@ -14,6 +17,7 @@ from rtcontrol.control.supervisor import State
 from rtcontrol.core.clock import MonotonicClock
 from rtcontrol.lab.drills.definitions import Bounds
 from rtcontrol.lab.drills.observer import Observer, ms_between
+from rtcontrol.runtime.devices import ForceSensorPort, FtReading
 from rtcontrol.runtime.loop import ControlLoop
 from rtcontrol.runtime.timer import PeriodicTimer
 
@@ -52,6 +56,92 @@ def overrun_burst(loop: ControlLoop, sim_clock: Any, obs: Observer, lockstep: bo
     finally:
         del loop.step
         loop.advance_clock, loop.lockstep = saved_adv, saved_lockstep
+
+
+def stall(loop: ControlLoop, sim_clock: Any, obs: Observer, lockstep: bool, stall_periods: float) -> None:  # noqa: ANN401
+    """One cycle takes `stall_periods` periods (the real-time process stalled), then the loop runs on.
+
+    Lockstep: on the simulated clock (the simulator does not advance in the stall, as the embedded one
+    in wall clock does not: its plant steps per SYNC). The supervisor must trip after that cycle.
+    """
+    sup = loop.sup
+    real_step = loop.step
+    period = loop.period_ns
+    first = [True]
+
+    def slow_step() -> None:
+        if not first[0]:
+            real_step()
+            return
+        first[0] = False
+        obs.mark_input(sim_clock.ns(), loop.cycle + 1)
+        real_step()
+        if lockstep:
+            sim_clock.advance(int(stall_periods * period))
+        else:
+            time.sleep(stall_periods * period / 1e9)
+
+    saved_adv, saved_lockstep = loop.advance_clock, loop.lockstep
+    loop.step = slow_step  # type: ignore[method-assign]
+    try:
+        timer_clock = None
+        if lockstep:
+            timer_clock = sim_clock
+            loop.advance_clock = None
+
+        def check() -> bool:
+            obs.tick()
+            return sup.state is State.FAULT or not first[0] and loop.cycle > obs.input_cycle + 10
+
+        loop.run_wallclock(20, until=check, clock=timer_clock)
+    finally:
+        del loop.step
+        loop.advance_clock, loop.lockstep = saved_adv, saved_lockstep
+
+
+class _NanSample:
+    """An F/T reading with every axis NaN; age, fault and status copied from the real one."""
+
+    def __init__(self) -> None:
+        nan = float("nan")
+        self.sensor = [nan] * 6
+        self.wrench = [nan] * 6
+        self.fz_base = nan
+        self.age = 0
+        self.fault = 0
+        self.status = 0
+
+
+class NonFiniteFt:
+    """The loop's F/T device with its next `samples` readings NaN on every axis (then the real ones)."""
+
+    def __init__(self, inner: ForceSensorPort, samples: int) -> None:
+        self.inner = inner
+        self.left = samples
+        self._nan = _NanSample()
+
+    @property
+    def fault(self) -> int:
+        return self.inner.fault
+
+    @property
+    def biasing(self) -> bool:
+        return self.inner.biasing
+
+    def read(self, orientation: Any = None) -> FtReading:  # noqa: ANN401 - as ForceSensorPort.read
+        s = self.inner.read(orientation)
+        if self.left <= 0:
+            return s
+        self.left -= 1
+        n = self._nan
+        n.age, n.fault, n.status = s.age, s.fault, s.status
+        return n
+
+    def reset_fault(self) -> bool:
+        return self.inner.reset_fault()
+
+    def close(self) -> None:
+        self.inner.close()
 
 
 def model_kill(sim: Any, obs: Observer, period_ns: int, cycles: int, lockstep: bool,  # noqa: ANN401 - Simulator
