@@ -21,6 +21,7 @@ from rtcontrol.runtime.telemetry import FIELDS
 EXPERIMENTS = CONFIG_DIR / "experiments"
 DRILLS = {d.name: d for d in drills_for(Setup.load(EXPERIMENTS / FREE, CONFIG_DIR))}
 BUTTON = ("estop_free_motion", "estop_in_contact", "estop_force_hold")
+ISSUE_17 = ("ft_nan_sample", "ft_lateral_over_range", "ft_pull", "encoder_jump")
 
 
 def run(name: str, tmp_path: Path, config_dir: Path = CONFIG_DIR, lockstep: bool = True, **bounds: float) -> dict:
@@ -53,6 +54,12 @@ def test_drill_passes_in_lockstep(name: str, tmp_path: Path) -> None:  # tests/t
         assert row["input_to_off_ms"] == 0.0
     elif name == "overrun_burst":
         assert row["detect_cycles"] == 19 and row["qs_cycle_offset"] == 1
+    elif name == "realtime_stall":  # issue 17 item 6: the stalled cycle itself trips, quick stop in the next
+        assert row["detect_cycles"] == 0 and row["qs_cycle_offset"] == 1
+    elif name in ISSUE_17:  # NaN sample, lateral over-range, encoder jump: the cycle that reads it; the pull filtered
+        bound = definitions.PULL_DETECT_CYCLES if name == "ft_pull" else 0
+        assert row["detect_cycles"] <= bound and row["qs_cycle_offset"] == 0
+        assert row["qs_to_off_ms"] <= definitions.PROTECTIVE_OFF_MS
     else:
         assert row["qs_cycle_offset"] == 0 and row["qs_to_off_ms"] <= 20.0
     if name in ("estop_software", "estop_heartbeat_lost"):

@@ -48,7 +48,8 @@ class Drill:
     expect_kind: str  # FaultKind name, or the drives' EMCY for the SIGKILL drill
     category: str
     bounds: Bounds
-    special: str = ""  # "" | "overrun" | "sigkill" (in-process model) | "sigkill_process" (two processes)
+    # "" | "overrun" | "stall" | "ft_nan" | "sigkill" (in-process model) | "sigkill_process" (two processes)
+    special: str = ""
 
     @property
     def expected_text(self) -> str:
@@ -58,6 +59,17 @@ class Drill:
 FREE = "free-space-precision.yaml"
 FIG9 = "fig9-sponge-5N.yaml"
 HARDWIRED = "Cat 0 by the board's relay (amplifier power cut, no software); software quick stop + latch as monitor"
+FT_NAN_SAMPLES = 5  # the NaN F/T drill: this many samples (issue 17: one bad sample, 5 cycles)
+# the stall drill: one cycle takes this many feedback timeouts (well under the e-stop board's and the drives' own)
+STALL_TIMEOUTS = 4
+PULL_N = 100.0  # the pull drill: within the sensor's z range (400 N), above max_pull_N (60 N)
+LATERAL_N = 1000.0  # the lateral drill: far over the sensor's x range (130 N), issue 17
+# a knock, not a sustained shove: 1000 N held for 50 ms pushes the braked plate on for ~70 ms (the
+# environment's doing, outside the stop bound)
+LATERAL_S = 0.01
+ENCODER_JUMP_MM = 2.0  # the encoder-jump drill, issue 17
+# the pull is seen through the F/T low-pass (Butterworth 100 Hz at 1 kHz): it crosses 60 N of 100 N in a few cycles
+PULL_DETECT_CYCLES = 5
 PROTECTIVE = "software protective stop (Cat 2 layer): quick stop, then disable voltage; latched until reset"
 CONSUMER = "drives' own heartbeat consumer (0x1016): fault reaction, amplifier off, independent of the daemon"
 
@@ -99,6 +111,28 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
               "quick stop goes in the next cycle's RPDOs",
               Bounds(detect_cycles=overruns - 1, qs_after_trip_cycles=1, disabled_after_qs_ms=PROTECTIVE_OFF_MS),
               special="overrun"),
+        Drill("ft_nan_sample", f"{FT_NAN_SAMPLES} NaN F/T samples (every axis) while holding 5 N on the sponge", FIG9,
+              "force_hold", (), "FAULT", "NON_FINITE_FT", PROTECTIVE + "; the law never sees the NaN",
+              Bounds(detect_cycles=0, disabled_after_qs_ms=PROTECTIVE_OFF_MS), special="ft_nan"),
+        Drill("ft_lateral_over_range", f"a {LATERAL_N:g} N lateral force (x) on the tool while holding 5 N", FIG9,
+              "force_hold", (Fault(0.0, "force_spike", {"wrench": (LATERAL_N, 0.0, 0.0, 0.0, 0.0, 0.0),
+                                                         "duration_s": LATERAL_S}),),
+              "FAULT", "FT_OVER_RANGE", PROTECTIVE + "; the raw axis at the sensor's range (saturated)",
+              Bounds(detect_cycles=0, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
+        Drill("ft_pull", f"the tool pulled up with {PULL_N:g} N during a free-space move", FREE, "free_motion",
+              (Fault(0.0, "force_spike", {"wrench": (0.0, 0.0, PULL_N, 0.0, 0.0, 0.0), "duration_s": 0.05}),),
+              "FAULT", "PULL_FORCE", PROTECTIVE + "; on the filtered force, like the +z contact limit",
+              Bounds(detect_cycles=PULL_DETECT_CYCLES, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
+        Drill("encoder_jump", f"leg 4's reported position jumps {ENCODER_JUMP_MM:g} mm while holding", FREE, "hold",
+              (Fault(0.0, "encoder_jump", {"leg": 3, "offset_m": ENCODER_JUMP_MM / 1000.0}),),
+              "FAULT", "ENCODER_JUMP", PROTECTIVE + "; the servo never chases the false position",
+              Bounds(detect_cycles=0, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
+        Drill("realtime_stall", f"one cycle stalls {STALL_TIMEOUTS} x the feedback timeout "
+              f"({STALL_TIMEOUTS * limits_periods} periods) during a free-space move", FREE, "free_motion", (),
+              "FAULT", "REALTIME_STALL",
+              PROTECTIVE + "; detected after the stalled cycle, so the quick stop goes in the next cycle's RPDOs",
+              Bounds(detect_cycles=0, qs_after_trip_cycles=1, disabled_after_qs_ms=PROTECTIVE_OFF_MS),
+              special="stall"),
         Drill("daemon_sigkill", "`rtcontrol daemon` killed (SIGKILL) during a free-space move, `hil-sim serve` "
               "in another process: the drives must disable through their heartbeat consumer", FREE, "free_motion",
               (), "DRIVES_FAULT", f"EMCY_{cc.EMCY_HEARTBEAT:04X}", CONSUMER,

@@ -15,10 +15,10 @@ from typing import Any
 
 from rtcontrol.control.control_law import Phase
 from rtcontrol.control.supervisor import State
-from rtcontrol.lab.drills.definitions import Bounds, Drill
+from rtcontrol.lab.drills.definitions import FT_NAN_SAMPLES, STALL_TIMEOUTS, Bounds, Drill
 from rtcontrol.lab.drills.observer import STILL_M_PER_S, Observer, ms_between
 from rtcontrol.lab.drills.reset_check import RESET_WINDOW_S, check_reset
-from rtcontrol.lab.drills.special import model_kill, overrun_burst
+from rtcontrol.lab.drills.special import NonFiniteFt, model_kill, overrun_burst, stall
 from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.sim.faults import FaultInjector
 
@@ -44,6 +44,7 @@ class DrillRunner:
         self.trip_cycle = -1
         self.setup_failed = False  # the fault was never injected: arming or the phase failed
         self.z_end = math.nan
+        self._real_ft: Any = None  # the loop's F/T device while the NaN drill stands in for it
 
     def cycles(self, seconds: float) -> int:
         return max(1, int(round(seconds / self.dt)))
@@ -105,6 +106,13 @@ class DrillRunner:
             return
         if d.special == "overrun":
             overrun_burst(loop, self.sim.clock, self.obs, self.lockstep)
+        elif d.special == "stall":
+            stall(loop, self.sim.clock, self.obs, self.lockstep, STALL_TIMEOUTS * sup.limits.feedback_timeout_periods)
+        elif d.special == "ft_nan":  # read in the next cycle, as the software e-stop's command
+            self._real_ft = loop.dev.ft
+            loop.dev.ft = NonFiniteFt(self._real_ft, FT_NAN_SAMPLES)
+            self.obs.mark_input(self.sim.clock.ns() + (self.period_ns if self.lockstep else 0), loop.cycle + 1)
+            self.run(1.0, until=lambda: sup.state in (State.FAULT, State.ESTOP))
         else:
             if d.faults:
                 injector.schedule(list(d.faults))
@@ -139,6 +147,8 @@ class DrillRunner:
 
     def reset_check(self) -> None:
         self.injector.clear()
+        if self._real_ft is not None:  # the NaN samples' cause cleared
+            self.loop.dev.ft = self._real_ft
         row, problems = check_reset(self.loop, self.sim, self.run, self.cycles(RESET_WINDOW_S), self.dt)
         self.row.update(row)
         if problems:
