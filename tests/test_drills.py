@@ -11,7 +11,7 @@ from rtcontrol.core.config import load_yaml
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab.drills import definitions, suite
 from rtcontrol.lab.drills import runner as drill_runner
-from rtcontrol.lab.drills.configs import config_for_rate
+from rtcontrol.lab.drills.configs import WALLCLOCK_HOST_STALL_MS, config_for_rate
 from rtcontrol.lab.drills.definitions import FREE, drills_for
 from rtcontrol.lab.drills.report import DrillReport, check_telemetry
 from rtcontrol.lab.drills.suite import run_drill
@@ -120,7 +120,7 @@ def test_wall_clock_estop_a_cycle_late_or_too_slow_a_rate_fails() -> None:
 
 
 def test_software_estop_in_wall_clock_at_500_hz(tmp_path: Path) -> None:
-    cfg = config_for_rate(500.0)
+    cfg = config_for_rate(500.0, host_stall_ms=WALLCLOCK_HOST_STALL_MS)  # as run_drills in wall clock
     try:
         row = run("estop_software", tmp_path, cfg, lockstep=False)
     finally:

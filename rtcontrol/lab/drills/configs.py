@@ -33,6 +33,10 @@ DAEMON_FIFO_PRIORITY = SIM_FIFO_PRIORITY - 10
 # drives' consumer timeout minus the controller heartbeat period faults the drives themselves.)
 HOST_STALL_MS = 100
 HOST_STALL_S = HOST_STALL_MS / 1000.0
+# The in-process wall-clock drills on this shared host: the loop's feedback timeout (the stall limit, the
+# F/T age limit) rides out host stalls this long, kept well below the e-stop board's 50 ms heartbeat
+# timeout so the stall drill (the timeout + 2 periods) ends as the stall, not as a lost board link.
+WALLCLOCK_HOST_STALL_MS = 30
 FT_CUTOFF_FRACTION = 0.4  # at low drill rates the F/T low-pass cutoff is capped at this fraction of the rate
 
 
@@ -41,12 +45,20 @@ def _number(x: float) -> float | int:
     return int(x) if float(x).is_integer() else x
 
 
-def config_for_rate(rate_hz: float, base: Path = CONFIG_DIR) -> Path:
-    """A temporary copy of the config folder with controller.yaml's rate_hz replaced (caller removes it)."""
+def config_for_rate(rate_hz: float, base: Path = CONFIG_DIR, host_stall_ms: float = 0.0) -> Path:
+    """A temporary copy of the config folder with controller.yaml's rate_hz replaced (caller removes it).
+
+    `host_stall_ms`: limits.feedback_timeout_periods raised to cover a host stall this long (wall clock
+    on a shared host: a longer gap between cycles is a REALTIME_STALL).
+    """
     tmp = Path(tempfile.mkdtemp(prefix=f"rtcontrol-drill-{int(rate_hz)}hz-"))
     dst = tmp / "config"
     shutil.copytree(base, dst)
-    overlay.overlay_file(dst / "controller.yaml", dst / "controller.yaml", {"rate_hz": _number(rate_hz)})
+    ctl: dict[str, Any] = {"rate_hz": _number(rate_hz)}
+    if host_stall_ms > 0:
+        configured = load_yaml(base / "controller.yaml").section("limits").integer("feedback_timeout_periods", 3)
+        ctl["limits.feedback_timeout_periods"] = max(configured, math.ceil(host_stall_ms * rate_hz / 1000.0))
+    overlay.overlay_file(dst / "controller.yaml", dst / "controller.yaml", ctl)
     # the F/T software bias averages a number of samples: keep its duration (SimSession.prepare
     # allows 0.5 s for it), not its count
     dev = overlay.load(dst / "devices.yaml")

@@ -60,8 +60,9 @@ FREE = "free-space-precision.yaml"
 FIG9 = "fig9-sponge-5N.yaml"
 HARDWIRED = "Cat 0 by the board's relay (amplifier power cut, no software); software quick stop + latch as monitor"
 FT_NAN_SAMPLES = 5  # the NaN F/T drill: this many samples (issue 17: one bad sample, 5 cycles)
-# the stall drill: one cycle takes this many feedback timeouts (well under the e-stop board's and the drives' own)
-STALL_TIMEOUTS = 4
+# the stall drill: one cycle takes the feedback timeout + this many periods (well under the e-stop board's
+# and the drives' own timeouts, which a longer stall would expire too)
+STALL_EXTRA_PERIODS = 2
 PULL_N = 100.0  # the pull drill: within the sensor's z range (400 N), above max_pull_N (60 N)
 LATERAL_N = 1000.0  # the lateral drill: far over the sensor's x range (130 N), issue 17
 # a knock, not a sustained shove: 1000 N held for 50 ms pushes the braked plate on for ~70 ms (the
@@ -127,8 +128,8 @@ def _drills(limits_periods: int, tpdo_limit: int, estop_timeout_ms: float, estop
               (Fault(0.0, "encoder_jump", {"leg": 3, "offset_m": ENCODER_JUMP_MM / 1000.0}),),
               "FAULT", "ENCODER_JUMP", PROTECTIVE + "; the servo never chases the false position",
               Bounds(detect_cycles=0, disabled_after_qs_ms=PROTECTIVE_OFF_MS)),
-        Drill("realtime_stall", f"one cycle stalls {STALL_TIMEOUTS} x the feedback timeout "
-              f"({STALL_TIMEOUTS * limits_periods} periods) during a free-space move", FREE, "free_motion", (),
+        Drill("realtime_stall", f"one cycle stalls the feedback timeout + {STALL_EXTRA_PERIODS} periods "
+              f"({limits_periods + STALL_EXTRA_PERIODS} periods) during a free-space move", FREE, "free_motion", (),
               "FAULT", "REALTIME_STALL",
               PROTECTIVE + "; detected after the stalled cycle, so the quick stop goes in the next cycle's RPDOs",
               Bounds(detect_cycles=0, qs_after_trip_cycles=1, disabled_after_qs_ms=PROTECTIVE_OFF_MS),

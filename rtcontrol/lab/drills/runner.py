@@ -15,7 +15,7 @@ from typing import Any
 
 from rtcontrol.control.control_law import Phase
 from rtcontrol.control.supervisor import State
-from rtcontrol.lab.drills.definitions import FT_NAN_SAMPLES, STALL_TIMEOUTS, Bounds, Drill
+from rtcontrol.lab.drills.definitions import FT_NAN_SAMPLES, STALL_EXTRA_PERIODS, Bounds, Drill
 from rtcontrol.lab.drills.observer import STILL_M_PER_S, Observer, ms_between
 from rtcontrol.lab.drills.reset_check import RESET_WINDOW_S, check_reset
 from rtcontrol.lab.drills.special import NonFiniteFt, model_kill, overrun_burst, stall
@@ -107,7 +107,8 @@ class DrillRunner:
         if d.special == "overrun":
             overrun_burst(loop, self.sim.clock, self.obs, self.lockstep)
         elif d.special == "stall":
-            stall(loop, self.sim.clock, self.obs, self.lockstep, STALL_TIMEOUTS * sup.limits.feedback_timeout_periods)
+            periods = sup.limits.feedback_timeout_periods + STALL_EXTRA_PERIODS
+            stall(loop, self.sim.clock, self.obs, self.lockstep, periods)
         elif d.special == "ft_nan":  # read in the next cycle, as the software e-stop's command
             self._real_ft = loop.dev.ft
             loop.dev.ft = NonFiniteFt(self._real_ft, FT_NAN_SAMPLES)

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 from rtcontrol.core.paths import CONFIG_DIR
-from rtcontrol.lab.drills.configs import config_for_rate
+from rtcontrol.lab.drills.configs import WALLCLOCK_HOST_STALL_MS, config_for_rate
 from rtcontrol.lab.drills.definitions import FREE, Drill, drills_for
 from rtcontrol.lab.drills.process import PROCESS_RATE_HZ, run_process_drill
 from rtcontrol.lab.drills.report import DrillReport, check_telemetry, json_value
@@ -110,7 +110,8 @@ def run_drills(
     """
     if not lockstep and rate_hz is None:
         rate_hz = WALLCLOCK_RATE_HZ
-    cfg = config_for_rate(rate_hz, config_dir) if rate_hz is not None else config_dir
+    stall_ms = 0.0 if lockstep else WALLCLOCK_HOST_STALL_MS
+    cfg = config_for_rate(rate_hz, config_dir, stall_ms) if rate_hz is not None else config_dir
     base = Path(tempfile.mkdtemp(prefix="rtcontrol-drills-")) if out is None else Path(out)
     try:
         probe = Setup.load(cfg / "experiments" / FREE, cfg)
