@@ -11,7 +11,7 @@ from rtcontrol.core.config import load_yaml
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab.drills import definitions, suite
 from rtcontrol.lab.drills import runner as drill_runner
-from rtcontrol.lab.drills.configs import config_for_rate
+from rtcontrol.lab.drills.configs import WALLCLOCK_HOST_STALL_MS, config_for_rate
 from rtcontrol.lab.drills.definitions import FREE, drills_for
 from rtcontrol.lab.drills.report import DrillReport, check_telemetry
 from rtcontrol.lab.drills.suite import run_drill
@@ -21,6 +21,7 @@ from rtcontrol.runtime.telemetry import FIELDS
 EXPERIMENTS = CONFIG_DIR / "experiments"
 DRILLS = {d.name: d for d in drills_for(Setup.load(EXPERIMENTS / FREE, CONFIG_DIR))}
 BUTTON = ("estop_free_motion", "estop_in_contact", "estop_force_hold")
+ISSUE_17 = ("ft_nan_sample", "ft_lateral_over_range", "ft_pull", "encoder_jump")
 
 
 def run(name: str, tmp_path: Path, config_dir: Path = CONFIG_DIR, lockstep: bool = True, **bounds: float) -> dict:
@@ -53,6 +54,12 @@ def test_drill_passes_in_lockstep(name: str, tmp_path: Path) -> None:  # tests/t
         assert row["input_to_off_ms"] == 0.0
     elif name == "overrun_burst":
         assert row["detect_cycles"] == 19 and row["qs_cycle_offset"] == 1
+    elif name == "realtime_stall":  # issue 17 item 6: the stalled cycle itself trips, quick stop in the next
+        assert row["detect_cycles"] == 0 and row["qs_cycle_offset"] == 1
+    elif name in ISSUE_17:  # NaN sample, lateral over-range, encoder jump: the cycle that reads it; the pull filtered
+        bound = definitions.PULL_DETECT_CYCLES if name == "ft_pull" else 0
+        assert row["detect_cycles"] <= bound and row["qs_cycle_offset"] == 0
+        assert row["qs_to_off_ms"] <= definitions.PROTECTIVE_OFF_MS
     else:
         assert row["qs_cycle_offset"] == 0 and row["qs_to_off_ms"] <= 20.0
     if name in ("estop_software", "estop_heartbeat_lost"):
@@ -113,7 +120,7 @@ def test_wall_clock_estop_a_cycle_late_or_too_slow_a_rate_fails() -> None:
 
 
 def test_software_estop_in_wall_clock_at_500_hz(tmp_path: Path) -> None:
-    cfg = config_for_rate(500.0)
+    cfg = config_for_rate(500.0, host_stall_ms=WALLCLOCK_HOST_STALL_MS)  # as run_drills in wall clock
     try:
         row = run("estop_software", tmp_path, cfg, lockstep=False)
     finally:
