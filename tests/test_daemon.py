@@ -48,6 +48,9 @@ def _make_config(folder: Path) -> Path:
     ctl = re.sub(r"(?m)^  dma_latency: .*$", "  dma_latency: false", ctl)
     ctl = re.sub(r"(?m)^  sched_fifo_priority: .*$", "  sched_fifo_priority: 40", ctl)
     ctl = re.sub(r"(?m)^  overruns_in_a_row: .*$", "  overruns_in_a_row: 200", ctl)
+    # a 100 ms stall of this shared machine is not the REALTIME_STALL these tests are about (the drills test it)
+    ctl, n = re.subn(r"(?m)^  feedback_timeout_periods: .*$", f"  feedback_timeout_periods: {RATE // 10}", ctl)
+    assert n == 1
     (cfg / "controller.yaml").write_text(ctl)
     plat = (cfg / "platform.yaml").read_text()
     plat, n = re.subn(r"B_Nm_s_per_rad: [0-9.e+-]+", "B_Nm_s_per_rad: 2.0e-2", plat)

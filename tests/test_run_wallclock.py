@@ -28,7 +28,9 @@ def _config(folder: Path) -> Path:
     ctl = (cfg / "controller.yaml").read_text()
     for pattern, value in ((r"(?m)^rate_hz: .*$", "rate_hz: 500"), (r"(?m)^  cpu: .*$", "  cpu: null"),
                            (r"(?m)^  dma_latency: .*$", "  dma_latency: false"),
-                           (r"(?m)^  overruns_in_a_row: .*$", "  overruns_in_a_row: 200")):
+                           (r"(?m)^  overruns_in_a_row: .*$", "  overruns_in_a_row: 200"),
+                           # a 100 ms stall of this shared machine is not what this test is about
+                           (r"(?m)^  feedback_timeout_periods: .*$", "  feedback_timeout_periods: 50")):
         ctl, n = re.subn(pattern, value, ctl)
         assert n == 1, pattern
     (cfg / "controller.yaml").write_text(ctl)
