@@ -18,6 +18,17 @@ is not a ramp disturbance the integrator has to chase. While the reference withd
 guard the force law's integrator is held, so the platform follows the reference out of contact
 instead of chasing the falling force. Contact lost -> the guard is released.
 
+Approach-speed cap (ours): under force control the commanded z (reference + the force law's
+correction) may advance into the object (+z) by at most `approach_speed` (controller.yaml
+force_law.approach_speed_mm_per_s, the documented 40 mm/s approach); withdrawing is not capped.
+The force law's integrator alone would otherwise drive into a stiff object at 80-140 mm/s,
+bypassing the reference shaping, and the impact overshoot is about K_e x speed x reaction time.
+
+Force guard (rtcontrol.control.force_guard): the commanded z's advance into the object is scaled
+down by the headroom left to the soft limit (the run's force limit, `limit_force`, minus a margin)
+over the force rise the guard predicts, down to no advance at all at the soft limit, in force and
+position control alike.
+
 With no force reference (force control off) the modification is zero and the law is pure
 position control; in free space (f = 0) z_out = 0, so it is pure position control even with a
 force reference set (the paper's point).
@@ -30,6 +41,7 @@ from collections.abc import Sequence
 from enum import IntEnum
 from pathlib import Path
 
+from rtcontrol.control.force_guard import ForceGuard
 from rtcontrol.control.force_law import ForceLaw
 from rtcontrol.control.fuzzy import FuzzyController
 from rtcontrol.control.impedance import ImpedanceFilter
@@ -60,6 +72,8 @@ class ControlLaw:
         gain_rate_limit: float = math.inf,
         force_rate_cutoff_hz: float = 0.0,
         force_band: float = 0.5,
+        approach_speed: float = math.inf,
+        guard: ForceGuard | None = None,
     ) -> None:
         self.platform = platform
         self.fuzzy = fuzzy
@@ -71,6 +85,9 @@ class ControlLaw:
         # first-order low-pass on the force derivative (exact discretisation of 1/(tau s + 1))
         self._rate_alpha = 1.0 - math.exp(-2.0 * math.pi * force_rate_cutoff_hz * dt) if force_rate_cutoff_hz else 1.0
         self.force_band = force_band
+        self.approach_step = approach_speed * dt  # m per period into the object, under force control
+        self.guard = guard if guard is not None else ForceGuard(dt)
+        self.pressing_stopped = False  # the guard held the command back this cycle
         self.measured_pose = list(platform.home)
         self.fk = ForwardTracker(platform)
         self.command_pose = list(platform.home)
@@ -93,7 +110,8 @@ class ControlLaw:
         dt = 1.0 / rate
         fl = s.section("force_law")
         law_keys = {"k_f", "k_int_per_s", "contact_threshold_N", "integral_limit_mm", "release_speed_mm_per_s"}
-        extra = {"gain_rate_limit_per_s", "force_rate_filter_hz", "force_band_N"}
+        extra = {"gain_rate_limit_per_s", "force_rate_filter_hz", "force_band_N", "approach_speed_mm_per_s",
+                 "force_guard"}
         law = ForceLaw.from_section(Section({k: v for k, v in fl.data.items() if k in law_keys}, fl.file, fl.prefix))
         fl.reject_unknown(law_keys | extra)
         supply = platform.actuator.supply_V if platform.actuator else 24.0
@@ -107,7 +125,18 @@ class ControlLaw:
             gain_rate_limit=fl.number("gain_rate_limit_per_s", gt=0) if "gain_rate_limit_per_s" in fl else math.inf,
             force_rate_cutoff_hz=fl.number("force_rate_filter_hz", 0.0, ge=0),
             force_band=fl.number("force_band_N", 0.5, gt=0),
+            approach_speed=fl.number("approach_speed_mm_per_s", 40.0, gt=0, le=1000) / 1000.0,
+            guard=ForceGuard.from_section(fl.section("force_guard", {}), dt),
         )
+
+    @property
+    def predicted_force(self) -> float:
+        """The force a stop decided in the last step would end at (N, ForceGuard.predict)."""
+        return self.guard.predict(self._last_force, self.force_rate)
+
+    def limit_force(self, max_force: float) -> None:
+        """The run's hard contact-force limit (N); the guard stops pressing a margin below it."""
+        self.guard.max_force = max_force
 
     @property
     def force_integral_m(self) -> float:
@@ -150,6 +179,7 @@ class ControlLaw:
         checks the pose before the law runs).
         """
         dt = self.dt
+        previous_z = self.command_pose[2]
         raw_rate = (force - self._last_force) / dt
         self._last_force = force
         self.force_rate += self._rate_alpha * (raw_rate - self.force_rate)
@@ -157,9 +187,13 @@ class ControlLaw:
         cmd = self.command_pose
         for k in range(6):
             cmd[k] = reference_pose[k]
+        press = self.guard.press_fraction(force, self.force_rate)
+        self.pressing_stopped = press == 0.0
         if force_reference is None:
             target = 0.0
             self.force_law.reset()
+            if press < 1.0 and cmd[2] > previous_z:  # position control: the reference is shaped, only the guard
+                cmd[2] = previous_z + press * (cmd[2] - previous_z)
         else:
             target = self.fuzzy.evaluate(force_reference - force, self.force_rate)
             step = self.gain_step
@@ -173,7 +207,8 @@ class ControlLaw:
                 z_ref = self.guard_z
             else:
                 self.guard_z = math.inf
-            cmd[2] = self.force_law.step(z_ref, target, self.z_out, force, dt, hold=withdrawing)
+            z_max = previous_z + (self.approach_step if press == 1.0 else press * self.approach_step)
+            cmd[2] = self.force_law.step(z_ref, target, self.z_out, force, dt, hold=withdrawing, x_max=z_max)
         self.u_fz = target
         if force <= self.force_law.contact_threshold:
             self.phase = Phase.FREE_SPACE

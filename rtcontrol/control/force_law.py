@@ -18,9 +18,17 @@ Two decisions the paper leaves open:
   (release_speed = inf gives the textbook instantaneous reset.)
 * `step(..., hold=True)` freezes the integrator for that period (the control law does this while
   the reference withdraws from the object, so the integrator does not chase a deliberate exit).
+
+`step(..., x_max=...)` caps the output from above (the control law's approach-speed cap and the
+force guard's stop-pressing: how far into the object this period may go). While the cap binds
+the output is x_max and the integrator is not allowed past what the cap lets through (it never
+grows beyond `(x_max - x_ref - p) / K_int`, and the cap never drags it below its previous
+value): it cannot wind up behind the cap and release a surge once the cap lets go.
 """
 
 from __future__ import annotations
+
+import math
 
 from rtcontrol.core.config import Section
 
@@ -62,8 +70,10 @@ class ForceLaw:
         self.clamped = False
         self.modification = 0.0
 
-    def step(self, x_ref: float, u_fz: float, z_out: float, force: float, dt: float, hold: bool = False) -> float:
-        """One period: returns the modified position x (m). `force` is the measured contact force (N)."""
+    def step(self, x_ref: float, u_fz: float, z_out: float, force: float, dt: float, hold: bool = False,
+             x_max: float = math.inf) -> float:
+        """One period: returns the modified position x (m), at most x_max. `force`: measured contact force (N)."""
+        previous = self.integral
         p = self.k_f * u_fz * z_out
         if force > self.contact_threshold:
             self.integrating = not hold
@@ -86,5 +96,12 @@ class ForceLaw:
                     self.integral = 0.0 if -step <= acc <= step else (acc - step if acc > 0 else acc + step)
                 else:
                     self.integral = 0.0
-        self.modification = p + self.k_int * self.integral
-        return x_ref + self.modification
+        m = p + self.k_int * self.integral
+        x = x_ref + m
+        if x > x_max:  # capped: the integrator keeps only what the cap lets through (anti-windup)
+            if self.k_int > 0 and self.integral > previous:
+                self.integral = max(previous, min(self.integral, (x_max - x_ref - p) / self.k_int))
+            x = x_max
+            m = x - x_ref
+        self.modification = m
+        return x

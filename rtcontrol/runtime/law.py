@@ -16,6 +16,11 @@ On enable the loop calls reset(measured_pose) and holds `measured_pose`; a run s
 `command_pose` and a controlled stop holds it. `leg_reference` is what the supervisor checks the
 legs' tracking against. `phase`, `force_rate`, `z_out`, `u_fz` and `force_integral_m` are only
 recorded (telemetry): a law without them reports zeros.
+
+Contact-force limit: the loop gives the law the run's hard limit with `limit_force(newtons)` (on
+enable and at every start); `predicted_force` is the force a stop decided in the last step would
+end at (rtcontrol.control.force_guard), which the supervisor checks against that limit after the
+law ran. A law without a force guard reports 0.0 there (the measured-force check still applies).
 """
 
 from __future__ import annotations
@@ -47,6 +52,10 @@ class Law(Protocol):
     def u_fz(self) -> float: ...
     @property
     def force_integral_m(self) -> float: ...
+    @property
+    def predicted_force(self) -> float: ...  # N: the force a stop decided now would end at
+
+    def limit_force(self, max_force: float) -> None: ...
 
     def reset(self, measured_pose: Sequence[float]) -> None: ...
     def estimate_pose(self, lengths: Sequence[float]) -> Sequence[float]: ...

@@ -35,6 +35,7 @@ class HoldLaw:
         self.z_out = 0.0
         self.u_fz = 0.0
         self.force_integral_m = 0.0  # the Law protocol's telemetry field: no force law here
+        self.predicted_force = 0.0  # no force guard: only the supervisor's measured-force check applies
         self.reset(platform.home)
 
     def reset(self, measured_pose: Sequence[float]) -> None:
@@ -43,6 +44,9 @@ class HoldLaw:
         self.fk.reset(self.measured_pose)
         self.command_pose = list(self.measured_pose)
         self.leg_reference = self.platform.inverse_list(self.measured_pose)
+
+    def limit_force(self, max_force: float) -> None:
+        """No force guard: nothing to limit."""
 
     def estimate_pose(self, lengths: Sequence[float]) -> list[float]:
         """FK of the measured legs, warm-started from the last estimate (raises KinematicsError)."""
