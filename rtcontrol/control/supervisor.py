@@ -230,6 +230,14 @@ class Supervisor:
             return not self.trip(FaultKind.CONTACT_FORCE, cycle, force, self.max_force)
         return True
 
+    def check_predicted_force(self, cycle: int, predicted: float) -> bool:
+        """The force a stop decided now would end at (the law's ForceGuard.predict: force + its rate x
+        the reaction time) against the contact-force limit: trips before the limit, not after it.
+        `check_motion`'s measured `force > max_force` stays as the last resort. False = tripped."""
+        if predicted >= self.max_force:
+            return not self.trip(FaultKind.CONTACT_FORCE, cycle, predicted, self.max_force)
+        return True
+
     def check_tracking(self, cycle: int, reference: Sequence[float], lengths: Sequence[float]) -> bool:
         lim = self.limits.tracking_error
         for i in range(6):

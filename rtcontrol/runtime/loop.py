@@ -26,6 +26,11 @@ machine-speed independent.
 The law never touches I/O and the drivers never decide anything: this module is the only place
 where the two meet, and it owns the state actions (quick stop on an e-stop in the same cycle,
 disable after the stop, hold the measured pose on FK failure, re-seed on enable).
+
+After a contact-force trip the loop does not quick-stop with the tool pressed into the object
+(the brakes would hold whatever force the stop ended at): it backs off along -z with the drives
+still enabled and the law in position control, at the shaping speed, until the contact is
+released, then stops and disables as after any fault (docs/control-law.md, "After a force trip").
 """
 
 from __future__ import annotations
@@ -106,6 +111,10 @@ class ControlLoop:
         self.leg_reference = self.platform.inverse_list(self.home)
         self.reference: Sequence[float] = self.hold_pose  # the pose reference of this cycle (recorded)
         self._last_state = supervisor.state
+        self._retreating = False  # backing off the object after a contact-force trip
+        self._retreat_cycle = 0
+        self._retreat_start_z = 0.0
+        self._retreat_events = 0
         self._stop_cycle = -1
         self._enable_cycle = 0
         self._software_estop = False
@@ -117,6 +126,11 @@ class ControlLoop:
         self.finished_runs = 0
         self.on_event: Callable[[str], None] | None = None  # non-RT observers (daemon), may be None
         self.wall_clock: Clock = MonotonicClock()  # run_wallclock's deadlines
+
+    @property
+    def retreating(self) -> bool:
+        """Backing off the object after a contact-force trip (FAULT, drives still enabled)."""
+        return self._retreating
 
     @property
     def force(self) -> float:
@@ -154,6 +168,7 @@ class ControlLoop:
         self.experiment = experiment
         self.track = ReferenceTrack(experiment, self.home)
         self.sup.max_force = min(self.sup.limits.max_force, experiment.max_force_N)
+        self.law.limit_force(self.sup.max_force)
         self.shaper.reset(self.law.command_pose)  # every move starts where the platform is held
         self.run_t0_cycle = self.cycle
         self.sup.start()
@@ -255,12 +270,21 @@ class ControlLoop:
         # --- act on the state ------------------------------------------------------------------
         state = sup.state
         entered = state is not self._last_state
+        was_energised = self._last_state in _ENERGISED
         self._last_state = state
         volts: Sequence[float] = self.zeros
         force_ref: float | None = None
         self.reference = self.hold_pose
         if state is State.ESTOP or state is State.FAULT:
-            if entered:
+            if entered and state is State.FAULT and was_energised and sup.active is not None \
+                    and sup.active.kind is FaultKind.CONTACT_FORCE and fk_ok:
+                self._begin_retreat(k)
+                self._notify(f"FAULT: {sup.active.describe()}; backing off the object")
+                volts = self._retreat(m)
+            elif self._retreating and not entered:
+                volts = self._retreat(m)
+            elif entered:
+                self._retreating = False
                 drives.quick_stop()  # in this cycle's RPDO
                 self._stop_cycle = k
                 if k <= 2 and sup.active is not None and sup.active.kind is FaultKind.ESTOP_LINK:
@@ -271,12 +295,14 @@ class ControlLoop:
                 drives.disable()
         elif state is State.DISABLED:
             if entered:
+                self._retreating = False  # a reset ends a back-off: the drives go off
                 drives.disable()
         elif state is State.ENABLING:
             if entered:
                 drives.enable()
             if fb.all_enabled and fb.all_fresh:
                 law.reset(law.measured_pose)
+                law.limit_force(sup.max_force)
                 self.hold_pose = list(law.measured_pose)
                 self.shaper.reset(self.hold_pose)
                 sup.enabled()
@@ -285,6 +311,7 @@ class ControlLoop:
                 sup.trip(FaultKind.ENABLE_TIMEOUT, k, (k - self._enable_cycle) * law.dt, sup.limits.enable_timeout_s)
         elif state is State.HOLD:
             volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, force)
+            sup.check_predicted_force(k, law.predicted_force)
         elif state is State.RUNNING:
             exp, track = self.experiment, self.track
             assert exp is not None and track is not None  # RUNNING only after _start_experiment
@@ -296,6 +323,7 @@ class ControlLoop:
             self.reference = ref
             force_ref = track.force if exp.force_control else None
             volts = law.step(ref, force_ref, fb.length_m, fb.velocity_m_per_s, force)
+            sup.check_predicted_force(k, law.predicted_force)
             sup.check_tracking(k, law.leg_reference, fb.length_m)
             if self.run_time >= exp.duration_s:
                 sup.stop()
@@ -304,14 +332,69 @@ class ControlLoop:
                 self.hold_pose = list(law.command_pose)
                 self.reference = self.hold_pose
             volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, force)
+            sup.check_predicted_force(k, law.predicted_force)
             if all(-sup.limits.stop_speed < v < sup.limits.stop_speed for v in fb.velocity_m_per_s):
                 sup.stopped()
                 self.finished_runs += 1
                 self._notify("HOLD: run finished")
-        if volts is not self.zeros and not entered and sup.state in _STOPPED:
-            volts = self.zeros
+        if volts is not self.zeros and not entered and sup.state in _STOPPED and not self._retreating:
+            # tripped after the law ran this cycle: nothing more is driven, except that a
+            # contact-force trip keeps this cycle's command (the law already stopped pressing)
+            active = sup.active
+            if sup.state is State.ESTOP or active is None or active.kind is not FaultKind.CONTACT_FORCE:
+                volts = self.zeros
         self.volts = volts
         self.force_ref = force_ref if force_ref is not None else 0.0
+        return volts
+
+    # --- after a contact-force trip: back off along -z, then stop --------------------------------
+    RETREAT_RELEASED_N = 0.3  # contact released below this force (the force law's contact threshold)
+    RETREAT_MAX_M = 0.010  # at most this far back: a force that does not fall by then is not the contact's
+    RETREAT_TIMEOUT_S = 1.0
+    RETREAT_ABORT_FACTOR = 1.5  # the force rising past 1.5 x the limit while backing off: stop at once
+
+    def _begin_retreat(self, k: int) -> None:
+        """Hold x, y and the angles of the last command; z from wherever is further out of the object
+        (command or measured), so the first retreat command never presses deeper."""
+        law = self.law
+        pose = [float(v) for v in law.command_pose]
+        pose[2] = min(pose[2], law.measured_pose[2])
+        self.hold_pose = pose
+        self._retreat_start_z = pose[2]
+        self._retreat_cycle = k
+        self._retreat_events = len(self.sup.events)
+        self._retreating = True
+
+    def _retreat(self, m: MeasuredState) -> Sequence[float]:
+        """One period of the back-off: position control on a -z ramp at the shaping speed until the
+        force is released and the legs are slow, then the ordinary protective stop (quick stop,
+        disable). Any further fault, stale feedback, the distance or time bound, or a force that
+        rises instead of falling ends it with that stop at once."""
+        sup, law, fb, k = self.sup, self.law, m.drives, m.cycle
+        pose = self.hold_pose
+        self.reference = pose
+        released = m.force <= self.RETREAT_RELEASED_N
+        if not released and self._retreat_start_z - pose[2] < self.RETREAT_MAX_M:
+            pose[2] -= self.shaper.steps[2]  # the shaping speed (controller.yaml shaping.max_speed_mm_per_s)
+        volts = law.step(pose, None, fb.length_m, fb.velocity_m_per_s, m.force)
+        # the supervise block checks only energised states: the retreat's own checks (its force is
+        # over the limit by construction and falling; watched below instead)
+        sup.check_motion(k, fb.length_m, fb.velocity_m_per_s, self.offset, 0.0)
+        sup.check_tracking(k, law.leg_reference, fb.length_m)
+        lim = sup.limits
+        abort = (len(sup.events) != self._retreat_events or len(sup.events) >= sup.MAX_EVENTS
+                 or not fb.all_fresh or m.ft.fault == FT_STATUS or m.ft.age >= lim.feedback_timeout_periods
+                 or m.force > self.RETREAT_ABORT_FACTOR * sup.max_force
+                 or (k - self._retreat_cycle) * law.dt > self.RETREAT_TIMEOUT_S)
+        done = (released or self._retreat_start_z - pose[2] >= self.RETREAT_MAX_M) and all(
+            -lim.stop_speed < v < lim.stop_speed for v in fb.velocity_m_per_s)
+        if abort or done:
+            self._retreating = False
+            self.dev.drives.quick_stop()
+            self._stop_cycle = k
+            self._notify("FAULT: " + ("backed off, contact released" if released else "back-off ended") +
+                         "; stopping")
+            return self.zeros
         return volts
 
     def _haptic_target(self, now: int, target: list[float], force: float) -> list[float]:
