@@ -21,6 +21,11 @@ force_law:
   gain_rate_limit_per_s: 1000.0 # the fuzzy gain may change by at most this per second
   force_rate_filter_hz: 400.0  # first-order low-pass on df/dt (the fuzzy controller's 2nd input)
   force_band_N: 0.5            # |f_r - f| within this counts as the FORCE phase in the record
+  approach_speed_mm_per_s: 40.0 # the commanded z (reference + correction) advances into the object no faster
+  force_guard:                 # predicted force = f + df/dt x (latency_periods x period + drive_stop_ms)
+    latency_periods: 2         # the decision reaches the drives a period later, on a period-old F/T sample
+    drive_stop_ms: 8.0         # the plate's stop once commanded (simulator: 3-7 ms backing off, 8 ms 0 V braking)
+    margin_N: 1.0              # the law stops pressing at the run's force limit minus this; the trip is at the limit
 
 shaping:
   # Every move starts from the measured pose; references are rate-limited per axis.

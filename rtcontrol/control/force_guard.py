@@ -8,11 +8,12 @@ force keeps rising for as long as the reaction takes. Whatever is decided at cyc
     latency_periods  the decision reaches the drives one period later (the RPDO computed after
                      SYNC k is applied at SYNC k+1) and the F/T sample it is based on is already
                      about a period old: 2 by default
-    drive_stop_s     the plate's own stop once commanded. After a force trip the loop backs off
-                     with the servos active (runtime/loop.py), and the force then rises by about
-                     force_rate x 3-6 ms more (measured on the simulator: +0.6 N at 196 N/s,
-                     +5 N at 850 N/s): 4 ms by default. (A quick stop's 0 V braking is slower:
-                     0.77 mm from 92 mm/s, ~8 ms; that is why a force trip does not quick-stop.)
+    drive_stop_s     the plate's own stop once commanded: 8 ms by default. Measured on the
+                     simulator: after a force trip the loop backs off with the servos active
+                     (runtime/loop.py) and the force still rose by force_rate x 3-7.5 ms (+0.6 N
+                     at 196 N/s, +5 N at 850 N/s, +2.5 N at 337 N/s with the plate at 70 mm/s);
+                     a quick stop's 0 V braking took 0.77 mm from 92 mm/s (~8 ms), which is why
+                     a force trip backs off instead of quick-stopping in contact
 
 so the force a stop ends at is about `force + max(force_rate, 0) * reaction_s` (the object is
 compressed at the current speed for the reaction time: K_e v T = (df/dt) T). Two users:
