@@ -153,3 +153,51 @@ def test_force_law_release_is_a_ramp_and_hold_freezes() -> None:
         assert previous - now <= 0.04 * DT + 1e-15
         previous = now
     assert law.integral == 0.0
+
+
+def test_force_law_cap_bounds_the_output_and_the_integrator_does_not_wind_up_behind_it() -> None:
+    law = ForceLaw(k_f=16.0, k_int=200.0, contact_threshold=0.3, integral_limit=0.008)
+    step = 0.040 * DT  # 40 mm/s
+    x = 0.0
+    for _ in range(200):  # force far below its reference: the law wants to press hard
+        x = law.step(0.0, u_fz=1.0, z_out=4e-5, force=5.0, dt=DT, x_max=x + step)
+        assert law.modification == x  # x_ref = 0: the recorded modification is what was commanded
+        # nothing stored beyond the cap (the P part alone may exceed it: then the integral holds)
+        assert law.integral <= max(0.0, (x - 16.0 * 4e-5) / law.k_int) + 1e-15
+    assert x == pytest.approx(200 * step)
+    # the cap lifted: the output continues from where it was, no surge of stored integral
+    uncapped = law.step(0.0, u_fz=1.0, z_out=4e-5, force=5.0, dt=DT)
+    assert uncapped - x <= 16.0 * 4e-5 * 200.0 * DT + 1e-12
+    # a cap that does not bind changes nothing, bit for bit
+    a = ForceLaw(k_f=16.0, k_int=200.0, contact_threshold=0.3, integral_limit=0.008)
+    b = ForceLaw(k_f=16.0, k_int=200.0, contact_threshold=0.3, integral_limit=0.008)
+    for _ in range(50):
+        assert a.step(0.01, 0.3, 2e-5, 5.0, DT) == b.step(0.01, 0.3, 2e-5, 5.0, DT, x_max=1.0)
+
+
+def test_force_guard_predicts_over_the_reaction_time() -> None:
+    from rtcontrol.control.force_guard import ForceGuard
+
+    g = ForceGuard(DT, latency_periods=2, drive_stop_s=0.008, margin_N=1.0)
+    assert g.reaction_s == pytest.approx(0.010)
+    assert g.predict(20.0, 800.0) == pytest.approx(28.0)
+    assert g.predict(20.0, -800.0) == 20.0  # a falling force is not extrapolated down
+    g.max_force = 30.0
+    assert not g.exceeded(20.0, 900.0) and g.exceeded(21.0, 900.0)
+    # the law's allowance: full far from the limit, scaled by the headroom, none at the soft limit
+    assert g.press_fraction(10.0, 200.0) == 1.0
+    assert g.press_fraction(25.0, 400.0) == pytest.approx(4.0 / 8.0)
+    assert g.press_fraction(29.0, 0.0) == 0.0
+    assert ForceGuard(DT).press_fraction(1e6, 1e6) == 1.0  # no limit set: never in the way
+
+
+def test_supervisor_trips_on_the_predicted_force() -> None:
+    from rtcontrol.control.supervisor import FaultKind, Limits, State, Supervisor
+
+    lim = Limits(0.1, 0.5, 0.2, (-1.0,) * 6, (1.0,) * 6, 30.0, 0.003, 20, 3, 2.0, 0.001)
+    sup = Supervisor(lim)
+    sup.state = State.RUNNING
+    assert sup.check_predicted_force(1, 29.9)
+    assert not sup.check_predicted_force(2, 30.2)
+    assert sup.state is State.FAULT and sup.active.kind is FaultKind.CONTACT_FORCE
+    assert sup.active.value == 30.2 and sup.active.limit == 30.0
