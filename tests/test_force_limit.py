@@ -141,3 +141,86 @@ limits:
     cols = load_csv(result.folder / "telemetry.csv")
     assert np.max(cols["force_N"]) < LIMIT_N
     assert cols["force_N"][-1] < LIMIT_N
+
+
+# --- the back-off, cycle by cycle, through the loop ---------------------------------------------
+
+@pytest.fixture
+def session(tmp_path: Path):  # noqa: ANN201
+    import dataclasses
+
+    from rtcontrol.core.paths import CONFIG_DIR
+    from rtcontrol.runs.session import SimSession
+    from rtcontrol.runs.setup import Setup
+
+    s = Setup.load(CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml", CONFIG_DIR)
+    s.experiment = dataclasses.replace(s.experiment, duration_s=5.0)
+    (tmp_path / "config").mkdir()
+    sess = SimSession(s, tmp_path)
+    assert sess.prepare()
+    yield sess
+    sess.close()
+
+
+def _tripped_in_contact(session) -> None:  # noqa: ANN001
+    """5 N on the Fig 9 sponge, then the limit drops under it: a contact-force trip in contact."""
+    loop = session.loop
+    loop.command("start", session.setup.experiment)
+    for _ in range(700):
+        loop.step()
+    assert loop.sup.state is State.RUNNING and loop.force > 4.5
+    loop.sup.max_force = 4.0
+    loop.step()
+    assert loop.sup.state is State.FAULT and loop.sup.active.kind is FaultKind.CONTACT_FORCE
+    assert loop.retreating
+
+
+def _controlwords(session) -> list[int]:  # noqa: ANN001
+    return [d._pending[0] for d in session.simulator.drives.drives]  # noqa: SLF001
+
+
+def test_back_off_releases_the_object_then_stops_and_disables(session) -> None:  # noqa: ANN001
+    from drivers.canopen402.statemachine import CW_QUICK_STOP
+
+    loop = session.loop
+    _tripped_in_contact(session)
+    assert all(cw != CW_QUICK_STOP for cw in _controlwords(session))  # still driven
+    z0 = loop.law.measured_pose[2]
+    n = 0
+    while loop.retreating:
+        loop.step()
+        n += 1
+        assert n < 1000
+    assert loop.force < 0.3 and loop.law.measured_pose[2] < z0  # released, by moving away
+    for _ in range(400):
+        loop.step()
+    assert loop.sup.state is State.FAULT
+    assert not any(d.amplifier_enabled for d in session.simulator.drives.drives)
+    assert abs(loop.force) < 0.3  # the brakes hold it off the object
+
+
+def test_estop_during_the_back_off_quick_stops_at_once(session) -> None:  # noqa: ANN001
+    from drivers.canopen402.statemachine import CW_QUICK_STOP
+
+    loop = session.loop
+    _tripped_in_contact(session)
+    loop.step()
+    session.simulator.estop.press()
+    loop.step()
+    assert loop.sup.state is State.ESTOP and not loop.retreating
+    assert all(cw == CW_QUICK_STOP for cw in _controlwords(session))
+
+
+def test_another_fault_during_the_back_off_ends_it_with_the_quick_stop(session) -> None:  # noqa: ANN001
+    from drivers.canopen402.statemachine import CW_QUICK_STOP
+
+    loop = session.loop
+    _tripped_in_contact(session)
+    session.simulator.drives.inject_fault(2)
+    for _ in range(5):
+        loop.step()
+        if not loop.retreating:
+            break
+    assert not loop.retreating
+    assert any(e.kind is FaultKind.DRIVE_FAULT for e in loop.sup.events)
+    assert all(cw == CW_QUICK_STOP for i, cw in enumerate(_controlwords(session)) if i != 2)
