@@ -25,7 +25,7 @@ force_law:
   force_guard:                 # predicted force = f + df/dt x (latency_periods x period + drive_stop_ms)
     latency_periods: 2         # the decision reaches the drives a period later, on a period-old F/T sample
     drive_stop_ms: 8.0         # the plate's stop once commanded (simulator: 3-7 ms backing off, 8 ms 0 V braking)
-    margin_N: 1.0              # the law stops pressing at the run's force limit minus this; the trip is at the limit
+    margin_N: 3.0              # the law stops pressing at the run's force limit minus this; the trip is at the limit
 
 shaping:
   # Every move starts from the measured pose; references are rate-limited per axis.

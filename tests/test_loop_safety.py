@@ -113,12 +113,25 @@ def test_fk_failure_holds_the_last_pose_and_faults(session: SimSession, monkeypa
 
 
 def test_contact_force_limit_is_named_with_value_and_limit(session: SimSession) -> None:
+    # a force reference above the limit no longer trips: the law's force guard stops pressing under
+    # it (tests/test_force_limit.py); a limit that drops under the force held in contact does
+    loop = session.loop
+    in_force_control(session)
+    loop.sup.max_force = 4.0
+    run_until(loop, lambda: loop.sup.state is State.FAULT, 5)
+    event = loop.sup.active
+    assert event.kind is FaultKind.CONTACT_FORCE and event.limit == 4.0 and event.value > 4.0
+
+
+def test_force_reference_above_the_limit_is_held_under_it(session: SimSession) -> None:
     loop = session.loop
     exp = dataclasses.replace(session.setup.experiment, force_N=10.0, max_force_N=7.0)
     loop.command("start", exp)
-    run_until(loop, lambda: loop.sup.state is State.FAULT)
-    event = loop.sup.active
-    assert event.kind is FaultKind.CONTACT_FORCE and event.limit == 7.0 and event.value > 7.0
+    peak = 0.0
+    for _ in range(1400):
+        loop.step()
+        peak = max(peak, loop.force)
+    assert peak < 7.0 and loop.sup.state in (State.RUNNING, State.STOPPING, State.HOLD, State.FAULT)
 
 
 def test_ft_stall_is_a_timeout_fault(session: SimSession) -> None:

@@ -160,6 +160,18 @@ class ControlLaw:
         self.phase = Phase.FREE_SPACE
         self.guard_z = math.inf
 
+    def _guarded_z(self, press: float, previous_z: float, z_max: float) -> float:
+        """The guard's bound on the commanded z: `press` of the advance from the previous command to the
+        allowed z_max, and `press` of the lead over the measured z. At press = 0 the command neither
+        advances nor stays ahead of the plate: a plate lagging its command under load is otherwise
+        still pushed by the lead (and catches up faster than the cap), while a command that only
+        followed the plate could creep with it."""
+        z = previous_z + press * (z_max - previous_z) if z_max > previous_z else z_max
+        z_meas = self.measured_pose[2]
+        if z > z_meas:
+            z = min(z, z_meas + press * (z_max - z_meas))
+        return z
+
     def estimate_pose(self, lengths: Sequence[float]) -> list[float]:
         """FK of the measured legs, warm-started from the last estimate (raises KinematicsError)."""
         self.measured_pose = self.fk.update(lengths)
@@ -192,8 +204,8 @@ class ControlLaw:
         if force_reference is None:
             target = 0.0
             self.force_law.reset()
-            if press < 1.0 and cmd[2] > previous_z:  # position control: the reference is shaped, only the guard
-                cmd[2] = previous_z + press * (cmd[2] - previous_z)
+            if press < 1.0:  # position control: the reference is shaped, only the guard applies
+                cmd[2] = min(cmd[2], self._guarded_z(press, previous_z, cmd[2]))
         else:
             target = self.fuzzy.evaluate(force_reference - force, self.force_rate)
             step = self.gain_step
@@ -207,7 +219,9 @@ class ControlLaw:
                 z_ref = self.guard_z
             else:
                 self.guard_z = math.inf
-            z_max = previous_z + (self.approach_step if press == 1.0 else press * self.approach_step)
+            z_max = previous_z + self.approach_step
+            if press < 1.0:
+                z_max = self._guarded_z(press, previous_z, z_max)
             cmd[2] = self.force_law.step(z_ref, target, self.z_out, force, dt, hold=withdrawing, x_max=z_max)
         self.u_fz = target
         if force <= self.force_law.contact_threshold:
