@@ -27,7 +27,7 @@ bypassing the reference shaping, and the impact overshoot is about K_e x speed x
 Force guard (rtcontrol.control.force_guard): the commanded z's advance into the object is scaled
 down by the headroom left to the soft limit (the run's force limit, `limit_force`, minus a margin)
 over the force rise the guard predicts, down to no advance at all at the soft limit, in force and
-position control alike.
+position control alike; the same fraction bounds the command's lead over the measured z.
 
 With no force reference (force control off) the modification is zero and the law is pure
 position control; in free space (f = 0) z_out = 0, so it is pure position control even with a

@@ -20,8 +20,8 @@ compressed at the current speed for the reaction time: K_e v T = (df/dt) T). Two
 
 * the law (`ControlLaw`) slows down and stops pressing before the soft limit `max_force - margin_N`:
   `press_fraction` scales its allowed advance into the object by the headroom left over the rise
-  predicted for twice the reaction time (0 at the soft limit), so that normally the trip below
-  never fires;
+  predicted for twice the reaction time (0 at the soft limit; it bounds the command's lead over
+  the measured z by the same fraction), so that normally the trip below never fires;
 * the supervisor trips CONTACT_FORCE when the prediction reaches `max_force` (the hard limit, a
   backstop for what the law could not prevent: an object moving onto the tool, a lagging plant).
 
