@@ -157,6 +157,7 @@ class ControlLaw:
         self.u_fz = 0.0
         self.z_out = 0.0
         self._last_force = 0.0
+        self._rate_seeded = False  # the first step after a reset has no previous force to difference
         self.phase = Phase.FREE_SPACE
         self.guard_z = math.inf
 
@@ -192,7 +193,9 @@ class ControlLaw:
         """
         dt = self.dt
         previous_z = self.command_pose[2]
-        raw_rate = (force - self._last_force) / dt
+        # re-armed in contact, a rate from the reset's 0 N would read as a 5000 N/s impact (and trip the guard)
+        raw_rate = (force - self._last_force) / dt if self._rate_seeded else 0.0
+        self._rate_seeded = True
         self._last_force = force
         self.force_rate += self._rate_alpha * (raw_rate - self.force_rate)
         self.z_out = self.impedance.step(force)
