@@ -11,29 +11,44 @@ from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from rtcontrol.core import strict_yaml
 from rtcontrol.core.errors import ConfigError
 
 _MISSING = object()
+_SHOWN_CHARS = 120  # a bad value is quoted in the message up to this length
 
 
 def load_yaml(path: str | Path) -> Section:
-    """Read a YAML file whose top level is a mapping."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(str(path), "<file>", f"cannot read: {exc.strerror}") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(str(path), "<file>", f"not valid YAML: {exc}") from exc
+    """Read a YAML file whose top level is a mapping, strictly (`rtcontrol.core.strict_yaml`): a bad file
+    (not regular, over 1 MB, not UTF-8, a duplicate key, too deep, a huge integer) is a one-line ConfigError."""
+    text = strict_yaml.read_text(path)
+    name = strict_yaml.shown_path(path)
+    data = strict_yaml.parse(text, name)
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
-        raise ConfigError(str(path), "<top level>", "must be a mapping", type(data).__name__)
-    return Section(dict(data), str(path), "")
+        raise ConfigError(name, "<top level>", "must be a mapping", type(data).__name__)
+    return Section(dict(data), name, "")
+
+
+class _Shown:
+    """A value's repr cut to one short line, for messages (a 1 MB string must not become the message)."""
+
+    def __init__(self, value: object) -> None:
+        text = repr(value)
+        self.text = text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS] + "..."
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+def _finite(value: object) -> bool:
+    """A real number float() can hold finitely (a huge int would raise OverflowError in math.isfinite)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    if isinstance(value, int):
+        return abs(value) < strict_yaml.MAX_INT
+    return math.isfinite(value)
 
 
 class Section:
@@ -45,9 +60,12 @@ class Section:
         self.prefix = prefix
 
     def key(self, name: str) -> str:
+        name = str(name) if str(name).isprintable() else repr(str(name))
         return f"{self.prefix}.{name}" if self.prefix else name
 
     def error(self, name: str, problem: str, value: object = None) -> ConfigError:
+        if value is not None and len(repr(value)) > _SHOWN_CHARS:
+            value = _Shown(value)
         return ConfigError(self.file, self.key(name), problem, value)
 
     def __contains__(self, name: str) -> bool:
@@ -80,7 +98,7 @@ class Section:
         le: float | None = None,
     ) -> float:
         value = self.raw(name, default)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        if not _finite(value):
             raise self.error(name, "must be a finite number", value)
         value = float(value)
         if gt is not None and not value > gt:
@@ -97,6 +115,8 @@ class Section:
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(name, "must be an integer", value)
+        if not _finite(value):
+            raise self.error(name, "is out of range", value)
         if ge is not None and value < ge:
             raise self.error(name, f"must be >= {ge}", value)
         if le is not None and value > le:
@@ -123,7 +143,7 @@ class Section:
             raise self.error(name, f"must be a list of {length} numbers", value)
         out = []
         for i, v in enumerate(value):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            if not _finite(v):
                 raise self.error(f"{name}[{i}]", "must be a finite number", v)
             out.append(float(v))
         return tuple(out)
