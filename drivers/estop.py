@@ -55,6 +55,10 @@ _PORT_CLOSED = int(EStopReason.PORT_CLOSED)
 _RELAY_OPEN = int(EStopReason.BOARD_RELAY_OPEN)
 
 
+HEARTBEAT_TIMEOUT_MAX_MS = 500.0  # docs/config-validation.md
+CRC_BROKEN_MAX = 100
+
+
 @dataclass(frozen=True)
 class EStopConfig:
     port: str = "/dev/ttyUSB0"
@@ -70,7 +74,8 @@ class EStopConfig:
             {"port", "baudrate", "heartbeat_hz", "heartbeat_timeout_ms", "crc_broken_after", "reconnect_interval_ms"}
         )
         hz = s.number("heartbeat_hz", 100.0, gt=0, le=1000)
-        timeout = s.number("heartbeat_timeout_ms", 50.0, gt=0)
+        # beyond the ceilings a dead board (link loss = e-stop) goes unnoticed too long
+        timeout = s.number("heartbeat_timeout_ms", 50.0, gt=0, le=HEARTBEAT_TIMEOUT_MAX_MS)
         if timeout <= 1000.0 / hz:
             raise s.error("heartbeat_timeout_ms", f"must exceed one heartbeat period ({1000.0 / hz:g} ms)", timeout)
         return cls(
@@ -78,8 +83,8 @@ class EStopConfig:
             baudrate=s.integer("baudrate", 115200, ge=1200),
             heartbeat_hz=hz,
             heartbeat_timeout_ms=timeout,
-            crc_broken_after=s.integer("crc_broken_after", 3, ge=1),
-            reconnect_interval_ms=s.number("reconnect_interval_ms", 1000.0, gt=0),
+            crc_broken_after=s.integer("crc_broken_after", 3, ge=1, le=CRC_BROKEN_MAX),
+            reconnect_interval_ms=s.number("reconnect_interval_ms", 1000.0, gt=0, le=60_000),
         )
 
     @classmethod

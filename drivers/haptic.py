@@ -30,6 +30,7 @@ POSE_DEVICE_OK = 0x01  # POSE status: calibrated, servo loop running
 POSE_FORCE_ACTIVE = 0x02  # POSE status: the bridge is applying controller forces
 FORCE_ENABLE = 0x01  # FORCE flags: apply this force (clear: output zero)
 FORCE_LIMIT_N = 32.767  # what int16 mN can carry
+POSE_TIMEOUT_MAX_MS = 500.0  # docs/config-validation.md
 
 
 @dataclass(frozen=True)
@@ -48,7 +49,8 @@ class HapticConfig:
         return cls(
             port=s.string("port", "/dev/ttyUSB1"),
             baudrate=s.integer("baudrate", 921600, ge=1200),
-            pose_timeout_ms=s.number("pose_timeout_ms", 50.0, gt=0),
+            # a stale pose beyond this would keep steering the platform: the reference must freeze sooner
+            pose_timeout_ms=s.number("pose_timeout_ms", 50.0, gt=0, le=POSE_TIMEOUT_MAX_MS),
             mapping=mapping,
         )
 

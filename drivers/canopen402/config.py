@@ -13,6 +13,15 @@ from rtcontrol.core.config import Section, load_yaml
 N_LEGS = 6
 # drives' 0x1016 consumer timeout >= this many controller heartbeat periods (CiA 301 practice: ~3x)
 CONSUMER_MIN_HEARTBEATS = 3
+# Ceilings on the numbers that time the safety reactions: beyond them a dead controller or a silent
+# drive goes unnoticed for too long (docs/config-validation.md).
+HEARTBEAT_MAX_MS = 100.0  # controller's and drives' heartbeat producer periods
+TIMEOUT_MAX_MS = 500.0  # 0x1016 consumer timeout and the driver's drive-heartbeat timeout
+TPDO_MISSING_MAX = 1000  # periods; rtcontrol's Setup also bounds it in time at the control rate
+# 0x605A values the drives implement (CiA 402 1-4: stop by ramp/limit then Switch on disabled, 5-8 the
+# same but stay in Quick stop active). 0 (coast: drive function off at once, no braking) and the
+# manufacturer-specific negatives are refused.
+QUICK_STOP_OPTIONS = (1, 2, 3, 4, 5, 6, 7, 8)
 
 
 @dataclass(frozen=True)
@@ -141,16 +150,20 @@ def parse_can_section(s: Section, base_dir: Path) -> CanConfig:
     if len(drives) != N_LEGS:
         raise s.error("drives", f"must name all {N_LEGS} legs", sorted(d.leg + 1 for d in drives))
 
-    ctrl_hb_ms = s.number("controller_heartbeat_ms", 10, gt=0)
-    consumer_ms = s.number("drive_consumer_timeout_ms", 80, gt=0)
+    ctrl_hb_ms = s.number("controller_heartbeat_ms", 10, gt=0, le=HEARTBEAT_MAX_MS)
+    consumer_ms = s.number("drive_consumer_timeout_ms", 80, gt=0, le=TIMEOUT_MAX_MS)
     if consumer_ms < CONSUMER_MIN_HEARTBEATS * ctrl_hb_ms:  # a late heartbeat must not fault the drives
         raise s.error("drive_consumer_timeout_ms",
                       f"must be at least {CONSUMER_MIN_HEARTBEATS}x controller_heartbeat_ms", consumer_ms)
     ctrl_hb, consumer = ctrl_hb_ms / 1000, consumer_ms / 1000
-    drive_hb = s.number("drive_heartbeat_ms", 10, gt=0, le=65535) / 1000
-    drive_to = s.number("drive_heartbeat_timeout_ms", 50, gt=0) / 1000
+    drive_hb = s.number("drive_heartbeat_ms", 10, gt=0, le=HEARTBEAT_MAX_MS) / 1000
+    drive_to = s.number("drive_heartbeat_timeout_ms", 50, gt=0, le=TIMEOUT_MAX_MS) / 1000
     if drive_to <= drive_hb:
         raise s.error("drive_heartbeat_timeout_ms", "must exceed drive_heartbeat_ms", drive_to * 1000)
+    qs = s.integer("quick_stop_option", 2)
+    if qs not in QUICK_STOP_OPTIONS:
+        raise s.error("quick_stop_option", "must be a CiA 402 option code the drives implement: 1-4 (then Switch "
+                      "on disabled) or 5-8 (stay in Quick stop active); 0 (coast, no braking) is refused", qs)
     eds = base_dir / s.string("eds", "leg_drive.eds")
     if not eds.is_file():
         raise s.error("eds", "file not found", str(eds))
@@ -165,8 +178,8 @@ def parse_can_section(s: Section, base_dir: Path) -> CanConfig:
         drive_consumer_timeout_s=consumer,
         tpdo_deadline_fraction=s.number("tpdo_deadline_fraction", 0.5, gt=0, lt=1),
         tpdo_wait=s.string("tpdo_wait", "block", choices=TPDO_WAITS),
-        tpdo_missing_limit=s.integer("tpdo_missing_limit", 3, ge=1),
-        quick_stop_option=s.integer("quick_stop_option", 2, ge=-32768, le=32767),
+        tpdo_missing_limit=s.integer("tpdo_missing_limit", 3, ge=1, le=TPDO_MISSING_MAX),
+        quick_stop_option=qs,
         max_bus_load=s.number("max_bus_load", CIA_MAX_LOAD, gt=0, le=1),
         file=s.file,
     )

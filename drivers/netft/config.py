@@ -10,6 +10,12 @@ from rtcontrol.core.config import Section, load_yaml
 from .rdt import RDT_PORT
 
 FILTER_KINDS = ("none", "first_order", "butterworth2")
+# Ceilings (docs/config-validation.md). The filter's Nyquist bound and the timeout's bound in time need
+# the control rate: rtcontrol's Setup checks them against controller.yaml rate_hz.
+TIMEOUT_PERIODS_MAX = 1000
+HTTP_TIMEOUT_MAX_S = 30.0
+BIAS_SAMPLES_MAX = 100_000
+CUTOFF_MAX_HZ = 3500.0  # half the Net F/T's 7 kHz internal rate: no control rate can carry more
 BIAS_MODES = ("none", "software", "hardware")
 
 _KEYS = frozenset({
@@ -57,7 +63,7 @@ class NetFTConfig:
         f = s.section("filter", {})
         f.reject_unknown({"type", "cutoff_hz"})
         kind = f.string("type", "butterworth2", choices=FILTER_KINDS)
-        cutoff = f.number("cutoff_hz", 100.0, gt=0)
+        cutoff = f.number("cutoff_hz", 100.0, gt=0, lt=CUTOFF_MAX_HZ)
         return cls(
             host=host,
             port=s.integer("port", RDT_PORT, ge=1, le=65535),
@@ -65,11 +71,11 @@ class NetFTConfig:
             url=url,
             counts_per_force=_counts(s, "counts_per_force"),
             counts_per_torque=_counts(s, "counts_per_torque"),
-            http_timeout_s=s.number("http_timeout_s", 2.0, gt=0),
-            timeout_periods=s.integer("timeout_periods", 5, ge=1),
+            http_timeout_s=s.number("http_timeout_s", 2.0, gt=0, le=HTTP_TIMEOUT_MAX_S),
+            timeout_periods=s.integer("timeout_periods", 5, ge=1, le=TIMEOUT_PERIODS_MAX),
             filter=FilterConfig(kind, cutoff),
             bias_on_start=s.string("bias_on_start", "software", choices=BIAS_MODES),
-            software_bias_samples=s.integer("software_bias_samples", 200, ge=1),
+            software_bias_samples=s.integer("software_bias_samples", 200, ge=1, le=BIAS_SAMPLES_MAX),
             kernel_filter=s.boolean("kernel_filter", True),
         )
 

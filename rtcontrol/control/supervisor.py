@@ -94,32 +94,90 @@ class Limits:
     stop_speed: float  # m/s: STOPPING ends (-> HOLD) once every leg is slower than this
 
     @classmethod
-    def from_sections(cls, legs: object, s: Section) -> Limits:
+    def from_sections(cls, legs: object, s: Section, *, platform: object | None = None,
+                      rate_hz: float | None = None) -> Limits:
+        """controller.yaml `limits` with platform.yaml `legs`, every number bounded on both sides.
+
+        A limit too loose switches its detection off as surely as deleting it, so each has a ceiling
+        (the constants below, docs/config-validation.md): feedback_timeout_periods at most
+        FEEDBACK_TIMEOUT_MAX_S of periods and overruns_in_a_row at most OVERRUNS_MAX_S (when `rate_hz` is
+        given, else FALLBACK_MAX_PERIODS periods); max_force_N at most the F/T sensor's z range (a limit
+        the sensor cannot measure never trips); stop_speed below the legs' speed limit. The workspace
+        must contain home, and with `platform` (its kinematics) each axis's extremes, the other axes at
+        home, must keep every leg inside the soft stroke: a box the legs cannot reach is not a limit.
+        """
         s.reject_unknown({"workspace", "max_force_N", "tracking_error_mm", "overruns_in_a_row",
                           "feedback_timeout_periods", "enable_timeout_s", "stop_speed_mm_per_s"})
+        leg_min = legs.length_min + legs.soft_margin  # type: ignore[attr-defined]
+        leg_max = legs.length_max - legs.soft_margin  # type: ignore[attr-defined]
+        stroke_mm = (leg_max - leg_min) * 1000.0
         w = s.section("workspace")
         w.reject_unknown({"x_mm", "y_mm", "z_mm", "roll_deg", "pitch_deg", "yaw_deg"})
         lo, hi = [], []
-        for key, scale in (("x_mm", 1e-3), ("y_mm", 1e-3), ("z_mm", 1e-3),
-                           ("roll_deg", math.pi / 180), ("pitch_deg", math.pi / 180), ("yaw_deg", math.pi / 180)):
+        for k, (key, scale) in enumerate((("x_mm", 1e-3), ("y_mm", 1e-3), ("z_mm", 1e-3), ("roll_deg", math.pi / 180),
+                                          ("pitch_deg", math.pi / 180), ("yaw_deg", math.pi / 180))):
             a, b = w.vector(key, 2)
             if not a < b:
                 raise w.error(key, "must be [low, high] with low < high", [a, b])
+            if not a <= 0 <= b:
+                raise w.error(key, "must contain 0 (the home pose)", [a, b])
+            bound = stroke_mm if k < 3 else WORKSPACE_MAX_DEG
+            if a < -bound or b > bound:
+                what = f"the legs' soft stroke ({stroke_mm:g} mm)" if k < 3 else f"{WORKSPACE_MAX_DEG:g} deg"
+                raise w.error(key, f"must lie within +-{bound:g} ({what})", [a, b])
+            if platform is not None:
+                for v in (a, b):
+                    _check_reachable(w, key, k, v * scale, v, platform, leg_min, leg_max)
             lo.append(a * scale)
             hi.append(b * scale)
+        periods = FALLBACK_MAX_PERIODS if rate_hz is None else max(1, int(FEEDBACK_TIMEOUT_MAX_S * rate_hz))
+        overruns = FALLBACK_MAX_PERIODS if rate_hz is None else max(1, int(OVERRUNS_MAX_S * rate_hz))
+        ft = getattr(platform, "ft_sensor", None)
+        force_max = ft.range_N[2] if ft is not None else FORCE_MAX_N
+        velocity = legs.velocity_max  # type: ignore[attr-defined]
         return cls(
-            leg_min=legs.length_min + legs.soft_margin,  # type: ignore[attr-defined]
-            leg_max=legs.length_max - legs.soft_margin,  # type: ignore[attr-defined]
-            leg_velocity=legs.velocity_max,  # type: ignore[attr-defined]
+            leg_min=leg_min,
+            leg_max=leg_max,
+            leg_velocity=velocity,
             workspace_lo=tuple(lo),
             workspace_hi=tuple(hi),
-            max_force=s.number("max_force_N", gt=0),
-            tracking_error=s.number("tracking_error_mm", gt=0) / 1000.0,
-            overruns_in_a_row=s.integer("overruns_in_a_row", 20, ge=1),
-            feedback_timeout_periods=s.integer("feedback_timeout_periods", 3, ge=1),
-            enable_timeout_s=s.number("enable_timeout_s", 2.0, gt=0),
-            stop_speed=s.number("stop_speed_mm_per_s", 1.0, gt=0) / 1000.0,
+            max_force=_bounded(s, "max_force_N", None, 0, force_max, "the F/T sensor's z range"),
+            tracking_error=s.number("tracking_error_mm", gt=0, le=min(TRACKING_ERROR_MAX_MM, stroke_mm)) / 1000.0,
+            overruns_in_a_row=s.integer("overruns_in_a_row", 20, ge=1, le=overruns),
+            feedback_timeout_periods=s.integer("feedback_timeout_periods", 3, ge=1, le=periods),
+            enable_timeout_s=s.number("enable_timeout_s", 2.0, gt=0, le=ENABLE_TIMEOUT_MAX_S),
+            stop_speed=s.number("stop_speed_mm_per_s", 1.0, gt=0,
+                                le=min(STOP_SPEED_MAX_MM_PER_S, velocity * 1000.0)) / 1000.0,
         )
+
+
+# Ceilings of controller.yaml `limits` (Limits.from_sections): beyond them a detection is switched off.
+FEEDBACK_TIMEOUT_MAX_S = 0.25  # F/T samples / TPDOs missing this long always faults
+OVERRUNS_MAX_S = 2.0  # consecutive missed deadlines: a stall this long always faults
+FALLBACK_MAX_PERIODS = 1000  # the same two without a known rate
+TRACKING_ERROR_MAX_MM = 10.0  # a leg 10 mm off its reference is a runaway, not tracking
+ENABLE_TIMEOUT_MAX_S = 10.0
+STOP_SPEED_MAX_MM_PER_S = 10.0  # STOPPING may end (brakes, HOLD) only with the legs nearly still
+FORCE_MAX_N = 1000.0  # without the sensor's range
+WORKSPACE_MAX_DEG = 45.0
+
+
+def _bounded(s: Section, name: str, default: float | None, gt: float, le: float, why: str) -> float:
+    value = s.number(name, gt=gt) if default is None else s.number(name, default, gt=gt)
+    if value > le:
+        raise s.error(name, f"must be <= {le:g} ({why})", value)
+    return value
+
+
+def _check_reachable(w: Section, key: str, axis: int, offset: float, shown: float, platform: object,
+                     leg_min: float, leg_max: float) -> None:
+    pose = [float(v) for v in platform.home]  # type: ignore[attr-defined]
+    pose[axis] += offset
+    lengths = platform.inverse_list(pose)  # type: ignore[attr-defined]
+    for i, length in enumerate(lengths):
+        if not leg_min <= length <= leg_max:
+            raise w.error(key, f"{shown:g} puts leg {i + 1} at {length * 1000:.1f} mm, outside the soft stroke "
+                          f"{leg_min * 1000:.1f}-{leg_max * 1000:.1f} mm (platform.yaml legs)", shown)
 
 
 class Supervisor:

@@ -7,6 +7,9 @@ from dataclasses import dataclass
 
 from rtcontrol.core.config import Section
 
+LEG_LENGTH_MAX_M = 10.0  # a sanity bound: a typo in units (mm for m) is refused
+LEG_VELOCITY_MAX_M_PER_S = 2.0
+
 
 @dataclass(frozen=True)
 class Geometry:
@@ -40,12 +43,14 @@ class LegLimits:
     @classmethod
     def from_section(cls, s: Section) -> LegLimits:
         s.reject_unknown({"length_min_m", "length_max_m", "soft_margin_m", "velocity_max_m_per_s"})
-        lo = s.number("length_min_m", gt=0)
-        hi = s.number("length_max_m", gt=lo)
+        lo = s.number("length_min_m", gt=0, le=LEG_LENGTH_MAX_M)
+        hi = s.number("length_max_m", gt=lo, le=LEG_LENGTH_MAX_M)
         margin = s.number("soft_margin_m", 0.0, ge=0)
         if 2 * margin >= hi - lo:
             raise s.error("soft_margin_m", "leaves no stroke between the soft limits", margin)
-        return cls(lo, hi, margin, s.number("velocity_max_m_per_s", gt=0))
+        # the supervisor's leg speed limit: a value no leg can reach switches LEG_VELOCITY off
+        # (validate.check_platform also bounds it by the actuator's no-load speed)
+        return cls(lo, hi, margin, s.number("velocity_max_m_per_s", gt=0, le=LEG_VELOCITY_MAX_M_PER_S))
 
 
 @dataclass(frozen=True)
@@ -136,6 +141,10 @@ class FtMount:
     def from_section(cls, s: Section) -> FtMount:
         s.reject_unknown({"mount_offset_m", "mount_rpy_deg", "range_N", "range_Nm", "tool_mass_kg", "tool_com_m"})
         rpy = s.vector("mount_rpy_deg", 3, [0.0, 0.0, 0.0])
+        for key in ("range_N", "range_Nm"):  # the supervisor's force ceiling and the saturation check use them
+            for i, v in enumerate(s.vector(key, 3)):
+                if v <= 0:
+                    raise s.error(f"{key}[{i}]", "must be > 0", v)
         return cls(
             offset=s.vector("mount_offset_m", 3, [0.0, 0.0, 0.0]),  # type: ignore[arg-type]
             rpy=tuple(math.radians(v) for v in rpy),  # type: ignore[arg-type]
