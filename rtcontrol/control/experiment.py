@@ -13,6 +13,11 @@
       max_force_N: 30.0           # hard maximum contact force for this experiment
     platform: ../platform.yaml    # optional: other platform/controller files (relative to this one)
     controller: ../controller.yaml
+
+This module checks what the file alone can say (types, order of waypoints, every force reference below
+the experiment's max_force_N). What needs the controller and the platform (forces against the
+controller's hard limit, poses against the workspace and the legs' stroke) is rtcontrol.runs.validate's
+check_experiment, run by every Setup.
 """
 
 from __future__ import annotations
@@ -24,6 +29,7 @@ from typing import Any
 
 from rtcontrol.core.config import Section, load_yaml
 
+NAME_MAX = 100
 POSE_KEYS = ("x_mm", "y_mm", "z_mm", "roll_deg", "pitch_deg", "yaw_deg")
 _SCALE = (1e-3, 1e-3, 1e-3, math.pi / 180, math.pi / 180, math.pi / 180)
 
@@ -53,6 +59,8 @@ class Experiment:
     platform_file: Path | None = None
     controller_file: Path | None = None
     file: str = ""
+    from_waypoints: bool = False  # the file gave `waypoints` (else `pose`): for messages naming the key
+    max_force_default: bool = False  # max_force_N was not given (the default was used)
 
     @property
     def force_control(self) -> bool:
@@ -67,8 +75,10 @@ class Experiment:
         s.reject_unknown({"name", "description", "duration_s", "reference", "environment", "limits",
                           "platform", "controller", "faults"})
         name = s.string("name")
-        if not name.strip() or "/" in name:
-            raise s.error("name", "must be a non-empty name without '/'", name)
+        # the name becomes a run folder's name: no separators, no control characters, not . or ..
+        if (not name.strip() or "/" in name or "\\" in name or not name.isprintable() or len(name) > NAME_MAX
+                or name.strip(".") == ""):
+            raise s.error("name", f"must be a printable name of at most {NAME_MAX} characters without '/'", name)
         duration = s.number("duration_s", gt=0, le=24 * 3600)
         ref = s.section("reference")
         ref.reject_unknown({"pose", "waypoints", "force_N", "source"})
@@ -80,7 +90,7 @@ class Experiment:
             raw = ref.raw("waypoints")
             if not isinstance(raw, list) or not raw:
                 raise ref.error("waypoints", "must be a non-empty list of {t_s: ..., <pose keys>}", raw)
-            points = []
+            points: list[Waypoint] = []
             for i, item in enumerate(raw):
                 if not isinstance(item, dict):
                     raise ref.error(f"waypoints[{i}]", "must be a mapping", item)
@@ -98,13 +108,18 @@ class Experiment:
         max_force = limits.number("max_force_N", max(30.0, 3 * force), gt=0)
         if force >= max_force:
             raise limits.error("max_force_N", f"must exceed the force reference {force:g} N", max_force)
+        for i, point in enumerate(waypoints):
+            if point.force is not None and point.force >= max_force:
+                raise ref.error(f"waypoints[{i}].force_N",
+                                f"must be below the experiment's max_force_N {max_force:g} N", point.force)
         env = s.raw("environment", {})
         if not isinstance(env, dict):
             raise s.error("environment", "must be a mapping", env)
         base = Path(s.file).parent
         plat = base / s.string("platform") if "platform" in s else None
         ctrl = base / s.string("controller") if "controller" in s else None
-        return cls(name, duration, waypoints, force, source, max_force, env, plat, ctrl, s.file)
+        return cls(name, duration, waypoints, force, source, max_force, env, plat, ctrl, s.file,
+                   from_waypoints="waypoints" in ref, max_force_default="max_force_N" not in limits)
 
 
 class ReferenceTrack:

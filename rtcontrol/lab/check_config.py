@@ -6,35 +6,36 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from drivers.canopen402.config import load_can_config
-from rtcontrol.control.control_law import ControlLaw
+from drivers.wiring import DeviceConfig
 from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.lab.tuning.config import TuningConfig
 from rtcontrol.model.platform import Platform
+from rtcontrol.runs import validate
 from rtcontrol.runs.setup import Setup
 from rtcontrol.service.service_checks import extra_checks
 
 
 def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
-    """(name, check) pairs; a check returns a one-line summary or raises RtControlError."""
+    """(name, check) pairs; a check returns a one-line summary or raises RtControlError.
+
+    The configuration checks are rtcontrol.runs.validate's, the ones every Setup (run, daemon) runs, one
+    file per line; each experiment then goes through Setup.load itself.
+    """
+    pf, cf, df = config_dir / "platform.yaml", config_dir / "controller.yaml", config_dir / "devices.yaml"
 
     def platform() -> str:
-        p = Platform.from_yaml(config_dir / "platform.yaml")
-        legs = p.inverse(p.home)
-        lo, hi = p.legs.length_min, p.legs.length_max
-        if not all(lo < v < hi for v in legs):
-            raise RtControlError(f"{config_dir / 'platform.yaml'}: home pose puts a leg outside its stroke")
-        return f"home legs {legs[0] * 1000:.1f} mm, stroke {lo * 1000:.0f}-{hi * 1000:.0f} mm"
+        p = Platform.from_yaml(pf)
+        validate.check_simulation(pf)
+        return validate.check_platform(p, pf)
 
     def controller() -> str:
-        p = Platform.from_yaml(config_dir / "platform.yaml")
-        law = ControlLaw.from_yaml(p, config_dir / "controller.yaml")
-        return f"{1 / law.dt:.0f} Hz, impedance wn {law.impedance.natural_frequency:.0f} rad/s"
+        c = validate.check_controller(Platform.from_yaml(pf), load_yaml(cf))
+        return f"{1 / c.law.dt:.0f} Hz, impedance wn {c.law.impedance.natural_frequency:.0f} rad/s"
 
     def can() -> str:
-        rate = load_yaml(config_dir / "controller.yaml").number("rate_hz", gt=0)
-        loads = load_can_config(config_dir / "devices.yaml").check_bus_load(rate)
+        c = validate.check_controller(Platform.from_yaml(pf), load_yaml(cf))
+        loads = validate.check_devices(DeviceConfig.from_yaml(df), c)
         return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads)
 
     def tuning() -> str:

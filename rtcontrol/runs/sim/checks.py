@@ -1,0 +1,30 @@
+"""The simulator's own sections, parsed by the simulator's parsers so check-config and runs refuse what
+`hil-sim` would: platform.yaml `simulation:` and an experiment's `environment:` (objects, scripted stylus)."""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from hil_sim.contact import parse_environment
+from hil_sim.plant import load_simulation
+from hil_sim.sensors import FtSampler
+from rtcontrol.core.config import Section
+
+
+def check_simulation(platform_file: str | Path) -> None:
+    """platform.yaml `simulation:` (physics and the simulated F/T sensor), as `Simulator` reads it."""
+    platform, _, sim = load_simulation(platform_file)
+    FtSampler.from_section(sim.section("ft_sensor", {}), platform.ft_sensor)
+
+
+def check_environment(environment: Mapping[str, Any], file: str) -> None:
+    """An experiment's `environment:`, as `Simulator` reads it (its `haptic:` stylus script included)."""
+    env = dict(environment)
+    stylus = env.pop("haptic", None)
+    parse_environment(Section(env, file, "environment"))
+    if stylus is not None:
+        from hil_sim.simulator import parse_stylus  # the emulators: only for experiments that script a stylus
+
+        parse_stylus(Section({"haptic": stylus}, file, "environment"), "haptic")
