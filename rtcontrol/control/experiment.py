@@ -116,10 +116,18 @@ class Experiment:
         if not isinstance(env, dict):
             raise s.error("environment", "must be a mapping", env)
         base = Path(s.file).parent
-        plat = base / s.string("platform") if "platform" in s else None
-        ctrl = base / s.string("controller") if "controller" in s else None
+        plat = base / _file_name(s, "platform") if "platform" in s else None
+        ctrl = base / _file_name(s, "controller") if "controller" in s else None
         return cls(name, duration, waypoints, force, source, max_force, env, plat, ctrl, s.file,
                    from_waypoints="waypoints" in ref, max_force_default="max_force_N" not in limits)
+
+
+def _file_name(s: Section, key: str) -> str:
+    """A file named by the experiment: refused here, naming the key, if it cannot be a path at all."""
+    name = s.string(key)
+    if not name or not name.isprintable():
+        raise s.error(key, "must be a file name (non-empty, no NUL or control characters)", name)
+    return name
 
 
 class ReferenceTrack:

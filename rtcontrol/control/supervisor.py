@@ -123,8 +123,8 @@ class Limits:
                 raise w.error(key, "must contain 0 (the home pose)", [a, b])
             bound = stroke_mm if k < 3 else WORKSPACE_MAX_DEG
             if a < -bound or b > bound:
-                what = f"the legs' soft stroke ({stroke_mm:g} mm)" if k < 3 else f"{WORKSPACE_MAX_DEG:g} deg"
-                raise w.error(key, f"must lie within +-{bound:g} ({what})", [a, b])
+                what = f"{stroke_mm:g} mm, the legs' soft stroke" if k < 3 else f"{WORKSPACE_MAX_DEG:g} deg"
+                raise w.error(key, f"must lie within +-{what}", [a, b])
             if platform is not None:
                 for v in (a, b):
                     _check_reachable(w, key, k, v * scale, v, platform, leg_min, leg_max)
