@@ -1,11 +1,12 @@
 """Robustness sweeps: one experiment over a grid of object stiffness x force reference, in lockstep.
 
 Each cell is the experiment with `environment.object.stiffness_N_per_m` and `reference.force_N`
-replaced (and `limits.max_force_N` raised to twice the force if needed; the controller's own hard
-limit still applies), run by `rtcontrol.lab.tuning.simulate` (SimSession: the real drivers and loop
-against the embedded simulator). The table holds the run summary's force metrics per cell and
-flags each cell against the Fig 9 bounds (config/tuning.yaml `bounds`): overshoot, settling time
-(the tighter Fig 9 bound for the Fig 9 object and force itself) and steady-state error.
+replaced (and `limits.max_force_N` raised to twice the force if needed, at most to the controller's
+own hard limit, which an experiment may not exceed), run by `rtcontrol.lab.tuning.simulate`
+(SimSession: the real drivers and loop against the embedded simulator). The table holds the run
+summary's force metrics per cell and flags each cell against the Fig 9 bounds (config/tuning.yaml
+`bounds`): overshoot, settling time (the tighter Fig 9 bound for the Fig 9 object and force itself)
+and steady-state error.
 """
 
 from __future__ import annotations
@@ -46,8 +47,9 @@ def parse_grid(text: str, name: str) -> np.ndarray:
         raise ConfigError("<command line>", name, "must be lo:hi:n (n >= 1) or a comma list of numbers", text) from None
 
 
-def cell(base: Scenario, stiffness: float, force: float) -> Scenario:
-    """The base experiment with one object stiffness and force reference."""
+def cell(base: Scenario, stiffness: float, force: float, hard_limit: float | None = None) -> Scenario:
+    """The base experiment with one object stiffness and force reference (`hard_limit`: the controller's
+    limits.max_force_N, which the cell's max_force_N may not exceed)."""
     exp = copy.deepcopy(base.experiment)
     env = exp.get("environment") or {}
     if "object" not in env or "objects" in env:
@@ -57,6 +59,8 @@ def cell(base: Scenario, stiffness: float, force: float) -> Scenario:
     exp.setdefault("reference", {})["force_N"] = float(force)
     limits = exp.setdefault("limits", {})
     limits["max_force_N"] = max(float(limits.get("max_force_N", 30.0)), 2.0 * force)
+    if hard_limit is not None:
+        limits["max_force_N"] = min(limits["max_force_N"], hard_limit)
     exp["name"] = f"{base.name}-k{stiffness:g}-f{force:g}"
     return Scenario(exp["name"], "force", exp, base.source, None, base.bounds)
 
@@ -118,8 +122,9 @@ def run_sweep(experiment_file: str | Path, stiffness: Sequence[float], forces: S
               cfg: TuningConfig, *, executor: Executor | None = None, progress: bool = True) -> SweepResult:
     base = experiment_scenario(experiment_file, "force", cfg.bounds)
     cells = [(float(k), float(f)) for k in stiffness for f in forces]
-    scenarios = [cell(base, k, f) for k, f in cells]
     controller = load_controller(paths.controller)
+    hard = controller.get("limits", {}).get("max_force_N")
+    scenarios = [cell(base, k, f, float(hard) if isinstance(hard, int | float) else None) for k, f in cells]
     ex = executor or Executor("process", 1)
     bar = Progress(len(cells), "sweep", progress)
     try:
