@@ -102,6 +102,17 @@ def test_recursive_alias_loads_and_a_bad_value_is_a_short_message(tmp_path: Path
     assert len(str(err.value)) < 300
 
 
+def test_alias_bomb_in_a_message_is_cut_not_expanded(tmp_path: Path) -> None:
+    lines = ["a0: &a0 [x, x, x, x, x, x, x, x, x, x]"]
+    lines += [f"a{i}: &a{i} [" + ", ".join([f"*a{i - 1}"] * 10) + "]" for i in range(1, 9)]  # 10**9 leaves
+    path = tmp_path / "bomb.yaml"
+    path.write_text("\n".join(lines) + "\nname: *a8\n")
+    s = load_yaml(path)
+    with pytest.raises(ConfigError) as err:
+        s.string("name")
+    assert len(str(err.value)) < 300 and "name: must be a string" in str(err.value)
+
+
 def test_huge_integer_in_memory_section_is_not_an_overflow() -> None:
     s = Section({"a": 10**400, "b": [10**400, 1, 2]}, "mem.yaml", "")
     with pytest.raises(ConfigError, match="mem.yaml: a: must be a finite number"):

@@ -7,6 +7,7 @@ accessor can raise a `ConfigError` that says `platform.yaml: geometry.r_t_m: mus
 from __future__ import annotations
 
 import math
+import reprlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
@@ -31,11 +32,17 @@ def load_yaml(path: str | Path) -> Section:
     return Section(dict(data), name, "")
 
 
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 4, 12, 12, 12
+_REPR.maxstring, _REPR.maxother, _REPR.maxlong = _SHOWN_CHARS, _SHOWN_CHARS, 40
+
+
 class _Shown:
-    """A value's repr cut to one short line, for messages (a 1 MB string must not become the message)."""
+    """A value's repr cut to one short line, for messages: a 1 MB string, or aliases nesting a list a
+    billion elements wide, must not become the message (nor take minutes to print)."""
 
     def __init__(self, value: object) -> None:
-        text = repr(value)
+        text = _REPR.repr(value)
         self.text = text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS] + "..."
 
     def __repr__(self) -> str:
@@ -64,8 +71,9 @@ class Section:
         return f"{self.prefix}.{name}" if self.prefix else name
 
     def error(self, name: str, problem: str, value: object = None) -> ConfigError:
-        if value is not None and len(repr(value)) > _SHOWN_CHARS:
-            value = _Shown(value)
+        if not (value is None or isinstance(value, bool | int | float) or (isinstance(value, str)
+                                                                         and len(value) <= _SHOWN_CHARS)):
+            value = _Shown(value)  # containers and long strings: bounded (scalars kept for callers)
         return ConfigError(self.file, self.key(name), problem, value)
 
     def __contains__(self, name: str) -> bool:
