@@ -134,3 +134,15 @@ def test_shipped_files_load() -> None:
     root = Path(__file__).resolve().parents[1] / "config"
     for path in [*root.glob("*.yaml"), *(root / "experiments").glob("*.yaml")]:
         load_yaml(path)
+
+
+def test_odd_path_keeps_its_real_name_and_messages_stay_one_line(tmp_path: Path) -> None:
+    folder = tmp_path / "we\nird"
+    folder.mkdir()
+    path = folder / "x.yaml"
+    path.write_text(GOOD)
+    s = load_yaml(path)
+    assert s.file == str(path)  # experiments resolve platform/controller from it
+    with pytest.raises(ConfigError) as err:
+        s.number("name")
+    assert "\n" not in str(err.value) and "we\\nird" in str(err.value)

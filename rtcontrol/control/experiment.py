@@ -30,6 +30,7 @@ from typing import Any
 from rtcontrol.core.config import Section, load_yaml
 
 NAME_MAX = 100
+MAX_WAYPOINTS = 1000  # each is checked against the stroke at load (16 IK points per segment)
 POSE_KEYS = ("x_mm", "y_mm", "z_mm", "roll_deg", "pitch_deg", "yaw_deg")
 _SCALE = (1e-3, 1e-3, 1e-3, math.pi / 180, math.pi / 180, math.pi / 180)
 
@@ -90,6 +91,8 @@ class Experiment:
             raw = ref.raw("waypoints")
             if not isinstance(raw, list) or not raw:
                 raise ref.error("waypoints", "must be a non-empty list of {t_s: ..., <pose keys>}", raw)
+            if len(raw) > MAX_WAYPOINTS:
+                raise ref.error("waypoints", f"must have at most {MAX_WAYPOINTS} waypoints", len(raw))
             points: list[Waypoint] = []
             for i, item in enumerate(raw):
                 if not isinstance(item, dict):

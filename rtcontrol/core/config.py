@@ -29,7 +29,7 @@ def load_yaml(path: str | Path) -> Section:
         data = {}
     if not isinstance(data, Mapping):
         raise ConfigError(name, "<top level>", "must be a mapping", type(data).__name__)
-    return Section(dict(data), name, "")
+    return Section(dict(data), str(path), "")  # the real path: experiments resolve their files from it
 
 
 _REPR = reprlib.Repr()
@@ -68,13 +68,15 @@ class Section:
 
     def key(self, name: str) -> str:
         name = str(name) if str(name).isprintable() else repr(str(name))
+        if len(name) > _SHOWN_CHARS:  # keys appear only in messages: a 1 MB key must not become one
+            name = name[:_SHOWN_CHARS] + "..."
         return f"{self.prefix}.{name}" if self.prefix else name
 
     def error(self, name: str, problem: str, value: object = None) -> ConfigError:
         if not (value is None or isinstance(value, bool | int | float) or (isinstance(value, str)
                                                                          and len(value) <= _SHOWN_CHARS)):
             value = _Shown(value)  # containers and long strings: bounded (scalars kept for callers)
-        return ConfigError(self.file, self.key(name), problem, value)
+        return ConfigError(strict_yaml.shown_path(self.file), self.key(name), problem, value)
 
     def __contains__(self, name: str) -> bool:
         return name in self.data

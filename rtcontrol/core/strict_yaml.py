@@ -31,9 +31,11 @@ _MERGE_TAG = "tag:yaml.org,2002:merge"
 
 
 def shown_path(path: str | Path) -> str:
-    """The path as text fit for a one-line message (a NUL or a newline shown escaped)."""
+    """The path (or dotted key) as text fit for a one-line message: a NUL or a newline shown escaped,
+    cut to 300 characters."""
     text = os.fsdecode(path) if isinstance(path, bytes) else str(path)
-    return text if text.isprintable() else repr(text)[1:-1]
+    text = text if text.isprintable() else repr(text)[1:-1]
+    return text if len(text) <= 300 else text[:300] + "..."
 
 
 def read_text(path: str | Path) -> str:

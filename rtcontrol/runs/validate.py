@@ -22,6 +22,7 @@ from rtcontrol.control.shaping import RateLimiter
 from rtcontrol.control.supervisor import FEEDBACK_TIMEOUT_MAX_S, Limits
 from rtcontrol.core.config import Section
 from rtcontrol.core.errors import ConfigError
+from rtcontrol.core.strict_yaml import shown_path
 from rtcontrol.model.platform import Platform
 from rtcontrol.runs.sim import checks as sim_checks
 from rtcontrol.runtime import rt
@@ -50,11 +51,11 @@ def check_platform(platform: Platform, file: str | Path) -> str:
     legs = platform.legs
     home = platform.inverse_list(list(platform.home))
     if legs is None:
-        raise ConfigError(file, "legs", "missing required key (the supervisor's leg limits)")
+        raise _error(file, "legs", "missing required key (the supervisor's leg limits)")
     lo, hi = legs.length_min + legs.soft_margin, legs.length_max - legs.soft_margin
     for i, length in enumerate(home):
         if not lo < length < hi:
-            raise ConfigError(file, "geometry.home_height_m", f"the home pose puts leg {i + 1} at {length * 1000:.1f} "
+            raise _error(file, "geometry.home_height_m", f"the home pose puts leg {i + 1} at {length * 1000:.1f} "
                               f"mm, outside the soft stroke {lo * 1000:.1f}-{hi * 1000:.1f} mm",
                               platform.geometry.home_height)
     act = platform.actuator
@@ -62,7 +63,7 @@ def check_platform(platform: Platform, file: str | Path) -> str:
         # the supervisor's LEG_VELOCITY limit above the no-load speed (supply / back-EMF) can never trip
         no_load = act.supply_V / act.motor.Kb * act.pitch / (2 * math.pi)
         if legs.velocity_max > no_load:
-            raise ConfigError(file, "legs.velocity_max_m_per_s", f"must be <= the actuator's no-load speed "
+            raise _error(file, "legs.velocity_max_m_per_s", f"must be <= the actuator's no-load speed "
                               f"{no_load:.3f} m/s (supply_V / Kb x pitch / 2 pi)", legs.velocity_max)
     return (f"home legs {home[0] * 1000:.1f} mm, stroke {legs.length_min * 1000:.0f}-"
             f"{legs.length_max * 1000:.0f} mm")
@@ -116,16 +117,16 @@ def check_devices(devices: DeviceConfig, controller: Controller) -> list[BusLoad
     loads = devices.can.check_bus_load(rate)
     most = max(1, int(FEEDBACK_TIMEOUT_MAX_S * rate))
     if devices.can.tpdo_missing_limit > most:
-        raise ConfigError(file, "can.tpdo_missing_limit", f"must be <= {most} ({FEEDBACK_TIMEOUT_MAX_S:g} s at "
+        raise _error(file, "can.tpdo_missing_limit", f"must be <= {most} ({FEEDBACK_TIMEOUT_MAX_S:g} s at "
                           f"{rate:g} Hz)", devices.can.tpdo_missing_limit)
     ft = devices.ft
     if ft.timeout_periods > most:
-        raise ConfigError(file, "ft_sensor.timeout_periods", f"must be <= {most} ({FEEDBACK_TIMEOUT_MAX_S:g} s at "
+        raise _error(file, "ft_sensor.timeout_periods", f"must be <= {most} ({FEEDBACK_TIMEOUT_MAX_S:g} s at "
                           f"{rate:g} Hz)", ft.timeout_periods)
     if ft.filter.kind != "none" and not ft.filter.cutoff_hz < rate / 2:
         # the filter runs at the control rate: at or over Nyquist a Butterworth is unstable and a
         # first-order filter is no filter
-        raise ConfigError(file, "ft_sensor.filter.cutoff_hz", f"must be below Nyquist, {rate / 2:g} Hz at the "
+        raise _error(file, "ft_sensor.filter.cutoff_hz", f"must be below Nyquist, {rate / 2:g} Hz at the "
                           f"control rate {rate:g} Hz ({controller.file} rate_hz)", ft.filter.cutoff_hz)
     if devices.haptic is not None:
         m = devices.haptic.mapping
@@ -133,7 +134,7 @@ def check_devices(devices: DeviceConfig, controller: Controller) -> list[BusLoad
         for k, key in enumerate(POSE_KEYS):
             a, b = m.workspace_lo[k] * _UNITS[k], m.workspace_hi[k] * _UNITS[k]
             if a < lim.workspace_lo[k] - 1e-12 or b > lim.workspace_hi[k] + 1e-12:
-                raise ConfigError(file, f"haptic.workspace.{key}", "must lie inside the controller's workspace "
+                raise _error(file, f"haptic.workspace.{key}", "must lie inside the controller's workspace "
                                   f"{_shown_range(lim, k)} ({controller.file} limits.workspace)",
                                   [m.workspace_lo[k], m.workspace_hi[k]])
     return loads
@@ -152,18 +153,18 @@ def check_experiment(exp: Experiment, platform: Platform, controller: Controller
     file = exp.file
     for key, force in _forces(exp):
         if force >= lim.max_force:
-            raise ConfigError(file, key, f"must be below the controller's hard force limit {lim.max_force:g} N "
+            raise _error(file, key, f"must be below the controller's hard force limit {lim.max_force:g} N "
                               f"({controller.file} limits.max_force_N)", force)
     if exp.max_force_N > lim.max_force:
         how = " (the default, max(30, 3 x force_N))" if exp.max_force_default else ""
-        raise ConfigError(file, "limits.max_force_N", f"must be <= the controller's hard limit {lim.max_force:g} N "
+        raise _error(file, "limits.max_force_N", f"must be <= the controller's hard limit {lim.max_force:g} N "
                           f"({controller.file} limits.max_force_N): an experiment may only lower it{how}",
                           exp.max_force_N)
     where = [_pose_key(exp, i) for i in range(len(exp.waypoints))]
     for i, w in enumerate(exp.waypoints):
         for k, key in enumerate(POSE_KEYS):
             if not lim.workspace_lo[k] - 1e-12 <= w.offset[k] <= lim.workspace_hi[k] + 1e-12:
-                raise ConfigError(file, f"{where[i]}.{key}", f"outside the workspace {_shown_range(lim, k)} "
+                raise _error(file, f"{where[i]}.{key}", f"outside the workspace {_shown_range(lim, k)} "
                                   f"({controller.file} limits.workspace)", round(w.offset[k] / _UNITS[k], 9))
     home = [float(v) for v in platform.home]
     for i, w in enumerate(exp.waypoints):
@@ -174,7 +175,7 @@ def check_experiment(exp: Experiment, platform: Platform, controller: Controller
             for leg, length in enumerate(platform.inverse_list(pose)):
                 if not lim.leg_min <= length <= lim.leg_max:
                     between = "" if j == SEGMENT_SAMPLES else f" on the way from {where[i - 1] if i else 'home'}"
-                    raise ConfigError(file, where[i], f"puts leg {leg + 1} at {length * 1000:.1f} mm{between}, "
+                    raise _error(file, where[i], f"puts leg {leg + 1} at {length * 1000:.1f} mm{between}, "
                                       f"outside the soft stroke {lim.leg_min * 1000:.1f}-{lim.leg_max * 1000:.1f} mm")
     check_environment(exp, controller.law)
 
@@ -202,6 +203,10 @@ def check_environment(exp: Experiment, law: ControlLaw) -> None:
         if margin < 0:
             raise o.error("stiffness_N_per_m", f"eq 19 stability needs xi >= {xi - margin:.3f} against the "
                           f"filter's K = {k_filter:g} N/m, the controller has xi = {xi:.3f}", ke)
+
+
+def _error(file: str, key: str, problem: str, value: object = None) -> ConfigError:
+    return ConfigError(shown_path(file), key, problem, value)
 
 
 def _forces(exp: Experiment) -> list[tuple[str, float]]:
