@@ -80,6 +80,7 @@ CONFIG_CASES = {
                                  "haptic.pose_timeout_ms"),
     "haptic-workspace-over-controller": ("devices.yaml", "x_mm: [-20.0, 20.0]", "x_mm: [-60.0, 60.0]",
                                          "haptic.workspace.x_mm"),
+    "eds-not-an-eds": ("devices.yaml", "eds: leg_drive.eds", "eds: platform.yaml", "can.eds"),
     "devices-duplicate-key": ("devices.yaml", "  port: 49152", "  port: 49152\n  port: 1", "ft_sensor.port"),
 }
 

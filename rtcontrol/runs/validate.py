@@ -27,6 +27,9 @@ from rtcontrol.model.platform import Platform
 from rtcontrol.runs.sim import checks as sim_checks
 from rtcontrol.runtime import rt
 
+# objects the drive driver writes or reads at start-up (drivers/canopen402/driver.py): an EDS without
+# them passed check-config and failed when the drives were opened
+EDS_OBJECTS = (0x1006, 0x1016, 0x1017, 0x1400, 0x1600, 0x1800, 0x1A00, 0x6040, 0x6041, 0x605A, 0x6060, 0x6061)
 SEGMENT_SAMPLES = 16  # points checked between two waypoints (IK is not linear in the pose)
 _UNITS = (1e-3, 1e-3, 1e-3, math.pi / 180, math.pi / 180, math.pi / 180)  # file units (mm, deg) -> m, rad
 
@@ -115,6 +118,7 @@ def check_devices(devices: DeviceConfig, controller: Controller) -> list[BusLoad
     file = devices.file
     rate = 1.0 / controller.law.dt
     loads = devices.can.check_bus_load(rate)
+    check_eds(devices)
     most = max(1, int(FEEDBACK_TIMEOUT_MAX_S * rate))
     if devices.can.tpdo_missing_limit > most:
         raise _error(file, "can.tpdo_missing_limit", f"must be <= {most} ({FEEDBACK_TIMEOUT_MAX_S:g} s at "
@@ -138,6 +142,21 @@ def check_devices(devices: DeviceConfig, controller: Controller) -> list[BusLoad
                                   f"{_shown_range(lim, k)} ({controller.file} limits.workspace)",
                                   [m.workspace_lo[k], m.workspace_hi[k]])
     return loads
+
+
+def check_eds(devices: DeviceConfig) -> None:
+    """devices.yaml `can.eds`: parsed as the drive driver parses it, with the objects it uses at start-up."""
+    import canopen  # python-can and canopen: only where devices are checked, not on importing this module
+
+    path = devices.can.eds_path
+    try:
+        od = canopen.import_od(str(path), 1)
+    except Exception as exc:  # noqa: BLE001 - any failure of the third-party parser is a bad file
+        raise _error(devices.file, "can.eds", f"not a readable EDS ({type(exc).__name__}: "
+                     f"{' '.join(str(exc).split())[:120]})", str(path)) from exc
+    missing = [f"0x{index:04X}" for index in EDS_OBJECTS if index not in od]
+    if missing:
+        raise _error(devices.file, "can.eds", f"lacks objects the drive driver uses: {', '.join(missing)}", str(path))
 
 
 def check_experiment(exp: Experiment, platform: Platform, controller: Controller) -> None:
