@@ -209,3 +209,21 @@ def test_daemon_start_check_refuses_what_load_refuses(tmp_path: Path) -> None:
         with pytest.raises(ConfigError) as err:
             setup.check_experiment(Experiment.from_yaml(path))
         _one_line(err.value, key)
+
+
+@pytest.mark.parametrize("content", [b"name: \xff\n", ("duration_s: " + "7" * 400 + "\n").encode(),
+                                     ("a: " + "[" * 20_000 + "]" * 20_000 + "\n").encode()],
+                         ids=["non-utf8", "int-400-digits", "nesting-20000"])
+def test_item_10_bad_content_is_a_config_error_where_the_daemon_loads_it(tmp_path: Path, content: bytes) -> None:
+    """The daemon's `start` reads the experiment with Experiment.from_yaml and answers a ConfigError as a
+    `config` error to the client; these used to escape as UnicodeDecodeError, OverflowError, RecursionError."""
+    from rtcontrol.control.experiment import Experiment
+
+    path = tmp_path / "e.yaml"
+    path.write_bytes(content)
+    with pytest.raises(ConfigError) as err:
+        Experiment.from_yaml(path)
+    _one_line(err.value, str(path))
+    with pytest.raises(ConfigError) as err:
+        Experiment.from_yaml(str(path) + "\x00")
+    _one_line(err.value, "NUL")

@@ -98,7 +98,7 @@ class Experiment:
                 if not isinstance(item, dict):
                     raise ref.error(f"waypoints[{i}]", "must be a mapping", item)
                 w = Section(item, ref.file, ref.key(f"waypoints[{i}]"))
-                t = w.number("t_s", ge=0)
+                t = w.number("t_s", ge=0, le=24 * 3600)
                 if points and t < points[-1].t:
                     raise w.error("t_s", f"waypoints must be in time order (previous t_s {points[-1].t})", t)
                 wf = w.number("force_N", ge=0) if "force_N" in w else None
