@@ -41,8 +41,6 @@ CONFIG_CASES = {
                                "limits.workspace.x_mm"),
     "workspace-roll-90": ("controller.yaml", "roll_deg: [-10.0, 10.0]", "roll_deg: [-90.0, 90.0]",
                           "limits.workspace.roll_deg"),
-    "shaping-faster-than-legs": ("controller.yaml", "max_speed_mm_per_s: 40.0", "max_speed_mm_per_s: 5000.0",
-                                 "shaping.max_speed_mm_per_s"),
     "controller-duplicate-key": ("controller.yaml", "rate_hz: 1000\n", "rate_hz: 1000\nrate_hz: 100\n", "rate_hz"),
     "leg-speed-absurd": ("platform.yaml", "velocity_max_m_per_s: 0.200", "velocity_max_m_per_s: 50",
                          "legs.velocity_max_m_per_s"),

@@ -82,18 +82,9 @@ def check_controller(platform: Platform, ctl: Section) -> Controller:
     law = ControlLaw.from_section(platform, ctl)
     rate = 1.0 / law.dt
     limits = Limits.from_sections(platform.legs, ctl.section("limits"), platform=platform, rate_hz=rate)
-    shaping = ctl.section("shaping")
-    shaper = RateLimiter.from_section(shaping, law.dt)
-    # the shaped reference must stay well inside what the supervisor trips on
-    speed = shaper.steps[0] / law.dt
-    if speed > limits.leg_velocity:
-        raise shaping.error("max_speed_mm_per_s", f"must be <= the legs' speed limit {limits.leg_velocity * 1000:g} "
-                            "mm/s (platform.yaml legs.velocity_max_m_per_s)", speed * 1000)
-    rate_limit = shaper.steps[3] / law.dt
-    joint_speed = rate_limit * max(platform.geometry.r_t, platform.geometry.r_b)
-    if joint_speed > limits.leg_velocity:
-        raise shaping.error("max_rate_deg_per_s", f"turns the joints at {joint_speed * 1000:.0f} mm/s, over the "
-                            f"legs' speed limit {limits.leg_velocity * 1000:g} mm/s", math.degrees(rate_limit))
+    # shaping is not bounded by the legs' speed: tuning steps the reference unshaped on purpose, and
+    # the supervisor's LEG_VELOCITY limit (bounded in check_platform) is what stops a fast leg
+    shaper = RateLimiter.from_section(ctl.section("shaping"), law.dt)
     return Controller(law, limits, shaper, timing(ctl.section("timing", {})), ctl.file)
 
 
