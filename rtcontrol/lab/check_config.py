@@ -12,7 +12,7 @@ from rtcontrol.core.errors import RtControlError
 from rtcontrol.lab.tuning.config import TuningConfig
 from rtcontrol.model.platform import Platform
 from rtcontrol.runs import validate
-from rtcontrol.runs.setup import Setup
+from rtcontrol.runs.setup import Setup, check_simulation
 from rtcontrol.service.service_checks import extra_checks
 
 
@@ -26,7 +26,7 @@ def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
 
     def platform() -> str:
         p = Platform.from_yaml(pf)
-        validate.check_simulation(pf)
+        check_simulation(pf)
         return validate.check_platform(p, pf)
 
     def controller() -> str:

@@ -14,11 +14,8 @@ from rtcontrol.core.config import Section, load_yaml
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.model.platform import Platform
 from rtcontrol.runs import validate
-from rtcontrol.runs.sim import faults
-from rtcontrol.runs.validate import check_environment
+from rtcontrol.runs.sim import checks as sim_checks
 from rtcontrol.runtime import rt
-
-__all__ = ["Setup", "check_environment"]
 
 
 @dataclass
@@ -46,7 +43,7 @@ class Setup:
         df = config_dir / "devices.yaml"
         s = cls.build(exp, Platform.from_yaml(pf), load_yaml(cf), DeviceConfig.from_yaml(df),
                       platform_file=pf, controller_file=cf, devices_file=df)
-        faults.load_faults(exp.file)  # validated at load like everything else (the simulator's schema)
+        sim_checks.check_faults(exp.file)  # validated at load like everything else (the simulator's schema)
         return s
 
     @classmethod
@@ -59,10 +56,11 @@ class Setup:
         `load` reads the files; tuning passes an in-memory experiment and a controller with candidate gains.
         """
         validate.check_platform(platform, platform_file)
-        validate.check_simulation(platform_file)
+        check_simulation(platform_file)
         c = validate.check_controller(platform, ctl)
         validate.check_devices(devices, c)
         validate.check_experiment(exp, platform, c)
+        check_environment(exp, c.law)
         return cls(exp, Path(platform_file), Path(controller_file), Path(devices_file), platform, c.law, c.limits,
                    c.shaper, devices, c.timing)
 
@@ -71,3 +69,15 @@ class Setup:
         refusals as `build` (forces, max_force_N, workspace, stroke, environment)."""
         c = validate.Controller(self.law, self.limits, self.shaper, self.timing, str(self.controller_file))
         validate.check_experiment(exp, self.platform, c)
+        check_environment(exp, self.law)
+
+
+def check_simulation(platform_file: str | Path) -> None:
+    """platform.yaml `simulation:` (read by the HIL simulator only), parsed as the simulator parses it."""
+    sim_checks.check_simulation(platform_file)
+
+
+def check_environment(exp: Experiment, law: ControlLaw) -> None:
+    """`environment:` as the simulator parses it (objects, a scripted stylus), and eq 19 for each object."""
+    sim_checks.check_environment(exp.environment, exp.file)
+    validate.check_objects(exp, law)

@@ -1,7 +1,9 @@
 """The one validation of a configuration and an experiment, beyond each file's own schema.
 
 `Setup.build` (so `rtcontrol run`, the daemon's start-up, tuning) and `rtcontrol check-config` call these
-same functions, so whatever one refuses the other refuses. Each checks what a single file cannot:
+same functions, so whatever one refuses the other refuses. (The simulator's own sections are parsed by
+rtcontrol.runs.setup's check_simulation and check_environment, through rtcontrol.runs.sim: this module
+imports no simulator.) Each checks what a single file cannot:
 numbers of one file against another's (a force reference against the controller's hard limit, the F/T
 filter against the control rate's Nyquist frequency, a pose against the workspace and the legs' stroke).
 Every refusal is a ConfigError naming the file, the key and the value. Bounds: docs/config-validation.md.
@@ -24,7 +26,6 @@ from rtcontrol.core.config import Section
 from rtcontrol.core.errors import ConfigError
 from rtcontrol.core.strict_yaml import shown_path
 from rtcontrol.model.platform import Platform
-from rtcontrol.runs.sim import checks as sim_checks
 from rtcontrol.runtime import rt
 
 # objects the drive driver writes or reads at start-up (drivers/canopen402/driver.py): an EDS without
@@ -70,11 +71,6 @@ def check_platform(platform: Platform, file: str | Path) -> str:
                               f"{no_load:.3f} m/s (supply_V / Kb x pitch / 2 pi)", legs.velocity_max)
     return (f"home legs {home[0] * 1000:.1f} mm, stroke {legs.length_min * 1000:.0f}-"
             f"{legs.length_max * 1000:.0f} mm")
-
-
-def check_simulation(platform_file: str | Path) -> None:
-    """platform.yaml `simulation:` (read by the HIL simulator only), parsed as the simulator parses it."""
-    sim_checks.check_simulation(platform_file)
 
 
 def check_controller(platform: Platform, ctl: Section) -> Controller:
@@ -157,7 +153,8 @@ def check_experiment(exp: Experiment, platform: Platform, controller: Controller
     limit; an experiment `limits.max_force_N` over the controller's `limits.max_force_N` (an experiment
     may only lower the hard limit: silently running at the lower of the two hid typos like 300 for 30);
     a pose or waypoint outside the workspace, or one (or a point between two) that puts a leg outside
-    the soft stroke; objects the simulator cannot parse or eq 19 does not allow.
+    the soft stroke; objects eq 19 does not allow (the simulator's parse of `environment:` is
+    rtcontrol.runs.setup.check_environment's).
     """
     lim = controller.limits
     file = exp.file
@@ -187,12 +184,11 @@ def check_experiment(exp: Experiment, platform: Platform, controller: Controller
                     between = "" if j == SEGMENT_SAMPLES else f" on the way from {where[i - 1] if i else 'home'}"
                     raise _error(file, where[i], f"puts leg {leg + 1} at {length * 1000:.1f} mm{between}, "
                                       f"outside the soft stroke {lim.leg_min * 1000:.1f}-{lim.leg_max * 1000:.1f} mm")
-    check_environment(exp, controller.law)
+    check_objects(exp, controller.law)
 
 
-def check_environment(exp: Experiment, law: ControlLaw) -> None:
-    """`environment:` as the simulator parses it, and eq 19 for each object: xi >= 0.5 (sqrt(1 + 2 K_e/K) - 1)."""
-    sim_checks.check_environment(exp.environment, exp.file)
+def check_objects(exp: Experiment, law: ControlLaw) -> None:
+    """Eq 19 for each object of `environment:`: xi >= 0.5 (sqrt(1 + 2 K_e/K) - 1), else a config error."""
     env = Section(exp.environment, exp.file, "environment")
     objects = []
     if "object" in env:

@@ -1,5 +1,6 @@
 """The simulator's own sections, parsed by the simulator's parsers so check-config and runs refuse what
-`hil-sim` would: platform.yaml `simulation:` and an experiment's `environment:` (objects, scripted stylus)."""
+`hil-sim` would: platform.yaml `simulation:`, an experiment's `environment:` (objects, scripted stylus)
+and its `faults:`. The one module of rtcontrol.runs.sim that rtcontrol.runs.setup imports."""
 
 from __future__ import annotations
 
@@ -11,6 +12,7 @@ from hil_sim.contact import parse_environment
 from hil_sim.plant import load_simulation
 from hil_sim.sensors import FtSampler
 from rtcontrol.core.config import Section
+from rtcontrol.runs.sim.faults import load_faults
 
 
 def check_simulation(platform_file: str | Path) -> None:
@@ -28,3 +30,8 @@ def check_environment(environment: Mapping[str, Any], file: str) -> None:
         from hil_sim.simulator import parse_stylus  # the emulators: only for experiments that script a stylus
 
         parse_stylus(Section({"haptic": stylus}, file, "environment"), "haptic")
+
+
+def check_faults(experiment_file: str | Path) -> None:
+    """An experiment's `faults:` (fault injection), by the simulator's light schema."""
+    load_faults(experiment_file)
