@@ -14,12 +14,14 @@ from typing import Any
 
 import yaml
 
+from rtcontrol.core import strict_yaml
 from rtcontrol.core.errors import ConfigError
 
 
 def load(path: str | Path) -> dict[str, Any]:
-    """A YAML mapping file, parsed (an empty file is an empty mapping)."""
-    data = yaml.safe_load(Path(path).read_text()) or {}
+    """A YAML mapping file, parsed as strictly as load_yaml parses it (an empty file is an empty mapping):
+    a copy must not silently resolve a duplicate key that the original is refused for."""
+    data = strict_yaml.parse(strict_yaml.read_text(path), strict_yaml.shown_path(path)) or {}
     if not isinstance(data, dict):
         raise ConfigError(str(path), "(top level)", f"must be a mapping, not {type(data).__name__}")
     return data
