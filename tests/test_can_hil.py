@@ -15,7 +15,8 @@ import pytest
 
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
-from drivers.canopen402.driver import DriveStartError, FaultKind, LegDrives
+from drivers.canopen402.driver import DriveEventKind as FaultKind
+from drivers.canopen402.driver import DriveStartError, LegDrives
 from drivers.canopen402.statemachine import State402, Target
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from hil_sim.rigs import LockstepRig
@@ -342,6 +343,14 @@ def test_disable_turns_amplifiers_off(rig):
     assert rig.drives.drain_events() == []
 
 
+def _stall_tolerant(cfg):  # noqa: ANN001, ANN202
+    """The drives' heartbeat consumer (80 ms) outlasts a loaded test machine's stalls: these tests are about
+    collecting in wall clock, not about the consumer (the drills and test_drill_sigkill test that)."""
+    import dataclasses
+
+    return dataclasses.replace(cfg, drive_consumer_timeout_s=5.0)
+
+
 def _collect_free_running(emu, drives, cycles: int = 50) -> None:  # noqa: ANN001
     """Start the drives against an emulator serving from its own thread; every cycle's TPDOs arrive."""
     emu.start_thread()
@@ -357,7 +366,7 @@ def _collect_free_running(emu, drives, cycles: int = 50) -> None:  # noqa: ANN00
 
 def test_free_running_emulator_with_a_collect_deadline(cfg, platform):
     """Wall-clock collect: the emulator answers from its own thread; nothing here is lockstep."""
-    vcfg = cfg.with_interface("virtual", "free-")
+    vcfg = _stall_tolerant(cfg.with_interface("virtual", "free-"))
     plant = FirstOrderLegs.from_platform(platform)
     emu = DriveEmulator.from_config(vcfg, plant, platform, 0.001)
     drives = LegDrives.from_config(vcfg, platform, 0.001)
@@ -389,7 +398,8 @@ def test_wall_clock_collect_over_sockets_blocks_or_spins_as_configured(cfg, plat
     """localcan has sockets: "block" sleeps in select() until the first TPDO, "spin" polls; both collect all."""
     import dataclasses
 
-    lcfg = dataclasses.replace(cfg.with_interface("localcan", f"wait-{wait}-{time.monotonic_ns()}-"), tpdo_wait=wait)
+    lcfg = dataclasses.replace(_stall_tolerant(cfg.with_interface("localcan", f"wait-{wait}-{time.monotonic_ns()}-")),
+                               tpdo_wait=wait)
     plant = FirstOrderLegs.from_platform(platform)
     emu = DriveEmulator.from_config(lcfg, plant, platform, 0.001)
     drives = LegDrives.from_config(lcfg, platform, 0.001)
@@ -457,3 +467,76 @@ def test_blocking_collect_sleeps_again_after_a_frame_that_is_not_a_tpdo(cfg, pla
         for p in peers:
             p.shutdown()
         drives.close()
+
+
+# --- quick stop option codes (0x605A, CiA 402) ----------------------------------------------------
+
+
+def _rig_with_option(cfg, platform, option):  # noqa: ANN001, ANN202
+    import dataclasses
+
+    rig = LockstepRig(dataclasses.replace(cfg, quick_stop_option=option), platform)
+    rig.bring_up()
+    return rig
+
+
+def test_quick_stop_at_standstill_is_reported_for_one_sync_then_switch_on_disabled(rig):
+    run(rig, 3)
+    assert max(abs(v) for v in rig.plant.leg_velocities()) < 1e-3  # standstill
+    rig.drives.quick_stop()
+    states = [list(run(rig, 1).state) for _ in range(4)]
+    QS, SOD = State402.QUICK_STOP_ACTIVE, State402.SWITCH_ON_DISABLED
+    # written at k, latched at SYNC k+1 after its TPDO, shown by TPDO k+2, left after it (option 2)
+    assert states == [[OE] * 6, [QS] * 6, [SOD] * 6, [SOD] * 6]
+    assert rig.drives.drain_events() == []
+
+
+def test_option_6_stays_in_quick_stop_active_and_transition_16_re_enables(cfg, platform):
+    rig = _rig_with_option(cfg, platform, 6)
+    try:
+        run(rig, 3)
+        rig.drives.quick_stop()
+        fb = run(rig, 50)
+        assert all(s is State402.QUICK_STOP_ACTIVE for s in fb.state)
+        rig.drives.enable()
+        assert run(rig, 3).all_enabled  # transition 16 (option codes 5-8)
+    finally:
+        rig.close()
+
+
+def test_option_2_has_no_transition_16(rig):
+    run(rig, 200, [6.0] * 6)
+    rig.drives.quick_stop()
+    run(rig, 2)
+    rig.drives.enable()  # Enable operation while the legs still brake: no transition 16 for codes 1-4
+    fb = rig.step()
+    assert all(s is State402.QUICK_STOP_ACTIVE for s in fb.state)
+    seen = set()
+    for _ in range(300):
+        seen.update(rig.step().state)
+    assert State402.SWITCH_ON_DISABLED in seen and rig.step().all_enabled  # stopped, then walked back up
+
+
+def test_quick_stop_option_outside_cia_402_codes_is_refused_over_sdo(cfg, platform):
+    import dataclasses
+
+    rig = LockstepRig(dataclasses.replace(cfg, quick_stop_option=99), platform)
+    try:
+        with pytest.raises(DriveStartError, match="quick stop option"):
+            rig.bring_up()
+    finally:
+        rig.close()
+
+
+def test_rpdo_length_error_emcy_carries_the_register_and_is_reset_by_a_good_rpdo(rig):
+    run(rig, 2)
+    ch = rig.cfg.buses[0].channel
+    with can.Bus(interface=rig.cfg.buses[0].interface, channel=ch) as rogue:
+        rogue.send(can.Message(arbitration_id=0x201, data=b"\x0f", is_extended_id=False))
+        rig.emulator.poll()
+    drive = rig.emulator.by_leg[0]
+    assert drive.error_code == cc.EMCY_PDO_LENGTH and drive.error_register == 0x11  # generic + communication
+    run(rig, 2)  # the driver's next RPDO has the right length
+    assert drive.error_code == 0 and drive.error_register == 0
+    log = [(r.code, r.register) for r in rig.drives.health().emcy_log if r.leg == 0]
+    assert log == [(cc.EMCY_PDO_LENGTH, 0x11), (0x0000, 0x00)]

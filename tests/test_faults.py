@@ -8,7 +8,7 @@ import pytest
 from drivers.canbus_inproc import InprocBus
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
-from drivers.canopen402.driver import FaultKind
+from drivers.canopen402.driver import DriveEventKind as FaultKind
 from hil_sim.contact import ContactObject
 from hil_sim.fault_schema import KINDS, Fault, load_faults, parse_faults
 from hil_sim.faults import DriveFrameGate, FaultInjector, add_object, schedule_experiment_faults
@@ -210,8 +210,8 @@ def test_fault_names_are_readable() -> None:
 def test_schedule_in_a_session_delays_tpdos_and_spikes_the_force(tmp_path: Path) -> None:
     """Against the real loop: delayed TPDOs arrive late without a fault; a force spike reaches the F/T reading."""
     from rtcontrol.control.supervisor import State
+    from rtcontrol.runs.session import SimSession
     from rtcontrol.runs.setup import Setup
-    from rtcontrol.runs.sim.session import SimSession
 
     setup = Setup.load(CONFIG / "experiments" / "free-space-precision.yaml", CONFIG)
     (tmp_path / "config").mkdir()

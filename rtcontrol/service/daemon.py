@@ -21,6 +21,7 @@ If the service process dies, the daemon stops and disarms the same way and exits
 from __future__ import annotations
 
 import dataclasses
+import json
 import logging
 import multiprocessing
 import os
@@ -29,12 +30,17 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from rtcontrol.control.supervisor import State
+from rtcontrol.control.supervisor import State, Supervisor
 from rtcontrol.core import logs
+from rtcontrol.core.clock import MonotonicClock
+from rtcontrol.core.errors import ConfigError, RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs.devices import open_devices
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import ipc, rt
+from rtcontrol.runtime.loop import ControlLoop
 from rtcontrol.runtime.telemetry import INDEX, TelemetryRing
+from rtcontrol.service import service
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 _RUN_STATES = (State.RUNNING, State.STOPPING)
@@ -55,10 +61,6 @@ class DaemonOptions:
 
 def load_sim_info(path: Path) -> dict:
     """The addresses `hil-sim serve --info FILE` wrote (CAN channels, F/T host/port, ptys), checked."""
-    import json
-
-    from rtcontrol.core.errors import ConfigError
-
     try:
         info = json.loads(Path(path).read_text())
     except OSError as exc:
@@ -84,27 +86,19 @@ class HardwareSession:
     """The loop against the real devices of devices.yaml (SimSession's counterpart without a simulator)."""
 
     def __init__(self, s: Setup) -> None:
-        from drivers.canopen402.driver import LegDrives
-        from drivers.estop import EStopBoard
-        from drivers.netft.driver import NetFTSensor
-        from rtcontrol.control.supervisor import Supervisor
-        from rtcontrol.runtime.loop import ControlLoop, Devices
-
-        dt = s.law.dt
         self.setup = s
         self.devices = s.devices
-        drives = LegDrives.from_config(s.devices.can, s.platform, dt, clock_ns=rt.now_ns)
-        drives.start(enable=False)
-        ft = NetFTSensor(s.devices.ft, s.platform.ft_sensor, rate_hz=1.0 / dt, gravity=s.platform.moving_mass.gravity)
-        ft.start(orientation=tuple(s.platform.home[3:]))
-        estop = EStopBoard(s.devices.estop) if s.devices.estop is not None else None
-        self.loop = ControlLoop(s.law, Supervisor(s.limits), Devices(drives, ft, estop, None, None), s.shaper,
-                                None, lockstep=False, clock_ns=rt.now_ns)
+        clock = MonotonicClock()
+        self.opened = open_devices(s.platform, s.devices, clock.ns, period_s=s.law.dt)
+        try:
+            self.loop = ControlLoop(s.law, Supervisor(s.limits), self.opened.loop_devices(), s.shaper, None,
+                                    lockstep=False, clock=clock)
+        except BaseException:
+            self.opened.close()
+            raise
 
     def close(self) -> None:
-        for part in (self.loop.dev.drives, self.loop.dev.ft, self.loop.dev.estop):
-            if part is not None:
-                part.close()
+        self.opened.close()
 
 
 class RtDriver:
@@ -248,8 +242,6 @@ class RtDriver:
 
 
 def run(opts: DaemonOptions) -> int:
-    from rtcontrol.service import service
-
     log = logs.setup("rtcontrol.rt")
     setup = Setup.load(opts.environment, opts.config_dir)
     if opts.sim_info is not None:  # the real platform's path, at the simulator process's addresses
@@ -257,8 +249,6 @@ def run(opts: DaemonOptions) -> int:
         served = {b.get("name") for b in info.get("can", [])}
         unserved = [b.name for b in setup.devices.can.buses if b.name not in served]
         if unserved:
-            from rtcontrol.core.errors import ConfigError
-
             raise ConfigError(str(opts.sim_info), "can", f"the simulator process serves no bus named "
                               f"{', '.join(unserved)} of {setup.devices.file}", sorted(n for n in served if n))
         setup = dataclasses.replace(setup, devices=setup.devices.with_addresses(info))
@@ -267,6 +257,7 @@ def run(opts: DaemonOptions) -> int:
     svc_cfg = service.ServiceConfig.load(opts.config_dir)
     svc_cfg = svc_cfg.override(opts.socket_path, opts.runs_dir)
     svc_cfg.check_runtime()
+    service.preflight(svc_cfg)  # the socket path and the runs folder, before anything starts
     rate = 1.0 / setup.law.dt
     status = ipc.StatusBlock()
     ring = TelemetryRing(capacity=1 << 15)
@@ -299,7 +290,8 @@ def run(opts: DaemonOptions) -> int:
     driver: RtDriver | None = None
     try:
         if opts.sim:
-            from rtcontrol.runs.sim.session import SimSession
+            # the simulator (plant, emulators, numpy) only for --sim: the real platform's daemon never loads it
+            from rtcontrol.runs.session import SimSession
 
             session = SimSession(setup, None, lockstep=False, telemetry=False)  # simulator steps inline
         else:
@@ -374,8 +366,6 @@ def _wait_child(pid: int, timeout_s: float) -> None:
 def main(config_dir: str | Path = CONFIG_DIR, sim: bool = False, environment: str | None = None,
          socket_path: str | None = None, runs_dir: str | None = None, sim_info: str | None = None) -> int:
     if sim and sim_info:
-        from rtcontrol.core.errors import RtControlError
-
         raise RtControlError("daemon: --sim (the embedded simulator) and --sim-info (a simulator process) "
                              "exclude each other")
     cdir = Path(config_dir)
