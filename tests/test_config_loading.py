@@ -20,8 +20,8 @@ def _deep(levels: int) -> str:
 BAD_CONTENT = {
     "not-utf8": (b"name: \xff\xfe\n", "not UTF-8", "line 1"),
     "latin1-inside": (b"name: a\ndescription: caf\xe9\n", "not UTF-8", "line 2"),
-    "int-400-digits": (("duration_s: " + "9" * 400 + "\n").encode(), "integer out of range", "line 1"),
-    "int-5000-digits": (("duration_s: " + "1" * 5000 + "\n").encode(), "integer out of range", "line 1"),
+    "int-400-digits": (("duration_s: " + "9" * 400 + "\n").encode(), "integer too large", "line 1"),
+    "int-5000-digits": (("duration_s: " + "1" * 5000 + "\n").encode(), "integer too large", "line 1"),
     "deep-flow-20000": (_deep(20_000).encode(), "nested deeper", "line 1"),
     "deep-block": ("".join(" " * i + "k:\n" for i in range(200)).encode(), "nested deeper", "line"),
     "duplicate-top": (b"name: a\nduration_s: 0.3\nreference: {}\nduration_s: 3600\n", "duplicate key at line 4",
@@ -115,9 +115,9 @@ def test_alias_bomb_in_a_message_is_cut_not_expanded(tmp_path: Path) -> None:
 
 def test_huge_integer_in_memory_section_is_not_an_overflow() -> None:
     s = Section({"a": 10**400, "b": [10**400, 1, 2]}, "mem.yaml", "")
-    with pytest.raises(ConfigError, match="mem.yaml: a: must be a finite number"):
+    with pytest.raises(ConfigError, match="mem.yaml: a: is too large"):
         s.number("a")
-    with pytest.raises(ConfigError, match="out of range"):
+    with pytest.raises(ConfigError, match="too large"):
         s.integer("a")
     with pytest.raises(ConfigError, match=r"b\[0\]"):
         s.vector("b", 3)

@@ -58,6 +58,12 @@ def _finite(value: object) -> bool:
     return math.isfinite(value)
 
 
+def _not_finite(value: object) -> str:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return "is too large (beyond +-2**63)"
+    return "must be a finite number"
+
+
 class Section:
     """A validated view of one mapping in a config file."""
 
@@ -109,7 +115,7 @@ class Section:
     ) -> float:
         value = self.raw(name, default)
         if not _finite(value):
-            raise self.error(name, "must be a finite number", value)
+            raise self.error(name, _not_finite(value), value)
         value = float(value)
         if gt is not None and not value > gt:
             raise self.error(name, f"must be > {gt:g}", value)
@@ -126,7 +132,7 @@ class Section:
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(name, "must be an integer", value)
         if not _finite(value):
-            raise self.error(name, "is out of range", value)
+            raise self.error(name, _not_finite(value), value)
         if ge is not None and value < ge:
             raise self.error(name, f"must be >= {ge}", value)
         if le is not None and value > le:
@@ -154,7 +160,7 @@ class Section:
         out = []
         for i, v in enumerate(value):
             if not _finite(v):
-                raise self.error(f"{name}[{i}]", "must be a finite number", v)
+                raise self.error(f"{name}[{i}]", _not_finite(v), v)
             out.append(float(v))
         return tuple(out)
 

@@ -5,7 +5,7 @@ device (opened non-blocking, so a FIFO with no writer cannot hang the caller), m
 bytes that are not UTF-8. `parse` is PyYAML's SafeLoader made strict: a key given twice in one
 mapping is an error (a second `duration_s:` silently replaced the first: a 0.3 s run became 3600 s),
 nesting deeper than MAX_DEPTH is an error (the composer recurses once per level, so 20 000 levels
-would overflow the stack), and an integer outside +-2**63 is an error (a 400-digit integer cannot be
+would overflow the stack), and an integer beyond +-2**63 is an error (a 400-digit integer cannot be
 converted to float by the number checks). Errors name the file, the line and, for duplicates, the
 dotted key.
 """
@@ -97,16 +97,16 @@ class StrictLoader(yaml.SafeLoader):
         try:
             if self._depth > MAX_DEPTH:
                 raise ComposerError(None, None, f"nested deeper than {MAX_DEPTH} levels", self.peek_event().start_mark)
-            return super().compose_node(parent, index)  # type: ignore[no-any-return]
+            return super().compose_node(parent, index)
         finally:
             self._depth -= 1
 
     def construct_yaml_int(self, node: Node) -> int:
         # the text's length first: Python refuses to convert more than 4300 digits (a ValueError)
-        value = None if len(str(node.value)) > 80 else super().construct_yaml_int(node)  # type: ignore[arg-type]
+        value = None if len(str(node.value)) > 80 else super().construct_yaml_int(node)
         if value is None or not -MAX_INT < value < MAX_INT:
-            raise ConstructorError(None, None, "integer out of range (beyond +-2**63)", node.start_mark)
-        return value  # type: ignore[no-any-return]
+            raise ConstructorError(None, None, "integer too large (beyond +-2**63)", node.start_mark)
+        return value
 
 
 StrictLoader.add_constructor("tag:yaml.org,2002:int", StrictLoader.construct_yaml_int)

@@ -21,9 +21,9 @@ from typing import Any
 import yaml
 
 from rtcontrol.control.experiment import Experiment
+from rtcontrol.core import strict_yaml
 from rtcontrol.core.config import Section
 from rtcontrol.core.errors import ConfigError
-from rtcontrol.runs.setup import check_environment
 
 
 class LoadError(Exception):
@@ -86,7 +86,7 @@ def load_experiment(path: Path, max_bytes: int, setup: Any, sim: bool) -> Loaded
     except UnicodeDecodeError as exc:
         raise LoadError("config", f"{path}: not UTF-8 text (byte {exc.start})") from None
     try:
-        raw = yaml.safe_load(text)
+        raw = strict_yaml.parse(text, str(path))  # duplicate keys, depth and huge integers refused
         if raw is None:
             raw = {}
         if not isinstance(raw, dict):
@@ -97,7 +97,7 @@ def load_experiment(path: Path, max_bytes: int, setup: Any, sim: bool) -> Loaded
             if named is not None and Path(named).resolve() != Path(used).resolve():
                 raise LoadError("config", f"start: {path} names {what} {named}, the daemon runs {used} "
                                 "(restart the daemon with that configuration)")
-        check_environment(exp, setup.law)
+        setup.check_experiment(exp)  # the checks of every Setup: forces, max_force_N, workspace, environment
     except LoadError:
         raise
     except ConfigError as exc:
