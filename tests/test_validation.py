@@ -225,3 +225,19 @@ def test_item_10_bad_content_is_a_config_error_where_the_daemon_loads_it(tmp_pat
     with pytest.raises(ConfigError) as err:
         Experiment.from_yaml(str(path) + "\x00")
     _one_line(err.value, "NUL")
+
+
+@pytest.mark.parametrize("case", ["duplicate-duration", "force-over-hard-limit", "max-force-over-controller",
+                                  "pose-outside-workspace", "waypoint-force-over-hard-limit", "pose-outside-stroke",
+                                  "int-400-digits", "deep-nesting", "environment-unknown-key"])
+def test_the_daemons_start_loader_refuses_what_setup_load_refuses(tmp_path: Path, case: str) -> None:
+    """rtcontrol.service.loader (the daemon's `start`, in its thread) answers the same cases as a `config` error."""
+    from rtcontrol.service.loader import LoadError, load_experiment
+
+    setup = Setup.load(CONFIG / "experiments" / FIG9, CONFIG)
+    text, key = EXPERIMENT_CASES[case]
+    path = tmp_path / f"{case}.yaml"
+    path.write_text(text)
+    with pytest.raises(LoadError) as err:
+        load_experiment(path, 1_000_000, setup, sim=False)
+    assert err.value.code == "config" and key in str(err.value) and "\n" not in str(err.value), str(err.value)
