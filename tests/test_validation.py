@@ -79,6 +79,8 @@ CONFIG_CASES = {
     "haptic-workspace-over-controller": ("devices.yaml", "x_mm: [-20.0, 20.0]", "x_mm: [-60.0, 60.0]",
                                          "haptic.workspace.x_mm"),
     "eds-not-an-eds": ("devices.yaml", "eds: leg_drive.eds", "eds: platform.yaml", "can.eds"),
+    "haptic-rate-over-legs": ("devices.yaml", "rate_limit_mm_per_s: 20.0", "rate_limit_mm_per_s: 5000.0",
+                              "haptic.rate_limit_mm_per_s"),
     "devices-duplicate-key": ("devices.yaml", "  port: 49152", "  port: 49152\n  port: 1", "ft_sensor.port"),
 }
 

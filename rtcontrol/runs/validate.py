@@ -122,6 +122,11 @@ def check_devices(devices: DeviceConfig, controller: Controller) -> list[BusLoad
     if devices.haptic is not None:
         m = devices.haptic.mapping
         lim = controller.limits
+        # the operator's reference must not ask the legs for more than the supervisor allows
+        if m.rate_limit_mm_per_s / 1000.0 > lim.leg_velocity:
+            raise _error(file, "haptic.rate_limit_mm_per_s", f"must be <= the legs' speed limit "
+                         f"{lim.leg_velocity * 1000:g} mm/s (platform.yaml legs.velocity_max_m_per_s)",
+                         m.rate_limit_mm_per_s)
         for k, key in enumerate(POSE_KEYS):
             a, b = m.workspace_lo[k] * _UNITS[k], m.workspace_hi[k] * _UNITS[k]
             if a < lim.workspace_lo[k] - 1e-12 or b > lim.workspace_hi[k] + 1e-12:
