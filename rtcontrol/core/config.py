@@ -7,33 +7,61 @@ accessor can raise a `ConfigError` that says `platform.yaml: geometry.r_t_m: mus
 from __future__ import annotations
 
 import math
+import reprlib
 from collections.abc import Iterator, Mapping
 from pathlib import Path
 from typing import Any
 
-import yaml
-
+from rtcontrol.core import strict_yaml
 from rtcontrol.core.errors import ConfigError
 
 _MISSING = object()
+_SHOWN_CHARS = 120  # a bad value is quoted in the message up to this length
 
 
 def load_yaml(path: str | Path) -> Section:
-    """Read a YAML file whose top level is a mapping."""
-    path = Path(path)
-    try:
-        text = path.read_text()
-    except OSError as exc:
-        raise ConfigError(str(path), "<file>", f"cannot read: {exc.strerror}") from exc
-    try:
-        data = yaml.safe_load(text)
-    except yaml.YAMLError as exc:
-        raise ConfigError(str(path), "<file>", f"not valid YAML: {exc}") from exc
+    """Read a YAML file whose top level is a mapping, strictly (`rtcontrol.core.strict_yaml`): a bad file
+    (not regular, over 1 MB, not UTF-8, a duplicate key, too deep, a huge integer) is a one-line ConfigError."""
+    text = strict_yaml.read_text(path)
+    name = strict_yaml.shown_path(path)
+    data = strict_yaml.parse(text, name)
     if data is None:
         data = {}
     if not isinstance(data, Mapping):
-        raise ConfigError(str(path), "<top level>", "must be a mapping", type(data).__name__)
-    return Section(dict(data), str(path), "")
+        raise ConfigError(name, "<top level>", "must be a mapping", type(data).__name__)
+    return Section(dict(data), str(path), "")  # the real path: experiments resolve their files from it
+
+
+_REPR = reprlib.Repr()
+_REPR.maxlevel, _REPR.maxlist, _REPR.maxtuple, _REPR.maxdict = 4, 12, 12, 12
+_REPR.maxstring, _REPR.maxother, _REPR.maxlong = _SHOWN_CHARS, _SHOWN_CHARS, 40
+
+
+class _Shown:
+    """A value's repr cut to one short line, for messages: a 1 MB string, or aliases nesting a list a
+    billion elements wide, must not become the message (nor take minutes to print)."""
+
+    def __init__(self, value: object) -> None:
+        text = _REPR.repr(value)
+        self.text = text if len(text) <= _SHOWN_CHARS else text[:_SHOWN_CHARS] + "..."
+
+    def __repr__(self) -> str:
+        return self.text
+
+
+def _finite(value: object) -> bool:
+    """A real number float() can hold finitely (a huge int would raise OverflowError in math.isfinite)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        return False
+    if isinstance(value, int):
+        return abs(value) < strict_yaml.MAX_INT
+    return math.isfinite(value)
+
+
+def _not_finite(value: object) -> str:
+    if isinstance(value, int) and not isinstance(value, bool):
+        return "is too large (beyond +-2**63)"
+    return "must be a finite number"
 
 
 class Section:
@@ -45,10 +73,16 @@ class Section:
         self.prefix = prefix
 
     def key(self, name: str) -> str:
+        name = str(name) if str(name).isprintable() else repr(str(name))
+        if len(name) > _SHOWN_CHARS:  # keys appear only in messages: a 1 MB key must not become one
+            name = name[:_SHOWN_CHARS] + "..."
         return f"{self.prefix}.{name}" if self.prefix else name
 
     def error(self, name: str, problem: str, value: object = None) -> ConfigError:
-        return ConfigError(self.file, self.key(name), problem, value)
+        if not (value is None or isinstance(value, bool | int | float) or (isinstance(value, str)
+                                                                         and len(value) <= _SHOWN_CHARS)):
+            value = _Shown(value)  # containers and long strings: bounded (scalars kept for callers)
+        return ConfigError(strict_yaml.shown_path(self.file), self.key(name), problem, value)
 
     def __contains__(self, name: str) -> bool:
         return name in self.data
@@ -80,8 +114,8 @@ class Section:
         le: float | None = None,
     ) -> float:
         value = self.raw(name, default)
-        if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
-            raise self.error(name, "must be a finite number", value)
+        if not _finite(value):
+            raise self.error(name, _not_finite(value), value)
         value = float(value)
         if gt is not None and not value > gt:
             raise self.error(name, f"must be > {gt:g}", value)
@@ -97,6 +131,8 @@ class Section:
         value = self.raw(name, default)
         if isinstance(value, bool) or not isinstance(value, int):
             raise self.error(name, "must be an integer", value)
+        if not _finite(value):
+            raise self.error(name, _not_finite(value), value)
         if ge is not None and value < ge:
             raise self.error(name, f"must be >= {ge}", value)
         if le is not None and value > le:
@@ -123,8 +159,8 @@ class Section:
             raise self.error(name, f"must be a list of {length} numbers", value)
         out = []
         for i, v in enumerate(value):
-            if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
-                raise self.error(f"{name}[{i}]", "must be a finite number", v)
+            if not _finite(v):
+                raise self.error(f"{name}[{i}]", _not_finite(v), v)
             out.append(float(v))
         return tuple(out)
 
