@@ -320,8 +320,10 @@ class ControlLoop:
             elif (k - self._enable_cycle) * law.dt > sup.limits.enable_timeout_s:
                 sup.trip(FaultKind.ENABLE_TIMEOUT, k, (k - self._enable_cycle) * law.dt, sup.limits.enable_timeout_s)
         elif state is State.HOLD:
+            # holding still: a rising force is pushed at the platform, not pressed by it, so a stop decided
+            # now would not lower it; the measured force against the limit (check_motion) stands. An impulse
+            # (a tap on the tool) would otherwise be extrapolated far past the limit.
             volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, force)
-            sup.check_predicted_force(k, law.predicted_force)
         elif state is State.RUNNING:
             exp, track = self.experiment, self.track
             assert exp is not None and track is not None  # RUNNING only after _start_experiment
