@@ -117,6 +117,14 @@ def test_voltage_reaches_the_amplifier_in_millivolts(rig):
     assert rig.drives.health().nan_commands == 2
 
 
+def test_an_infinite_command_goes_out_as_0_v_and_is_counted(rig):
+    """+-inf from upstream made round() raise OverflowError inside write(): the cycle crashed."""
+    for _ in range(2):
+        rig.step([float("inf"), float("-inf"), 1.0, 0.0, 0.0, 0.0])
+    assert [d.command_mV for d in rig.emulator.drives][:3] == [0, 0, 1000]
+    assert rig.drives.health().nan_commands == 4
+
+
 def test_quick_stop_goes_out_in_the_same_cycle(rig):
     run(rig, 200, [6.0] * 6)
     assert max(rig.plant.leg_velocities()) > 0.03

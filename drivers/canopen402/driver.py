@@ -490,7 +490,7 @@ class LegDrives:
             mv = 0
             if t is _ENABLED:
                 v = volts[i]
-                if v != v:  # NaN from upstream: never put it on the wire
+                if v != v or v - v != 0.0:  # NaN or +-inf from upstream (round() would raise): never on the wire
                     self._nan += 1
                 else:
                     mv = round(v * 1000.0)
