@@ -148,35 +148,59 @@ def write_csv(result: SweepResult, path: str | Path) -> Path:
 
 
 def plot_heatmaps(result: SweepResult, folder: str | Path, title: str, cfg: TuningConfig) -> list[Path]:
-    """One PNG per metric (overshoot, settling, steady-state error); failing cells are hatched and marked x."""
+    """One PNG per metric (overshoot, settling, steady-state error); failing cells are hatched and marked x.
+
+    Constrained layout sizes the margins to the wrapped title, the tick labels and the colour bar, so
+    nothing is clipped whatever the grid; values are written in the cells of a small grid.
+    """
     import matplotlib  # only for the plots: slow to import, and a sweep's table needs none of it
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    from matplotlib.patches import Rectangle
 
     folder = Path(folder)
-    fail = np.array([not r["pass"] for r in result.rows]).reshape(len(result.stiffness), len(result.forces)).T
+    n_k, n_f = len(result.stiffness), len(result.forces)
+    fail = np.array([not r["pass"] for r in result.rows]).reshape(n_k, n_f).T
+    annotate = n_k * n_f <= 150  # above this the values are unreadable: colour and the fail hatching only
     out = []
-    for key, label, bound in (("overshoot_N", "force overshoot (N)", cfg.bounds.overshoot_N),
-                              ("settling_time_s", "settling time (s)", cfg.bounds.settling_time_s),
-                              ("steady_state_error_N", "steady-state error (N)", cfg.bounds.steady_state_error_N)):
+    for key, label, unit, bound in (
+            ("overshoot_N", "force overshoot", "N", cfg.bounds.overshoot_N),
+            ("settling_time_s", "settling time", "s", cfg.bounds.settling_time_s),
+            ("steady_state_error_N", "steady-state error", "N", cfg.bounds.steady_state_error_N)):
         z = result.grid(key)
-        fig, ax = plt.subplots(figsize=(1.0 + 0.75 * len(result.stiffness), 1.2 + 0.5 * len(result.forces)))
+        # room for the colour bar and a two-line title even on a 1 x 1 grid
+        fig, ax = plt.subplots(figsize=(min(14.0, max(5.5, 2.5 + 0.8 * n_k)), min(10.0, max(4.0, 2.0 + 0.45 * n_f))),
+                               layout="constrained")
         masked = np.ma.masked_invalid(z)
-        im = ax.imshow(masked, origin="lower", aspect="auto", cmap="viridis")
-        ax.set_xticks(range(len(result.stiffness)), [f"{k:g}" for k in result.stiffness], rotation=45)
-        ax.set_yticks(range(len(result.forces)), [f"{f:.3g}" for f in result.forces])
+        cmap = matplotlib.colormaps["viridis"]
+        im = ax.imshow(masked, origin="lower", aspect="auto", cmap=cmap)
+        step_k = max(1, math.ceil(n_k / 20))  # at most ~20 tick labels per axis
+        step_f = max(1, math.ceil(n_f / 20))
+        k_labels = [f"{k:.0f}" if abs(k) >= 100 else f"{k:.3g}" for k in result.stiffness[::step_k]]  # no 1e+04
+        ax.set_xticks(range(0, n_k, step_k), k_labels, rotation=45, ha="right", rotation_mode="anchor")
+        ax.set_yticks(range(0, n_f, step_f), [f"{f:.3g}" for f in result.forces[::step_f]])
         ax.set_xlabel("object stiffness (N/m)")
         ax.set_ylabel("force reference (N)")
-        ax.set_title(f"{title}: {label}\nbound {bound:g}; x = outside a Fig 9 bound, grey = no value")
+        ax.set_title(f"{title}: {label} ({unit})\nFig 9 bound {bound:g} {unit}; hatched x = outside a bound, "
+                     "grey = no value", fontsize=10, wrap=True)
         ax.set_facecolor("0.8")
+        norm = im.norm
         for j in range(z.shape[0]):
             for i in range(z.shape[1]):
-                text = "-" if not math.isfinite(z[j, i]) else f"{z[j, i]:.2g}"
-                ax.text(i, j, text + (" x" if fail[j, i] else ""), ha="center", va="center", fontsize=7,
-                        color="red" if fail[j, i] else "white")
-        fig.colorbar(im, ax=ax, label=label)
-        fig.tight_layout()
+                if fail[j, i]:
+                    ax.add_patch(Rectangle((i - 0.5, j - 0.5), 1, 1, fill=False, hatch="//", edgecolor="red",
+                                           linewidth=0, alpha=0.6))
+                if not annotate:
+                    continue
+                value = z[j, i]
+                text = "-" if not math.isfinite(value) else f"{value:.2g}"
+                # dark text on the light end of the map, white on the dark end
+                light = math.isfinite(value) and sum(cmap(norm(value))[:3]) > 1.8
+                ax.text(i, j, text + (" x" if fail[j, i] else ""), ha="center", va="center",
+                        fontsize=8 if n_k * n_f <= 40 else 6, fontweight="bold" if fail[j, i] else "normal",
+                        color="red" if fail[j, i] else ("black" if light else "white"))
+        fig.colorbar(im, ax=ax, label=f"{label} ({unit})")
         path = folder / f"heatmap-{key}.png"
         fig.savefig(path, dpi=110)
         plt.close(fig)
