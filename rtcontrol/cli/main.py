@@ -56,6 +56,7 @@ def _run(experiment: Path, out: str, config: Path, as_json: bool, sim_info: str 
 def _cmd_plot(args: argparse.Namespace) -> int:
     # lazy: start-up cost (numpy, matplotlib)
     from rtcontrol.control.experiment import Experiment
+    from rtcontrol.core.config import load_yaml
     from rtcontrol.model.platform import Platform
     from rtcontrol.runs.plot import load_csv, plot_run
 
@@ -64,8 +65,14 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     platform = Platform.from_yaml(folder / "config" / "platform.yaml")
     exp = Experiment.from_yaml(folder / "config" / "experiment.yaml")
     obj = exp.environment.get("object", {})
+    # the run's own contact threshold, so the markers are summary.json's (without it: the phase column's)
+    threshold = None
+    controller = folder / "config" / "controller.yaml"
+    if controller.is_file():
+        threshold = load_yaml(controller).section("force_law").number("contact_threshold_N", ge=0)
     out = plot_run(load_csv(folder / "telemetry.csv"), folder / "plot.png", summary.get("name", folder.name),
-                   float(platform.home[2]), obj.get("z_mm") if isinstance(obj, dict) else None)
+                   float(platform.home[2]), obj.get("z_mm") if isinstance(obj, dict) else None,
+                   contact_threshold=threshold)
     print(out)
     return 0
 
