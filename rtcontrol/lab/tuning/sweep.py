@@ -195,11 +195,12 @@ def plot_heatmaps(result: SweepResult, folder: str | Path, title: str, cfg: Tuni
                     continue
                 value = z[j, i]
                 text = "-" if not math.isfinite(value) else f"{value:.2g}"
-                # dark text on the light end of the map, white on the dark end
-                light = math.isfinite(value) and sum(cmap(norm(value))[:3]) > 1.8
+                # dark text on the light end of the map (and on grey), white on the dark end: red text
+                # was unreadable on the dark cells, the red hatching marks the failing ones
+                light = not math.isfinite(value) or sum(cmap(norm(value))[:3]) > 1.8
                 ax.text(i, j, text + (" x" if fail[j, i] else ""), ha="center", va="center",
                         fontsize=8 if n_k * n_f <= 40 else 6, fontweight="bold" if fail[j, i] else "normal",
-                        color="red" if fail[j, i] else ("black" if light else "white"))
+                        color="black" if light else "white")
         fig.colorbar(im, ax=ax, label=f"{label} ({unit})")
         path = folder / f"heatmap-{key}.png"
         fig.savefig(path, dpi=110)
