@@ -11,13 +11,14 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from importlib import metadata
 from pathlib import Path
 
 from rtcontrol.cli import drill, service, tuning
 from rtcontrol.cli.run_on_daemon import run_on_daemon
 from rtcontrol.cli.summary import print_summary
 from rtcontrol.core.errors import RtControlError
-from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.core.paths import CONFIG_DIR, init_config
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -99,9 +100,29 @@ def _cmd_check_config(args: argparse.Namespace) -> int:
     return check_config.main(Path(args.config), args.experiment)
 
 
+def _cmd_init_config(args: argparse.Namespace) -> int:
+    dest = Path(args.dir)
+    written = init_config(dest, force=args.force)
+    print(f"wrote {len(written)} files from {CONFIG_DIR} to {dest}/; use it with --config {dest}")
+    return 0
+
+
+def _version() -> str:
+    try:
+        return metadata.version("rtcontrol")
+    except metadata.PackageNotFoundError:  # a checkout on sys.path that was never installed
+        return "unknown (not installed)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="rtcontrol", description=__doc__)
+    parser.add_argument("--version", action="version", version=f"%(prog)s {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("init-config", help="copy the default config folder to DIR (then pass --config DIR)")
+    p.add_argument("dir", help="folder to create or fill (platform, controller, devices, service, experiments/)")
+    p.add_argument("--force", action="store_true", help="overwrite files that are already there")
+    p.set_defaults(func=_cmd_init_config)
 
     p = sub.add_parser("bench", help="hot-path figures (medians over >= 1000 calls)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")

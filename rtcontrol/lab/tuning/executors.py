@@ -32,7 +32,7 @@ class Executor:
             try:  # optional dependency, imported only when asked for
                 from dask.distributed import Client
             except ImportError as exc:
-                raise TuningError("--executor dask needs dask[distributed]: pip install 'dask[distributed]'") from exc
+                raise TuningError("--executor dask needs dask.distributed: pip install 'rtcontrol[dask]'") from exc
             client = Client(address) if address else Client(n_workers=workers, threads_per_worker=1)
             # distributed.Future has .result(); pure=False: never merged with an identical earlier task
             self.submit = lambda fn, *a: client.submit(fn, *a, pure=False)  # type: ignore[assignment]
@@ -41,7 +41,7 @@ class Executor:
             try:  # optional dependency, imported only when asked for
                 import ray
             except ImportError as exc:
-                raise TuningError("--executor ray needs ray: pip install 'ray[default]'") from exc
+                raise TuningError("--executor ray needs ray: pip install 'rtcontrol[ray]'") from exc
             if not ray.is_initialized():
                 ray.init(address=address) if address else ray.init(num_cpus=workers)
             remotes: dict[Callable[..., Any], Any] = {}
