@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
 from pathlib import Path
@@ -53,6 +54,18 @@ def test_pso_starts_one_particle_at_the_start_point():
     tuning.pso(lambda x: first.append(x.copy()) or _sphere(x), lo, hi, swarm=4, iterations=1, seed=0,
              start=np.array([0.25, 2.0]))
     assert np.array_equal(first[0][0], [0.25, 1.0])  # clamped into the bounds
+
+
+def test_pso_resumed_from_its_state_ends_where_an_uninterrupted_run_does():
+    lo, hi = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 2.0, 1.0])
+    full = tuning.pso(_sphere, lo, hi, swarm=6, iterations=15, seed=5)
+    states: list[dict] = []
+    tuning.pso(_sphere, lo, hi, swarm=6, iterations=15, seed=5,
+               on_state=lambda st: states.append(json.loads(json.dumps(st))))  # as the checkpoint file holds it
+    assert [st["iteration"] for st in states] == list(range(15))
+    for k in (0, 4, 13):
+        resumed = tuning.pso(_sphere, lo, hi, swarm=6, iterations=15, seed=5, resume=states[k])
+        assert np.array_equal(resumed[0], full[0]) and resumed[1] == full[1] and resumed[2] == full[2]
 
 
 def test_quantize_and_with_gains():
@@ -170,3 +183,42 @@ def test_total_cost_adds_weighted_force_terms_and_penalties():
     unsettled = {"completed": True, "force": dict(at_bounds["force"], settling_time_s=None)}
     assert tuning.total_cost([ok, unsettled], [servo, force], cfg) == pytest.approx(100.0 + 2 * cfg.force_weight_um
                                                                                   + cfg.penalty_um)
+
+
+class _InterruptAfter(tuning.Executor):
+    """Inline, but Ctrl-C arrives during swarm evaluation `n` (0-based), as a user's would."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__("process", 1)
+        self.n, self.calls = n, 0
+
+    def map(self, fn, args, on_done=None):  # noqa: ANN001, ANN201
+        if self.calls == self.n:
+            raise KeyboardInterrupt
+        self.calls += 1
+        return super().map(fn, args, on_done)
+
+
+def test_an_interrupted_tune_resumed_from_its_checkpoint_ends_with_the_uninterrupted_gains(tmp_path):
+    cfg = _short_config()
+    bad = tmp_path / "bad.yaml"
+    overlay.overlay_file(CONTROLLER, bad, BAD)
+    paths = tuning.Paths(str(bad), str(CONFIG))
+    kw = {"swarm": 3, "iterations": 3, "seed": 11, "progress": False}
+    full = tuning.tune(paths, cfg, **kw)
+    ck = tmp_path / "gains.yaml.checkpoint.json"
+    with pytest.raises(KeyboardInterrupt):
+        tuning.tune(paths, cfg, executor=_InterruptAfter(2), checkpoint=ck, **kw)
+    saved = json.loads(ck.read_text())
+    assert saved["pso"]["iteration"] == 1 and not list(tmp_path.glob(".*.tmp"))  # two evaluations kept, whole
+    resumed = tuning.tune(paths, cfg, checkpoint=ck, resume=ck, **kw)
+    assert (resumed.gains, resumed.cost, resumed.history) == (full.gains, full.cost, full.history)
+    assert (resumed.start_cost, resumed.evaluations, resumed.details) == (full.start_cost, full.evaluations,
+                                                                         full.details)
+    assert json.loads(ck.read_text())["pso"]["iteration"] == 2
+    # a checkpoint of another run is refused before anything runs; so is resuming a finished one unchanged
+    with pytest.raises(tuning.TuningError, match="seed"):
+        tuning.tune(paths, cfg, resume=ck, **dict(kw, seed=12))
+    with pytest.raises(tuning.TuningError, match="adds none"):
+        tuning.tune(paths, cfg, resume=ck, **kw)
+

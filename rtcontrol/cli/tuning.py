@@ -45,18 +45,33 @@ def _cmd_tune(args: argparse.Namespace) -> int:
         print("rtcontrol tune: --out GAINS.yaml is required (or --score)", file=sys.stderr)
         return 2
     swarm, iterations = args.swarm or cfg.swarm, args.iterations or cfg.iterations
+    checkpoint = checkpoint_path(args.out)
     with _executor(tuning, args) as ex:
-        result = tuning.tune(paths, cfg, force_gains=args.force_gains, swarm=swarm, iterations=iterations,
-                           seed=args.seed, executor=ex, progress=not args.quiet)
+        try:
+            result = tuning.tune(paths, cfg, force_gains=args.force_gains, swarm=swarm, iterations=iterations,
+                                 seed=args.seed, executor=ex, progress=not args.quiet, checkpoint=checkpoint,
+                                 resume=args.resume)
+        except KeyboardInterrupt:
+            if checkpoint.exists():
+                print(f"\nrtcontrol tune: interrupted; continue with the same options and --resume {checkpoint}",
+                      file=sys.stderr)
+            return 130
     rec = tuning.record(result, seed=args.seed, swarm=swarm, iterations=iterations, workers=args.workers,
-                      executor=args.executor, controller=paths.controller, tuning_file=cfg.file,
-                      force_gains=args.force_gains)
+                        executor=args.executor,
+                        controller=paths.controller, tuning_file=cfg.file, force_gains=args.force_gains,
+                        resumed_from=args.resume)
     out = tuning.write_gains(args.out, paths.controller, result, rec)
     print(f"tuned in {result.wall_s:.1f} s ({result.evaluations} simulator runs, {args.workers} worker(s))")
     print(f"  start cost {result.start_cost:.6g} um  {result.start_gains}")
     print(f"  best  cost {result.cost:.6g} um  {result.gains}")
     print(f"  wrote {out} (a controller config) and {out.name}.meta.yaml")
     return 0
+
+
+def checkpoint_path(out: str | Path) -> Path:
+    """Where `tune --out GAINS.yaml` keeps its checkpoint: GAINS.yaml.checkpoint.json beside it."""
+    out = Path(out)
+    return out.with_name(out.name + ".checkpoint.json")
 
 
 def _cmd_sweep(args: argparse.Namespace) -> int:
@@ -105,6 +120,10 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--force-gains", action="store_true", help="also tune force_law.k_f and k_int_per_s")
     p.add_argument("--out", help="output controller YAML with the tuned gains")
     p.add_argument("--score", action="store_true", help="only print the cost of the controller's own gains")
+    p.add_argument("--resume", metavar="CHECKPOINT",
+                   help="continue an interrupted run from its checkpoint (<out>.checkpoint.json, written after "
+                        "every swarm evaluation); same options and seed give the uninterrupted result; a larger "
+                        "--iterations extends a finished run")
     p.set_defaults(func=_cmd_tune)
 
     p = sub.add_parser("sweep", help="an experiment over a stiffness x force grid: CSV, heat maps, Fig 9 flags")

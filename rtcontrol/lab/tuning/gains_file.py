@@ -43,8 +43,8 @@ def write_gains(out: str | Path, controller_file: str | Path, result: TuneResult
 
 
 def record(result: TuneResult, *, seed: int, swarm: int, iterations: int, workers: int, executor: str,
-           controller: str, tuning_file: str, force_gains: bool) -> dict[str, Any]:
-    return {
+           controller: str, tuning_file: str, force_gains: bool, resumed_from: str | None = None) -> dict[str, Any]:
+    rec = {
         "cost": round_or_none(result.cost),
         "cost_units": "um (leg RMS; force terms weighted into um)",
         "start_gains": result.start_gains,
@@ -62,3 +62,6 @@ def record(result: TuneResult, *, seed: int, swarm: int, iterations: int, worker
         "host": os.uname().nodename,
         "date": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
     }
+    if resumed_from is not None:
+        rec["resumed_from"] = resumed_from  # wall_s then counts the checkpointed part as well
+    return rec

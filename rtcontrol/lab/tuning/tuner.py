@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+import json
 import math
+import os
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -40,8 +43,16 @@ def tune(
     seed: int = 0,
     executor: Executor | None = None,
     progress: bool = True,
+    checkpoint: str | Path | None = None,
+    resume: str | Path | None = None,
 ) -> TuneResult:
-    """PSO over the configured gains; particle 0 starts at the controller file's own gains."""
+    """PSO over the configured gains; particle 0 starts at the controller file's own gains.
+
+    With `checkpoint`, the state after every swarm evaluation (the swarm, the generator, every score so
+    far) is written there as JSON, atomically. `resume` continues from such a file: with the same
+    seed, swarm, ranges and scenarios the result is the one an uninterrupted run gives (checked);
+    `iterations` may be larger than the checkpointed run's, which extends it.
+    """
     params = cfg.params(force_gains)
     scenarios = cfg.scenarios + (cfg.force_scenarios if force_gains else ())
     if force_gains and not cfg.force_scenarios:
@@ -52,10 +63,29 @@ def tune(
     start = np.array([float(base[p.key.split(".")[0]][p.key.split(".")[1]]) for p in params])
     lo = np.array([p.lo for p in params])
     hi = np.array([p.hi for p in params])
+    run = {"seed": seed, "swarm": swarm, "params": [[p.key, p.lo, p.hi] for p in params],
+           "start": start.tolist(), "scenarios": [sc.name for sc in scenarios], "force_gains": force_gains,
+           "significant_digits": cfg.significant_digits,
+           "pso": [cfg.inertia, cfg.cognitive, cfg.social, cfg.max_velocity_fraction]}
+    seen: dict[tuple[float, ...], float] = {}
+    best: list[Any] = [math.inf, None, None]  # cost, gains, per-scenario briefs
+    state: dict[str, Any] | None = None
+    before_s = 0.0  # wall time of the checkpointed part
+    if resume is not None:
+        ck = _read_checkpoint(resume)
+        if ck["run"] != json.loads(json.dumps(run)):
+            diff = sorted(k for k in run if ck["run"].get(k) != json.loads(json.dumps(run[k])))
+            raise TuningError(f"{resume}: checkpoint of a different tuning run ({', '.join(diff)} differ)")
+        state = ck["pso"]
+        if state["iteration"] + 1 >= iterations:
+            raise TuningError(f"{resume}: {state['iteration'] + 1} swarm evaluations already done; "
+                              f"--iterations {iterations} adds none")
+        seen = {tuple(k): float(c) for k, c in ck["scores"]}
+        best = [ck["best"]["cost"], ck["best"]["gains"], ck["best"]["details"]]
+        before_s = float(ck["wall_s"])
+    done_before = 0 if state is None else (state["iteration"] + 1) * swarm * len(scenarios)
     ex = executor or Executor("process", 1)
-    bar = Progress(swarm * iterations * len(scenarios), "tune", progress)
-    seen: dict[tuple[float, ...], tuple[float, list]] = {}
-    best: list[Any] = [math.inf, None, None]
+    bar = Progress(swarm * iterations * len(scenarios) - done_before, "tune", progress)
     t0 = time.perf_counter()
 
     def gains_of(row: np.ndarray) -> dict[str, float]:
@@ -71,30 +101,63 @@ def tune(
         results: list[Any] = [None] * len(args)
         for i, r in zip(order, done, strict=True):
             results[i] = r
+        briefs: dict[tuple[float, ...], list[dict[str, Any]]] = {}
         for i, c in enumerate(todo):
             rs = results[i * len(scenarios):(i + 1) * len(scenarios)]
-            seen[c] = (total_cost(rs, scenarios, cfg), rs)
+            seen[c] = total_cost(rs, scenarios, cfg)
+            briefs[c] = [_brief(r, sc) for r, sc in zip(rs, scenarios, strict=True)]
         costs = []
         for c in cands:
-            cost, rs = seen[tuple(c.values())]
-            costs.append(cost)
-            if cost < best[0]:
-                best[:] = [cost, c, rs]
+            key = tuple(c.values())
+            costs.append(seen[key])
+            if seen[key] < best[0]:  # a new best is always a fresh candidate: an old one was seen already
+                best[:] = [seen[key], c, briefs[key]]
         bar.set_best(best[0])
         return costs
+
+    def save(pso_state: dict[str, Any]) -> None:
+        if checkpoint is not None:
+            _write_checkpoint(Path(checkpoint), {
+                "format": CHECKPOINT_FORMAT, "run": run, "pso": pso_state,
+                "scores": [[list(k), c] for k, c in seen.items()],
+                "best": {"cost": best[0], "gains": best[1], "details": best[2]},
+                "wall_s": before_s + time.perf_counter() - t0})
 
     try:
         _, _, history = pso(batch, lo, hi, swarm=swarm, iterations=iterations, seed=seed, start=start,
                             inertia=cfg.inertia, cognitive=cfg.cognitive, social=cfg.social,
-                            max_velocity_fraction=cfg.max_velocity_fraction)
+                            max_velocity_fraction=cfg.max_velocity_fraction, on_state=save, resume=state)
     finally:
         bar.close()
         if executor is None:
             ex.close()
     start_g = gains_of(start)
-    start_cost = seen[tuple(start_g.values())][0] if tuple(start_g.values()) in seen else math.nan
+    start_cost = seen.get(tuple(start_g.values()), math.nan)
     return TuneResult(best[1], best[0], start_g, start_cost, history, len(seen) * len(scenarios),
-                      time.perf_counter() - t0, [_brief(r, sc) for r, sc in zip(best[2], scenarios, strict=True)])
+                      before_s + time.perf_counter() - t0, best[2])
+
+
+CHECKPOINT_FORMAT = "rtcontrol tune checkpoint 1"
+
+
+def _write_checkpoint(path: Path, data: dict[str, Any]) -> None:
+    # tmp + rename in the same folder: an interrupt mid-write leaves the previous checkpoint whole
+    tmp = path.with_name(f".{path.name}.tmp")
+    with tmp.open("w") as f:
+        json.dump(data, f)
+        f.flush()
+        os.fsync(f.fileno())
+    os.replace(tmp, path)
+
+
+def _read_checkpoint(path: str | Path) -> dict[str, Any]:
+    try:
+        data = json.loads(Path(path).read_text())
+    except (OSError, ValueError) as exc:
+        raise TuningError(f"{path}: cannot read the checkpoint ({exc})") from exc
+    if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
+        raise TuningError(f"{path}: not a tune checkpoint (format {CHECKPOINT_FORMAT!r})")
+    return data
 
 
 def score(paths: Paths, cfg: TuningConfig, *, force_gains: bool = False, executor: Executor | None = None
