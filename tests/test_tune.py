@@ -6,6 +6,7 @@ import dataclasses
 import json
 import math
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -82,7 +83,7 @@ def test_written_gains_load_as_a_controller_config(tmp_path):
     gains = {"servo.kp_V_per_mm": 21.5, "servo.kd_V_s_per_mm": 0.031, "servo.ku": 1.2, "servo.ki_per_s": 3.25,
              "force_law.k_f": 12.0}
     result = tuning.TuneResult(gains, 200.0, dict(gains), 900.0, [900.0, 200.0], 12, 1.0, [])
-    rec = tuning.record(result, seed=3, swarm=2, iterations=2, workers=1, executor="process",
+    rec = tuning.record(result, seed=3, swarm=2, iterations=2, executor="process, 1 worker(s)",
                       controller=str(CONTROLLER), tuning_file="t.yaml", force_gains=True)
     out = tuning.write_gains(tmp_path / "gains.yaml", CONTROLLER, result, rec)
     law = ControlLaw.from_yaml(Platform.from_yaml(CONFIG / "platform.yaml"), out)
@@ -222,3 +223,26 @@ def test_an_interrupted_tune_resumed_from_its_checkpoint_ends_with_the_uninterru
     with pytest.raises(tuning.TuningError, match="adds none"):
         tuning.tune(paths, cfg, resume=ck, **kw)
 
+
+def test_the_record_names_the_executors_real_worker_count(monkeypatch):
+    assert tuning.Executor("process", 1).describe() == "process, 1 worker(s)"
+    with tuning.Executor("process", 3) as ex:
+        assert ex.workers == 3 and ex.describe() == "process, 3 worker(s)"
+
+    class Client:  # an external dask cluster: 2 workers of 4 threads, whatever --workers says
+        def __init__(self, address=None, **kw):  # noqa: ANN001
+            self.address = address
+
+        def nthreads(self) -> dict[str, int]:
+            return {"tcp://a:1": 4, "tcp://b:1": 4}
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", types.SimpleNamespace(Client=Client))
+    with tuning.Executor("dask", 2, "tcp://head:8786") as ex:
+        assert ex.workers == 8 and ex.describe() == "dask, 8 worker thread(s) on the cluster"
+    ray = types.SimpleNamespace(is_initialized=lambda: True, cluster_resources=lambda: {"CPU": 24.0})
+    monkeypatch.setitem(sys.modules, "ray", ray)
+    with tuning.Executor("ray", 2, "ray://head:10001") as ex:
+        assert ex.workers == 24 and ex.describe() == "ray, 24 CPU(s) on the cluster"

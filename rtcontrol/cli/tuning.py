@@ -56,12 +56,12 @@ def _cmd_tune(args: argparse.Namespace) -> int:
                 print(f"\nrtcontrol tune: interrupted; continue with the same options and --resume {checkpoint}",
                       file=sys.stderr)
             return 130
-    rec = tuning.record(result, seed=args.seed, swarm=swarm, iterations=iterations, workers=args.workers,
-                        executor=args.executor,
+        executor = ex.describe()
+    rec = tuning.record(result, seed=args.seed, swarm=swarm, iterations=iterations, executor=executor,
                         controller=paths.controller, tuning_file=cfg.file, force_gains=args.force_gains,
                         resumed_from=args.resume)
     out = tuning.write_gains(args.out, paths.controller, result, rec)
-    print(f"tuned in {result.wall_s:.1f} s ({result.evaluations} simulator runs, {args.workers} worker(s))")
+    print(f"tuned in {result.wall_s:.1f} s ({result.evaluations} simulator runs, {executor})")
     print(f"  start cost {result.start_cost:.6g} um  {result.start_gains}")
     print(f"  best  cost {result.cost:.6g} um  {result.gains}")
     print(f"  wrote {out} (a controller config) and {out.name}.meta.yaml")

@@ -21,6 +21,8 @@ class Executor:
     def __init__(self, kind: str = "process", workers: int = 1, address: str | None = None) -> None:
         self.kind = kind
         self._close: Callable[[], None] = lambda: None
+        # what actually runs in parallel, for the record: --workers only sizes a pool this process starts
+        self._workers: Callable[[], int] = lambda: max(1, workers)
         if kind == "process":
             if workers <= 1:
                 self.submit = _inline_submit
@@ -37,6 +39,8 @@ class Executor:
             # distributed.Future has .result(); pure=False: never merged with an identical earlier task
             self.submit = lambda fn, *a: client.submit(fn, *a, pure=False)  # type: ignore[assignment]
             self._close = client.close
+            # one task per worker thread; an external cluster's size is its own, not --workers
+            self._workers = lambda: sum(client.nthreads().values())
         elif kind == "ray":
             try:  # optional dependency, imported only when asked for
                 import ray
@@ -45,6 +49,8 @@ class Executor:
             if not ray.is_initialized():
                 ray.init(address=address) if address else ray.init(num_cpus=workers)
             remotes: dict[Callable[..., Any], Any] = {}
+            # each task asks for one CPU (below), so the cluster's CPUs are the parallel evaluations
+            self._workers = lambda: int(ray.cluster_resources().get("CPU", 0))
 
             def submit(fn: Callable[..., Any], *a: Any) -> _RayResult:
                 if fn not in remotes:
@@ -64,6 +70,17 @@ class Executor:
             if on_done is not None:
                 on_done()
         return out
+
+    @property
+    def workers(self) -> int:
+        """Evaluations that can run at once: the pool's size, or the cluster's (asked now) for Ray / Dask."""
+        return self._workers()
+
+    def describe(self) -> str:
+        """`kind, N worker(s)` as the tuning record and the CLI state it."""
+        n = self.workers
+        unit = {"dask": "worker thread(s) on the cluster", "ray": "CPU(s) on the cluster"}.get(self.kind, "worker(s)")
+        return f"{self.kind}, {n} {unit}"
 
     def close(self) -> None:
         self._close()

@@ -42,8 +42,9 @@ def write_gains(out: str | Path, controller_file: str | Path, result: TuneResult
     return out
 
 
-def record(result: TuneResult, *, seed: int, swarm: int, iterations: int, workers: int, executor: str,
+def record(result: TuneResult, *, seed: int, swarm: int, iterations: int, executor: str,
            controller: str, tuning_file: str, force_gains: bool, resumed_from: str | None = None) -> dict[str, Any]:
+    """The tuning record; `executor` as Executor.describe() states it (the real worker count)."""
     rec = {
         "cost": round_or_none(result.cost),
         "cost_units": "um (leg RMS; force terms weighted into um)",
@@ -52,7 +53,7 @@ def record(result: TuneResult, *, seed: int, swarm: int, iterations: int, worker
         "gains": result.gains,
         "seed": seed,
         "method": f"PSO, swarm {swarm}, {iterations} swarm evaluations, {result.evaluations} simulator runs",
-        "executor": f"{executor}, {workers} worker(s)",
+        "executor": executor,
         "wall_s": round(result.wall_s, 1),
         "force_gains": force_gains,
         "controller": str(controller),
