@@ -17,7 +17,6 @@ import zipfile
 from pathlib import Path
 
 import pytest
-from setuptools import find_packages
 
 from rtcontrol.cli.main import main
 from rtcontrol.core import paths
@@ -30,7 +29,9 @@ CONFIG_FILES = sorted(str(p.relative_to(ROOT / "config")) for p in (ROOT / "conf
 def test_every_package_of_the_tree_is_listed_in_pyproject():
     # the list is explicit (pyproject.toml says why): a new package left out would be missing from the wheel
     listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"])
-    found = set(find_packages(str(ROOT), include=["rtcontrol*", "drivers*", "hil_sim*"]))
+    # every folder with an __init__.py under the three top-level packages (setuptools' find, without setuptools)
+    found = {".".join(p.parent.relative_to(ROOT).parts) for top in ("rtcontrol", "drivers", "hil_sim")
+             for p in (ROOT / top).rglob("__init__.py")}
     assert found - listed == set()
     assert listed - found == {"rtcontrol.defaults", "rtcontrol.defaults.experiments"}
 
