@@ -27,9 +27,10 @@ from drivers.canopen402.bus import CanBusOpenError
 from drivers.canopen402.config import load_can_config
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from rtcontrol.core.errors import ConfigError
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.model.platform import Platform
 
-CONFIG = Path(__file__).resolve().parents[1] / "config"
+CONFIG = CONFIG_DIR  # the checkout's config/, or the packaged defaults when installed
 
 
 class SyncCountClock:

@@ -13,6 +13,7 @@ import threading
 from collections.abc import Sequence
 
 from hil_sim.netft_emulator import NetFTEmulator
+from rtcontrol.core.paths import CONFIG_DIR
 
 
 def _wrench(text: str) -> tuple[float, ...]:
@@ -42,7 +43,9 @@ def _add_netft(sub: argparse._SubParsersAction) -> None:
 
 def _add_serve(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("serve", help="the whole simulator as a process: plant, CAN drives, Net F/T, e-stop, haptic")
-    p.add_argument("--config", default="config", help="config folder (platform, controller, devices)")
+    p.add_argument("--config", default=str(CONFIG_DIR),
+                   help="config folder (platform, controller, devices; default the checkout's config/, installed: "
+                        "the packaged defaults)")
     p.add_argument("--experiment", help="experiment YAML whose environment (objects, stylus) to simulate")
     p.add_argument("--lockstep", action="store_true", help="advance one control period per SYNC (default: wall clock)")
     p.add_argument("--info", help="write the addresses (F/T port, pty paths, CAN channels) as JSON here")

@@ -13,8 +13,9 @@ from pathlib import Path
 
 from hil_sim.contact import ContactObject
 from hil_sim.plant import StewartPlant, load_simulation
+from rtcontrol.core.paths import CONFIG_DIR
 
-_CONFIG = Path(__file__).resolve().parents[1] / "config" / "platform.yaml"
+_CONFIG = CONFIG_DIR / "platform.yaml"
 
 
 def bench(periods: int = 3000, control_period_s: float = 0.001, config: str | Path = _CONFIG) -> dict[str, float]:

@@ -8,16 +8,16 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from pathlib import Path
 
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import CanConfig, load_can_config
 from drivers.canopen402.driver import LegDrives, LegFeedback
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from rtcontrol.core.clock import SteppedClock
+from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.model.platform import Platform
 
-CONFIG = Path(__file__).resolve().parents[1] / "config"
+CONFIG = CONFIG_DIR  # the checkout's config/, or the packaged defaults when installed
 RIG_START_NS = 1000 * 1_000_000_000  # the rigs' clocks start at 1000 s
 _rig_ids = itertools.count()
 

@@ -98,6 +98,9 @@ def test_wheel_installs_into_a_fresh_venv_and_runs_the_demo(tmp_path):
     rt = str(bindir / "rtcontrol")
     where = _run([str(bindir / "python"), "-c", "import rtcontrol.core.paths as p; print(p.CONFIG_DIR)"], work)
     assert "site-packages" in where.stdout and str(ROOT) not in where.stdout
+    _run([str(bindir / "hil-sim"), "serve", "--help"], work)  # the other console script starts
+    sim = _run([str(bindir / "python"), "-c", "import hil_sim.rigs as r; print(r.CONFIG)"], work)
+    assert sim.stdout == where.stdout  # the simulator reads the same packaged defaults
     version = _run([rt, "--version"], work).stdout.strip()
     assert version.startswith("rtcontrol ") and version.split()[1] == wheel.name.split("-")[1]
     _run([rt, "init-config", "cfg"], work)
