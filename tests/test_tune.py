@@ -246,3 +246,24 @@ def test_the_record_names_the_executors_real_worker_count(monkeypatch):
     monkeypatch.setitem(sys.modules, "ray", ray)
     with tuning.Executor("ray", 2, "ray://head:10001") as ex:
         assert ex.workers == 24 and ex.describe() == "ray, 24 CPU(s) on the cluster"
+
+
+def test_tune_cli_names_the_checkpoint_on_ctrl_c_and_passes_resume(tmp_path, monkeypatch, capsys):
+    from rtcontrol.cli.main import main
+
+    calls: list[dict] = []
+
+    def fake_tune(paths, cfg, **kw):  # noqa: ANN001, ANN202
+        calls.append(kw)
+        Path(kw["checkpoint"]).write_text("{}")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tuning, "tune", fake_tune)
+    out = tmp_path / "g.yaml"
+    argv = ["tune", "--config", str(CONFIG), "--workers", "1", "--quiet", "--out", str(out)]
+    assert main(argv) == 130
+    ck = tmp_path / "g.yaml.checkpoint.json"
+    assert calls[0]["checkpoint"] == ck and calls[0]["resume"] is None
+    assert f"--resume {ck}" in capsys.readouterr().err
+    assert main([*argv, "--resume", str(ck)]) == 130
+    assert calls[1]["resume"] == str(ck) and calls[1]["checkpoint"] == ck
