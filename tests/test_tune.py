@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import sys
+import types
 from pathlib import Path
 
 import numpy as np
@@ -55,6 +57,18 @@ def test_pso_starts_one_particle_at_the_start_point():
     assert np.array_equal(first[0][0], [0.25, 1.0])  # clamped into the bounds
 
 
+def test_pso_resumed_from_its_state_ends_where_an_uninterrupted_run_does():
+    lo, hi = np.array([-1.0, -1.0, 0.0]), np.array([1.0, 2.0, 1.0])
+    full = tuning.pso(_sphere, lo, hi, swarm=6, iterations=15, seed=5)
+    states: list[dict] = []
+    tuning.pso(_sphere, lo, hi, swarm=6, iterations=15, seed=5,
+               on_state=lambda st: states.append(json.loads(json.dumps(st))))  # as the checkpoint file holds it
+    assert [st["iteration"] for st in states] == list(range(15))
+    for k in (0, 4, 13):
+        resumed = tuning.pso(_sphere, lo, hi, swarm=6, iterations=15, seed=5, resume=states[k])
+        assert np.array_equal(resumed[0], full[0]) and resumed[1] == full[1] and resumed[2] == full[2]
+
+
 def test_quantize_and_with_gains():
     assert tuning.quantize(17.99312345, 5) == 17.993
     data = tuning.load_controller(CONTROLLER)
@@ -69,7 +83,7 @@ def test_written_gains_load_as_a_controller_config(tmp_path):
     gains = {"servo.kp_V_per_mm": 21.5, "servo.kd_V_s_per_mm": 0.031, "servo.ku": 1.2, "servo.ki_per_s": 3.25,
              "force_law.k_f": 12.0}
     result = tuning.TuneResult(gains, 200.0, dict(gains), 900.0, [900.0, 200.0], 12, 1.0, [])
-    rec = tuning.record(result, seed=3, swarm=2, iterations=2, workers=1, executor="process",
+    rec = tuning.record(result, seed=3, swarm=2, iterations=2, executor="process, 1 worker(s)",
                       controller=str(CONTROLLER), tuning_file="t.yaml", force_gains=True)
     out = tuning.write_gains(tmp_path / "gains.yaml", CONTROLLER, result, rec)
     law = ControlLaw.from_yaml(Platform.from_yaml(CONFIG / "platform.yaml"), out)
@@ -170,3 +184,86 @@ def test_total_cost_adds_weighted_force_terms_and_penalties():
     unsettled = {"completed": True, "force": dict(at_bounds["force"], settling_time_s=None)}
     assert tuning.total_cost([ok, unsettled], [servo, force], cfg) == pytest.approx(100.0 + 2 * cfg.force_weight_um
                                                                                   + cfg.penalty_um)
+
+
+class _InterruptAfter(tuning.Executor):
+    """Inline, but Ctrl-C arrives during swarm evaluation `n` (0-based), as a user's would."""
+
+    def __init__(self, n: int) -> None:
+        super().__init__("process", 1)
+        self.n, self.calls = n, 0
+
+    def map(self, fn, args, on_done=None):  # noqa: ANN001, ANN201
+        if self.calls == self.n:
+            raise KeyboardInterrupt
+        self.calls += 1
+        return super().map(fn, args, on_done)
+
+
+def test_an_interrupted_tune_resumed_from_its_checkpoint_ends_with_the_uninterrupted_gains(tmp_path):
+    cfg = _short_config()
+    bad = tmp_path / "bad.yaml"
+    overlay.overlay_file(CONTROLLER, bad, BAD)
+    paths = tuning.Paths(str(bad), str(CONFIG))
+    kw = {"swarm": 3, "iterations": 3, "seed": 11, "progress": False}
+    full = tuning.tune(paths, cfg, **kw)
+    ck = tmp_path / "gains.yaml.checkpoint.json"
+    with pytest.raises(KeyboardInterrupt):
+        tuning.tune(paths, cfg, executor=_InterruptAfter(2), checkpoint=ck, **kw)
+    saved = json.loads(ck.read_text())
+    assert saved["pso"]["iteration"] == 1 and not list(tmp_path.glob(".*.tmp"))  # two evaluations kept, whole
+    resumed = tuning.tune(paths, cfg, checkpoint=ck, resume=ck, **kw)
+    assert (resumed.gains, resumed.cost, resumed.history) == (full.gains, full.cost, full.history)
+    assert (resumed.start_cost, resumed.evaluations, resumed.details) == (full.start_cost, full.evaluations,
+                                                                         full.details)
+    assert json.loads(ck.read_text())["pso"]["iteration"] == 2
+    # a checkpoint of another run is refused before anything runs; so is resuming a finished one unchanged
+    with pytest.raises(tuning.TuningError, match="seed"):
+        tuning.tune(paths, cfg, resume=ck, **dict(kw, seed=12))
+    with pytest.raises(tuning.TuningError, match="adds none"):
+        tuning.tune(paths, cfg, resume=ck, **kw)
+
+
+def test_the_record_names_the_executors_real_worker_count(monkeypatch):
+    assert tuning.Executor("process", 1).describe() == "process, 1 worker(s)"
+    with tuning.Executor("process", 3) as ex:
+        assert ex.workers == 3 and ex.describe() == "process, 3 worker(s)"
+
+    class Client:  # an external dask cluster: 2 workers of 4 threads, whatever --workers says
+        def __init__(self, address=None, **kw):  # noqa: ANN001
+            self.address = address
+
+        def nthreads(self) -> dict[str, int]:
+            return {"tcp://a:1": 4, "tcp://b:1": 4}
+
+        def close(self) -> None:
+            pass
+
+    monkeypatch.setitem(sys.modules, "dask.distributed", types.SimpleNamespace(Client=Client))
+    with tuning.Executor("dask", 2, "tcp://head:8786") as ex:
+        assert ex.workers == 8 and ex.describe() == "dask, 8 worker thread(s) on the cluster"
+    ray = types.SimpleNamespace(is_initialized=lambda: True, cluster_resources=lambda: {"CPU": 24.0})
+    monkeypatch.setitem(sys.modules, "ray", ray)
+    with tuning.Executor("ray", 2, "ray://head:10001") as ex:
+        assert ex.workers == 24 and ex.describe() == "ray, 24 CPU(s) on the cluster"
+
+
+def test_tune_cli_names_the_checkpoint_on_ctrl_c_and_passes_resume(tmp_path, monkeypatch, capsys):
+    from rtcontrol.cli.main import main
+
+    calls: list[dict] = []
+
+    def fake_tune(paths, cfg, **kw):  # noqa: ANN001, ANN202
+        calls.append(kw)
+        Path(kw["checkpoint"]).write_text("{}")
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(tuning, "tune", fake_tune)
+    out = tmp_path / "g.yaml"
+    argv = ["tune", "--config", str(CONFIG), "--workers", "1", "--quiet", "--out", str(out)]
+    assert main(argv) == 130
+    ck = tmp_path / "g.yaml.checkpoint.json"
+    assert calls[0]["checkpoint"] == ck and calls[0]["resume"] is None
+    assert f"--resume {ck}" in capsys.readouterr().err
+    assert main([*argv, "--resume", str(ck)]) == 130
+    assert calls[1]["resume"] == str(ck) and calls[1]["checkpoint"] == ck
