@@ -87,6 +87,20 @@ def _cmd_summarize(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_export(args: argparse.Namespace) -> int:
+    from rtcontrol.runs import export_mcap  # lazy: start-up cost (the mcap library, the run modules)
+
+    folder = Path(args.run)
+    if not (folder / "telemetry.csv").is_file():
+        raise RtControlError(f"export: {folder} is not a run folder (no telemetry.csv)")
+    if not args.mcap:
+        raise RtControlError("export: say the format (--mcap)")
+    r = export_mcap.export(folder, args.out)
+    print(f"{r.path}: {r.rows} telemetry rows, {r.frames} CAN frames, {r.events} safety events "
+          f"({r.path.stat().st_size} bytes; telemetry.csv {(folder / 'telemetry.csv').stat().st_size})")
+    return 0
+
+
 def _cmd_qualify(args: argparse.Namespace) -> int:
     from rtcontrol.lab import qualify  # lazy: start-up cost (the loop, the simulator)
 
@@ -150,6 +164,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--force", action="store_true", help="rewrite summary.json even if the run was summarized")
     p.add_argument("--json", action="store_true", help="print summary.json instead of the human summary")
     p.set_defaults(func=_cmd_summarize)
+
+    p = sub.add_parser("export", help="write a run folder's run.mcap (Foxglove, PlotJuggler) from its files")
+    p.add_argument("run", help="run folder")
+    p.add_argument("--mcap", action="store_true", help="MCAP with JSON-schema channels (docs/run-folder.md)")
+    p.add_argument("--out", default=None, help="output file (default RUN/run.mcap)")
+    p.set_defaults(func=_cmd_export)
 
     p = sub.add_parser("check-config", help="validate every configuration file the daemon reads")
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
