@@ -13,6 +13,7 @@ from typing import TYPE_CHECKING
 import yaml
 
 from drivers.wiring import DeviceConfig
+from rtcontrol.control.supervisor import State
 
 if TYPE_CHECKING:
     from rtcontrol.runs.setup import Setup
@@ -82,3 +83,52 @@ def clean_json(obj):  # noqa: ANN001, ANN202 - JSON has no NaN
     if isinstance(obj, float) and not math.isfinite(obj):
         return None
     return obj
+
+
+TIME_BASE = "t = 0 at the experiment's start: the first RUNNING cycle (t_s = (cycle - t0_cycle) * dt_s)"
+
+
+def start_cycle(path: Path) -> int | None:
+    """The cycle of telemetry.csv's first RUNNING row (the experiment's start), or None if it never ran."""
+    running = float(int(State.RUNNING))
+    with path.open() as f:
+        header = f.readline().rstrip("\n").split(",")
+        ic, ist = header.index("cycle"), header.index("state")
+        for line in f:
+            parts = line.split(",")
+            try:
+                if len(parts) == len(header) and float(parts[ist]) == running:
+                    return int(float(parts[ic]))
+            except ValueError:
+                continue
+    return None
+
+
+def rebase_telemetry(path: Path, dt: float, t0_cycle: int | None = None) -> int | None:
+    """Rewrite telemetry.csv's t_s on the folder's time base: (cycle - t0_cycle) * dt, t0_cycle the first
+    RUNNING cycle (the rows before it, the bias, reset and arm, get t < 0). Returns t0_cycle; None (file
+    untouched) if the experiment never started.
+
+    Done once the drainer has finished (never in the cycle, which writes t_s = cycle * dt: it cannot know
+    in advance when the start will come); the file is replaced whole, atomically.
+    """
+    t0_cycle = start_cycle(path) if t0_cycle is None else t0_cycle
+    if t0_cycle is None:
+        return None
+    tmp = path.with_name(path.name + ".part")
+    with path.open() as src, tmp.open("w", buffering=1 << 16) as dst:
+        header = src.readline()
+        dst.write(header)
+        names = header.rstrip("\n").split(",")
+        ic, it = names.index("cycle"), names.index("t_s")
+        for line in src:
+            parts = line.rstrip("\n").split(",")
+            if len(parts) != len(names):
+                continue  # a half-written last line (a killed drainer)
+            try:
+                parts[it] = f"{(int(float(parts[ic])) - t0_cycle) * dt:.10g}"
+            except ValueError:
+                continue
+            dst.write(",".join(parts) + "\n")
+    tmp.replace(path)
+    return t0_cycle

@@ -35,8 +35,16 @@ from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.model.platform import Platform
-from rtcontrol.runs import metrics
-from rtcontrol.runs.folder import INCOMPLETE, clean_json, mark_complete, mark_incomplete, run_folder
+from rtcontrol.runs import export_mcap, metrics
+from rtcontrol.runs.folder import (
+    INCOMPLETE,
+    TIME_BASE,
+    clean_json,
+    mark_complete,
+    mark_incomplete,
+    rebase_telemetry,
+    run_folder,
+)
 from rtcontrol.runs.plot import load_csv, plot_run  # matplotlib itself is imported when a plot is drawn
 from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
@@ -61,12 +69,14 @@ def run_experiment(
     plot: bool = True,
     progress=None,  # noqa: ANN001 - callable(str) or None
     sim_info: dict | None = None,
+    mcap: bool = True,
 ) -> RunResult:
     """One experiment against the embedded simulator, or (sim_info) against `hil-sim serve`.
 
     lockstep=False: wall clock, the real-time settings of controller.yaml `timing:` applied (warnings
     in the progress output when not permitted); with the embedded simulator its step runs inline in
     the cycle (one busy thread), so the host must hold the rate with the simulator's time in it.
+    `mcap`: write run.mcap beside telemetry.csv (rtcontrol.runs.export_mcap), after the run.
     """
     s = Setup.load(experiment_file, config_dir)
     if not sim and sim_info is None:
@@ -93,11 +103,20 @@ def run_experiment(
             host.release()
         session.close()
     loop = session.loop
-    summary = summarize(folder, s, loop)
+    # the folder's one time base (docs/run-folder.md): t = 0 at the first RUNNING cycle, after the drainer is done
+    t0_cycle = rebase_telemetry(folder / "telemetry.csv", s.law.dt)
+    can_t0 = None
+    if t0_cycle is not None and loop is not None and (folder / "can.log").is_file():
+        # the simulator stamps frames with the loop's clock, one period a cycle (exact in lockstep; in
+        # wall-clock mode within the periods skipped since the start)
+        can_t0 = round(session.clock.seconds() - (loop.cycle - t0_cycle) * s.law.dt, 9)
+    summary = summarize(folder, s, loop, time_base(s.law.dt, t0_cycle, can_t0))
     if plot:
         obj = s.experiment.environment.get("object", {}) if isinstance(s.experiment.environment, dict) else {}
         plot_run(load_csv(folder / "telemetry.csv"), folder / "plot.png", s.experiment.name,
                  float(s.platform.home[2]), obj.get("z_mm") if isinstance(obj, dict) else None)
+    if mcap:
+        export_mcap.export(folder)
     mark_complete(folder)
     return RunResult(folder, summary)
 
@@ -117,7 +136,23 @@ def script(loop: ControlLoop, s: Setup, cycles: int) -> None:
     run(5)
 
 
-def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
+def time_base(dt: float, t0_cycle: int | None, can_log_t0_s: float | None = None) -> dict:
+    """summary.json's `time_base`: where t = 0 is, for telemetry.csv, can.log, plot.png and run.mcap."""
+    return {"definition": TIME_BASE, "t0_cycle": t0_cycle, "dt_s": dt, "can_log_t0_s": can_log_t0_s,
+            "started": t0_cycle is not None}
+
+
+def split_events(events: list[dict], t0_cycle: int | None) -> tuple[list[dict], list[dict]]:
+    """(start-up events, events of the run): a latch before the experiment started (the e-stop board's
+    ESTOP_LINK until its first heartbeat, cleared by the start-up reset) is not a fault of the run. A run
+    that never started keeps every event as its own: whatever kept it from starting."""
+    if t0_cycle is None:
+        return [], list(events)
+    before = [e for e in events if isinstance(e.get("cycle"), int) and e["cycle"] < t0_cycle]
+    return before, [e for e in events if e not in before]
+
+
+def summarize(folder: Path, s: Setup, loop: ControlLoop | None, tb: dict | None = None) -> dict:
     cols = load_csv(folder / "telemetry.csv")
     # metrics cover the experiment itself: the RUNNING cycles
     running = cols["state"] == int(State.RUNNING)
@@ -133,21 +168,24 @@ def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
     summary["metrics_window"] = metrics.WINDOW_LABEL
     summary["whole_run"] = metrics.whole_run(cols)
     sup = loop.sup if loop is not None else None
-    events = [e.as_dict() for e in sup.events] if sup else []
+    tb = tb if tb is not None else time_base(s.law.dt, None)
+    startup, events = split_events([e.as_dict() for e in sup.events] if sup else [], tb.get("t0_cycle"))
     completed = bool(loop is not None and loop.finished_runs > 0)
     final = sup.state.name if sup else "UNKNOWN"
     reason = None
     if final in ("FAULT", "ESTOP"):
         reason = f"{final.lower().replace('estop', 'e-stop')}: " + ", ".join(dict.fromkeys(
-            str(e.get("kind")) for e in events))
+            str(e.get("kind")) for e in (events or startup)))
     elif not completed:
         reason = "the run did not reach its end"
     summary["safety"] = {
         "final_state": final,
         "events": events,
+        "startup_events": startup,
         "completed": completed,
         "end_reason": reason,
     }
+    summary["time_base"] = tb
     summary["reference"] = {"force_N": s.experiment.force_N}
     (folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
     return summary

@@ -1,0 +1,107 @@
+"""run.mcap of a lockstep Fig 9 run, read back with the mcap reader: channels, schemas, counts, time base."""
+
+from __future__ import annotations
+
+import csv
+import json
+from pathlib import Path
+
+import pytest
+from mcap.reader import make_reader
+
+from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.runs import export_mcap
+from rtcontrol.runs.run import run_experiment
+
+FIG9 = CONFIG_DIR / "experiments" / "fig9-sponge-5N.yaml"
+TELEMETRY_TOPICS = ["/telemetry/pose", "/telemetry/force", "/telemetry/legs", "/telemetry/state",
+                    "/telemetry/timing", "/platform/pose", "/platform/reference"]
+
+
+def _no_nan(token: str) -> float:
+    raise AssertionError(f"{token} in a JSON message (PlotJuggler and Foxglove read strict JSON)")
+
+
+@pytest.fixture(scope="module")
+def fig9(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    return run_experiment(FIG9, tmp_path_factory.mktemp("runs"), plot=False).folder
+
+
+def test_fig9_run_mcap_reads_back_on_the_folders_time_base(fig9: Path) -> None:
+    path = fig9 / "run.mcap"
+    assert path.is_file()  # written by default, beside telemetry.csv
+    with (fig9 / "telemetry.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    frames = [line for line in (fig9 / "can.log").read_text().splitlines() if line.startswith("(")]
+    summary = json.loads((fig9 / "summary.json").read_text())
+    tb = summary["time_base"]
+
+    with path.open("rb") as f:
+        reader = make_reader(f)
+        s = reader.get_summary()
+        assert s is not None and s.statistics is not None
+        topics = {c.topic: c for c in s.channels.values()}
+        assert sorted(topics) == sorted([*TELEMETRY_TOPICS, "/can", "/events"])
+        schemas = {c.topic: s.schemas[c.schema_id] for c in s.channels.values()}
+        assert {t: schemas[t].name for t in ("/platform/pose", "/events", "/can", "/telemetry/state")} == {
+            "/platform/pose": "foxglove.PoseInFrame", "/events": "foxglove.Log", "/can": "rtcontrol.CanFrame",
+            "/telemetry/state": "rtcontrol.State"}
+        for t, ch in topics.items():
+            assert ch.message_encoding == "json" and schemas[t].encoding == "jsonschema"
+            json.loads(schemas[t].data)
+        counts = {topics_by_id.topic: n for i, n in s.statistics.channel_message_counts.items()
+                  for topics_by_id in [s.channels[i]]}
+        assert {t: counts[t] for t in TELEMETRY_TOPICS} == {t: len(rows) for t in TELEMETRY_TOPICS}
+        assert counts["/can"] == len(frames) > 10_000
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}
+        t0_ns = int(meta["time_base"]["t0_unix_ns"])
+        assert meta["time_base"]["t0_cycle"] == str(tb["t0_cycle"])
+
+        state_msgs, can_msgs, last = [], [], -1
+        for _schema, ch, msg in reader.iter_messages(log_time_order=False):
+            assert msg.log_time >= last  # written in time order: no reader has to sort
+            last = msg.log_time
+            body = json.loads(msg.data, parse_constant=_no_nan)
+            if ch.topic == "/telemetry/state":
+                state_msgs.append((msg.log_time, body))
+            elif ch.topic == "/can":
+                can_msgs.append((msg.log_time, body))
+
+    # timestamps are t_s on the one time base: log_time = t0_unix_ns + t_s
+    assert [ns - t0_ns for ns, _ in state_msgs] == [round(float(r["t_s"]) * 1e9) for r in rows]
+    assert [b["cycle"] for _, b in state_msgs] == [int(r["cycle"]) for r in rows]
+    first_running = next(b for _, b in state_msgs if b["state"] == "RUNNING")
+    assert first_running["t_s"] == 0.0 and first_running["cycle"] == tb["t0_cycle"]
+    assert {b["phase"] for _, b in state_msgs} >= {"FREE_SPACE", "IMPACT", "FORCE"}
+    assert {b["state"] for _, b in state_msgs} >= {"ESTOP", "DISABLED", "HOLD", "RUNNING"}
+    # CAN frames on the same base: can.log's timestamp less can_log_t0_s, in can.log's order
+    ts0 = float(frames[0].split()[0][1:-1])
+    assert can_msgs[0][0] - t0_ns == round((ts0 - tb["can_log_t0_s"]) * 1e9)
+    first = frames[0].split()
+    assert (can_msgs[0][1]["bus"], can_msgs[0][1]["id_hex"], can_msgs[0][1]["data"]) == (
+        first[1], first[2].split("#")[0], first[2].split("#")[1].lower())
+    # the SYNC of the first RUNNING cycle is stamped t = 0
+    syncs = [b["t_s"] for _, b in can_msgs if b["id"] == 0x80 and b["bus"] == "can0"]
+    assert 0.0 in syncs and min(abs(t) for t in syncs) == 0.0
+
+
+def test_export_rewrites_the_file_from_the_folder(fig9: Path, tmp_path: Path) -> None:
+    r = export_mcap.export(fig9, tmp_path / "again.mcap")
+    assert r.rows == sum(1 for _ in (fig9 / "telemetry.csv").open()) - 1
+    assert r.path.stat().st_size > 0
+    assert r.events == len(json.loads((fig9 / "summary.json").read_text())["safety"]["startup_events"])
+    print(f"run.mcap {(fig9 / 'run.mcap').stat().st_size} B, telemetry.csv {(fig9 / 'telemetry.csv').stat().st_size} B,"
+          f" can.log {(fig9 / 'can.log').stat().st_size} B")
+
+
+def test_quaternion_is_the_platforms_rpy() -> None:
+    import numpy as np
+
+    from rtcontrol.model.platform import rotation_rpy
+
+    roll, pitch, yaw = 0.1, -0.2, 0.3
+    x, y, z, w = export_mcap.quaternion_rpy(roll, pitch, yaw)
+    r = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+                  [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
+    assert np.allclose(r.reshape(-1), np.asarray(rotation_rpy(roll, pitch, yaw)).reshape(-1))
