@@ -425,10 +425,14 @@ def test_sigkill_leaves_a_readable_run_folder(base: Path) -> None:
         d.stop()
     rows = read_csv(run / "telemetry.csv")
     assert rows[-1]["cycle"] >= last["cycle"] - 0.2 * RATE, (rows[-1]["cycle"], last["cycle"])
-    assert rows[-1]["t_s"] >= last["t_s"] - 0.2
+    # the run folder's time base: t = 0 at the run's first RUNNING cycle, as the status's run_time_s
+    assert rows[-1]["t_s"] >= last["experiment"]["run_time_s"] - 0.2
+    assert next(r["t_s"] for r in rows if int(r["state"]) == 3) == 0.0
     summary = json.loads((run / "summary.json").read_text())
     assert summary["safety"]["daemon_died"] is True and summary["safety"]["completed"] is False
     assert summary["can_log"]["file"] is None
+    assert summary["time_base"]["t0_cycle"] == int(rows[0]["cycle"])
+    assert (run / "run.mcap").stat().st_size > 0  # written by the service once the folder is finished
 
 
 def _alive(pid: int) -> bool:

@@ -34,8 +34,9 @@ def runs(tmp_path_factory: pytest.TempPathFactory) -> dict:
 
 def assert_completed(s: dict) -> None:
     assert s["safety"]["completed"], s["safety"]
-    kinds = [e["kind"] for e in s["safety"]["events"]]
-    # the only event allowed: the e-stop chain latched at start-up until the scripted reset
+    assert s["safety"]["events"] == [], s["safety"]
+    # the only start-up event allowed: the e-stop chain latched until its first heartbeat, cleared by the reset
+    kinds = [e["kind"] for e in s["safety"]["startup_events"]]
     assert all(k == "ESTOP_LINK" for k in kinds), kinds
 
 

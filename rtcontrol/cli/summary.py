@@ -13,8 +13,7 @@ def print_summary(s: dict[str, Any], folder: Path, as_json: bool) -> None:
         print(json.dumps(s, sort_keys=True, default=str))
     else:
         f, c, t = s["force"], s["contact"], s["timing"]
-        events = len(s["safety"]["events"])
-        print(f"run {s['name']}: final state {s['safety']['final_state']}, {events} safety event(s)")
+        print(f"run {s['name']}: final state {s['safety']['final_state']}, {_events_line(s['safety'])}")
         if c["time_s"] is not None:
             print(f"  contact at {c['time_s']:.3f} s; force overshoot {f['overshoot_N']:.3f} N, "
                   f"settling {_fmt(f['settling_time_s'], 's')}, steady-state error {f['steady_state_error_N']:.4f} N")
@@ -28,7 +27,21 @@ def print_summary(s: dict[str, Any], folder: Path, as_json: bool) -> None:
                   f"{t['deadline_misses']} missed period(s)")
         print(f"  folder {folder}")
         print(f"  plot   {folder / 'plot.png'}")
+        if (folder / "run.mcap").exists():
+            print(f"  mcap   {folder / 'run.mcap'} (Foxglove, PlotJuggler)")
 
 
 def _fmt(v: object, unit: str) -> str:
     return "n/a" if v is None else f"{v:.4g} {unit}"
+
+
+def _events_line(safety: dict[str, Any]) -> str:
+    """The safety events of the run itself, and apart from them the latches cleared before it started
+    (the e-stop board's ESTOP_LINK until its first heartbeat is one on every start: no fault of the run)."""
+    n = len(safety["events"])
+    line = f"{n} safety event{'' if n == 1 else 's'} during the run"
+    startup = safety.get("startup_events") or []
+    if startup:
+        kinds = ", ".join(dict.fromkeys(str(e.get("kind")) for e in startup))
+        line += f" ({len(startup)} at start-up, cleared by the start-up reset: {kinds})"
+    return line

@@ -205,6 +205,7 @@ def export(folder: str | Path, out: str | Path | None = None, t0_unix_ns: int | 
     counts: dict[str, int] = {}
     tmp = out.with_name(out.name + ".part")
     with tmp.open("wb") as stream:
+        # every index (message indexes included): Foxglove's indexed reader finds a chunk's messages through them
         w = Writer(stream, compression=CompressionType.ZSTD)
         w.start(profile="", library="rtcontrol")
         channels: dict[str, int] = {}

@@ -219,6 +219,12 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
     except Exception:  # noqa: BLE001 - a folder whose config no longer loads is still summarized
         pass
     running = cols["state"] == int(State.RUNNING)
+    t0_cycle = int(cols["cycle"][running][0]) if running.any() else None
+    dt = _period(cols)
+    if t0_cycle is not None and dt is not None and float(cols["t_s"][running][0]) != 0.0:
+        # a killed `run --sim` left the drainer's t_s (cycle * dt): put the folder on its time base
+        rebase_telemetry(folder / "telemetry.csv", dt, t0_cycle)
+        cols["t_s"] = (cols["cycle"] - t0_cycle) * dt
     sel = {k: v[running] for k, v in cols.items()} if running.any() else dict(cols)
     if sel["t_s"].size:
         sel["t_s"] = sel["t_s"] - sel["t_s"][0]
@@ -235,16 +241,28 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
     marker = folder / INCOMPLETE
     why = marker.read_text().splitlines()[0].strip() if marker.exists() else "no summary.json was written"
     last = int(cols["state"][-1])
+    startup, events = split_events(events, t0_cycle)
     summary["safety"] = {
         "final_state": State(last).name if last in State._value2member_map_ else str(last),
         "events": events,
+        "startup_events": startup,
         "completed": False,
         "end_reason": f"interrupted: the recorder stopped before the run ended ({why})",
         "summarized_from_telemetry": True,
     }
+    # can.log's clock is not known from telemetry alone (lockstep: 1.0 s + cycle * dt; the daemon: wall clock)
+    summary["time_base"] = time_base(dt or 0.0, t0_cycle)
     summary["reference"] = {"force_N": force_ref}
     summary["rows"] = int(cols["t_s"].size)
     summary["cycles"] = [int(cols["cycle"][0]), int(cols["cycle"][-1])]
     (folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
     mark_complete(folder)
     return summary
+
+
+def _period(cols: dict) -> float | None:
+    """The control period from telemetry's cycle and t_s columns (t_s = (cycle - t0) * dt on any base)."""
+    c, t = cols["cycle"], cols["t_s"]
+    if c.size < 2 or c[-1] == c[0]:
+        return None
+    return round(float((t[-1] - t[0]) / (c[-1] - c[0])), 12)

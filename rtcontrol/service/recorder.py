@@ -1,5 +1,8 @@
 """The run folders the service writes: telemetry.csv as the rows are drained, can.log beside it,
-summary.json and plot.png when the run ends (or from the rows it left, if the real-time process died)."""
+summary.json, plot.png and run.mcap when the run ends (or from the rows it left, if the real-time process died).
+
+Time base (docs/run-folder.md): the rows' t_s is rewritten here, in the service process, to (cycle - t0) * dt,
+t = 0 at the run's first RUNNING cycle; the real-time process keeps writing cycle * dt (no cost to the cycle)."""
 
 from __future__ import annotations
 
@@ -8,6 +11,7 @@ import json
 import logging
 import os
 import threading
+import time
 from collections import deque
 from pathlib import Path
 from typing import Any
@@ -15,8 +19,8 @@ from typing import Any
 import numpy as np
 
 from rtcontrol.control.supervisor import State
-from rtcontrol.runs import metrics
-from rtcontrol.runs.folder import clean_json, mark_complete
+from rtcontrol.runs import export_mcap, metrics
+from rtcontrol.runs.folder import TIME_BASE, clean_json, mark_complete
 from rtcontrol.runs.plot import load_csv, plot_run
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import FIELDS, format_row
@@ -46,6 +50,9 @@ class RunRecorder:
         self.finished_before = finished_before
         self.end: int | None = None
         self.tail = int(self.TAIL_S * rate_hz)
+        self.dt = 1.0 / rate_hz
+        # the wall clock at t = 0 (can.log's kernel timestamps are wall clock): set by RunFolders.begin
+        self.t0_unix_s: float | None = None
         self.last_cycle = -1
         self.rows = 0
         self.stop_reason: str | None = None  # why the run was cut short (a `stop`, SIGTERM), if it was
@@ -74,7 +81,7 @@ class RunRecorder:
             c = int(r[0])
             if c < self.t0 or (self.end is not None and c > self.end + self.tail) or c <= self.last_cycle:
                 continue
-            lines.append(format_row(r))
+            lines.append(format_row((r[0], (c - self.t0) * self.dt, *r[2:])))  # t = 0 at the run's start
             self.last_cycle = c
         if lines:
             try:
@@ -128,8 +135,9 @@ def end_reason(rec: RunRecorder, final: str, events: list[dict], rt_died: bool,
     return None
 
 
-def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: bool, plot: bool = True) -> dict:
-    """summary.json (+ plot.png) from the run's telemetry.csv and the last status the loop left."""
+def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: bool, plot: bool = True,
+                  mcap: bool = True) -> dict:
+    """summary.json (+ plot.png, run.mcap) from the run's telemetry.csv and the last status the loop left."""
     exp = rec.experiment
     can_entry = rec.finish_can_log()  # first: the frames up to the end of the run, not the plot's time
     summary: dict[str, Any] = {"name": exp.name, "experiment": str(exp.file)}
@@ -144,6 +152,7 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
         summary["timing"]["mode"] = "wallclock"
         summary["timing"]["deadline_misses"] = int(np.max(cols["missed_total"]) - np.min(cols["missed_total"]))
         summary["whole_run"] = metrics.whole_run(cols)
+    # the events of this run only: a latch before it (the daemon's start-up ESTOP_LINK) was cleared by a reset
     events = [{"kind": kind_name(k), "cycle": c, "value": v, "limit": lim, "index": i}
               for k, c, v, lim, i in snap.events if c >= rec.t0]
     final = State(int(snap["state"])).name
@@ -159,6 +168,7 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
                           and reason is None),
         "end_reason": reason,
         "daemon_died": rt_died,
+        "startup_events": [],  # the daemon arms before a run: the events before it belong to no run folder
     }
     if rec.io_error:
         summary["safety"]["io_error"] = rec.io_error
@@ -166,6 +176,11 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
     summary["rows"] = rec.rows
     summary["can_log"] = can_entry
     summary["cycles"] = [rec.t0, rec.last_cycle]
+    summary["time_base"] = {"definition": TIME_BASE, "t0_cycle": rec.t0, "dt_s": rec.dt, "started": True,
+                            # can.log: the kernel's wall-clock timestamps; t = 0 is the service's estimate
+                            # of the start (to within a drain interval)
+                            "can_log_t0_s": round(rec.t0_unix_s, 6) if rec.can_log is not None
+                            and rec.t0_unix_s is not None else None}
     (rec.folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
     mark_complete(rec.folder)
     if plot and rec.rows > 1:
@@ -175,6 +190,11 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
                      obj.get("z_mm") if isinstance(obj, dict) else None)
         except Exception:  # noqa: BLE001 - a plot failure must not lose the summary
             logging.getLogger("rtcontrol.service").exception("plot of %s failed", rec.folder)
+    if mcap and rec.rows:
+        try:
+            export_mcap.export(rec.folder, t0_unix_ns=None if rec.t0_unix_s is None else int(rec.t0_unix_s * 1e9))
+        except Exception:  # noqa: BLE001 - run.mcap is derived from the folder: `rtcontrol export` redoes it
+            logging.getLogger("rtcontrol.service").exception("run.mcap of %s failed", rec.folder)
     return summary
 
 
@@ -202,6 +222,9 @@ class RunFolders:
         """The loop confirmed the run `token` from `t0_cycle`: record it, starting with the rows already drained."""
         rec = self.recorder = RunRecorder(folder, experiment, token, t0_cycle, finished_before, self.rate,
                                           can_log, can_log_reason, can_log_skipped)
+        # the wall clock at t0: now, less the cycles drained since (the rows reach here a drain interval late)
+        latest = int(self.backlog[-1][0]) if self.backlog else rec.t0
+        rec.t0_unix_s = time.time() - max(0, latest - rec.t0) * rec.dt
         rec.feed([r for r in self.backlog if int(r[0]) >= rec.t0])
         self.last_run = folder
         self.log.info("run %s started at cycle %d: %s", experiment.name, rec.t0, folder)
