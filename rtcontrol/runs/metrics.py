@@ -1,6 +1,7 @@
 """The run summary (summary.json): force response, position precision, timing and safety.
 
-Definitions (t = time since the run started, from the telemetry's t_s column):
+Definitions (t = time since the experiment started, the telemetry's t_s column: t = 0 at the first
+RUNNING cycle, the run folder's one time base, docs/run-folder.md):
 
 * contact.time_s — t of the first cycle whose measured force exceeds the contact threshold
   (the force law's contact_threshold_N); null if there was no contact.

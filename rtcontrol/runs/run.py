@@ -11,7 +11,12 @@ A run folder holds:
     telemetry.csv           one row per cycle (written by the drainer process, flushed every 0.05 s)
     can.log                 the CAN traffic, python-can/candump -L format (simulator runs)
     plot.png                force and z position against time with their references
-    summary.json            rtcontrol.runs.metrics definitions, plus timing and safety
+    summary.json            rtcontrol.runs.metrics definitions, plus timing, safety and time_base
+    run.mcap                all of it for Foxglove and PlotJuggler (rtcontrol.runs.export_mcap)
+
+One time base (docs/run-folder.md): t = 0 at the experiment's first RUNNING cycle; telemetry's t_s is
+put on it once the drainer has finished, can.log keeps the simulator's clock and summary.json's
+time_base says its offset.
 
 Sequence: bring the devices up (SDO configuration of the drives, F/T streaming and software
 bias, e-stop board), reset the e-stop chain (the board closes its relay), arm (drives to

@@ -22,6 +22,9 @@ The channel written is the config's bus name (can0, can1, ...),
 as the simulator's log of `rtcontrol run --sim` does. `dropped` counts the frames the kernel could
 not queue on the recorder's sockets (their receive buffer was full: SO_MEMINFO's drop counter);
 0 where the bus has no socket (python-can's `virtual`, whose queue does not drop).
+
+Time: the file keeps the kernel's wall-clock stamps (candump tools read them as they are); the run
+folder's summary.json `time_base.can_log_t0_s` is the stamp of the run's t = 0 (docs/run-folder.md).
 """
 
 from __future__ import annotations
