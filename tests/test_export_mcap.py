@@ -80,9 +80,10 @@ def test_fig9_run_mcap_reads_back_on_the_folders_time_base(fig9: Path) -> None:
     first = frames[0].split()
     assert (can_msgs[0][1]["bus"], can_msgs[0][1]["id_hex"], can_msgs[0][1]["data"]) == (
         first[1], first[2].split("#")[0], first[2].split("#")[1].lower())
-    # the SYNC of the first RUNNING cycle is stamped t = 0
+    # one SYNC a cycle: the SYNC of the first RUNNING cycle is stamped t = 0, the cycles before it t < 0
     syncs = [b["t_s"] for _, b in can_msgs if b["id"] == 0x80 and b["bus"] == "can0"]
-    assert 0.0 in syncs and min(abs(t) for t in syncs) == 0.0
+    assert len(syncs) == len(rows) and syncs.index(0.0) == tb["t0_cycle"] - 1
+    assert [round(t, 6) for t in syncs] == [round(float(r["t_s"]), 6) for r in rows]
 
 
 def test_export_rewrites_the_file_from_the_folder(fig9: Path, tmp_path: Path) -> None:
@@ -105,3 +106,43 @@ def test_quaternion_is_the_platforms_rpy() -> None:
                   [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
                   [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]])
     assert np.allclose(r.reshape(-1), np.asarray(rotation_rpy(roll, pitch, yaw)).reshape(-1))
+
+
+def test_the_start_up_latch_is_told_from_the_run(fig9: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    from rtcontrol.cli.summary import print_summary
+
+    s = json.loads((fig9 / "summary.json").read_text())
+    assert s["safety"]["events"] == []  # nothing happened during the run
+    (latch,) = s["safety"]["startup_events"]  # the e-stop board's link, latched until its first heartbeat
+    assert latch["kind"] == "ESTOP_LINK" and latch["cycle"] < s["time_base"]["t0_cycle"]
+    print_summary(s, fig9, as_json=False)
+    first = capsys.readouterr().out.splitlines()[0]
+    assert "0 safety events during the run (1 at start-up, cleared by the start-up reset: ESTOP_LINK)" in first
+
+
+def test_a_killed_run_folder_is_put_on_the_time_base_by_summarize(fig9: Path, tmp_path: Path) -> None:
+    import shutil
+
+    from rtcontrol.runs.folder import mark_incomplete
+    from rtcontrol.runs.run import summarize_interrupted
+
+    folder = tmp_path / "killed"
+    shutil.copytree(fig9, folder)
+    (folder / "summary.json").unlink()
+    mark_incomplete(folder, "started")
+    text = (folder / "telemetry.csv").read_text().splitlines()
+    raw = [text[0]]
+    for line in text[1:-300]:  # as the drainer left it when the process died: t_s = cycle * dt
+        parts = line.split(",")
+        parts[1] = f"{int(parts[0]) * 0.001:.10g}"
+        raw.append(",".join(parts))
+    (folder / "telemetry.csv").write_text("\n".join(raw) + "\n")
+    s = summarize_interrupted(folder)
+    done = json.loads((fig9 / "summary.json").read_text())
+    assert s["time_base"]["t0_cycle"] == done["time_base"]["t0_cycle"]
+    assert s["contact"]["time_s"] == done["contact"]["time_s"]
+    assert s["safety"]["events"] == [] and [e["kind"] for e in s["safety"]["startup_events"]] == ["ESTOP_LINK"]
+    with (folder / "telemetry.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert next(float(r["t_s"]) for r in rows if r["state"] == "3") == 0.0
+    assert float(rows[0]["t_s"]) < 0

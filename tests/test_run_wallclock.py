@@ -55,6 +55,14 @@ def test_wallclock_run_measures_wakeups_and_leaves_the_run_folder(tmp_path: Path
     for name in ("telemetry.csv", "can.log", "plot.png", "summary.json", "config/controller.yaml"):
         assert (folder / name).exists(), name
     assert summary["contact"]["time_s"] is not None, "the platform reached the object"
+    # one time base: one SYNC a cycle, so the SYNCs can.log has before t = 0 are the cycles before the start
+    # (can.log keeps the simulator's clock; time_base places it), give or take a wake-up's lateness
+    tb = summary["time_base"]
+    syncs = [float(line.split()[0][1:-1]) - tb["can_log_t0_s"] for line in (folder / "can.log").read_text().splitlines()
+             if " can0 080#" in line]
+    before = sum(t < -tb["dt_s"] / 2 for t in syncs)
+    assert abs(before - (tb["t0_cycle"] - 1)) <= 2, (before, tb)
+    assert (folder / "run.mcap").stat().st_size > 0
 
 
 def test_lockstep_and_wallclock_exclude_each_other() -> None:

@@ -112,9 +112,7 @@ def run_experiment(
     t0_cycle = rebase_telemetry(folder / "telemetry.csv", s.law.dt)
     can_t0 = None
     if t0_cycle is not None and loop is not None and (folder / "can.log").is_file():
-        # the simulator stamps frames with the loop's clock, one period a cycle (exact in lockstep; in
-        # wall-clock mode within the periods skipped since the start)
-        can_t0 = round(session.clock.seconds() - (loop.cycle - t0_cycle) * s.law.dt, 9)
+        can_t0 = _can_log_t0(folder, loop, session.clock.seconds(), t0_cycle, s.law.dt)
     summary = summarize(folder, s, loop, time_base(s.law.dt, t0_cycle, can_t0))
     if plot:
         obj = s.experiment.environment.get("object", {}) if isinstance(s.experiment.environment, dict) else {}
@@ -139,6 +137,18 @@ def script(loop: ControlLoop, s: Setup, cycles: int) -> None:
     run(int(rate * 0.05))
     loop.command("disarm")
     run(5)
+
+
+def _can_log_t0(folder: Path, loop: ControlLoop, clock_s: float, t0_cycle: int, dt: float) -> float:
+    """The simulator's can.log timestamp of t = 0: it stamps frames with the loop's clock. Lockstep: the
+    clock moves one period a cycle, exact. Wall clock: the last cycle's deadline less the periods since
+    the start, the skipped ones included (telemetry's missed_total)."""
+    if loop.lockstep:
+        return round(clock_s - (loop.cycle - t0_cycle) * dt, 9)
+    cols = load_csv(folder / "telemetry.csv")
+    at = cols["cycle"] >= t0_cycle
+    skipped = int(cols["missed_total"][-1] - cols["missed_total"][at][0]) if at.any() else 0
+    return round(loop.deadline_ns * 1e-9 - (loop.cycle - t0_cycle + skipped) * dt, 6)
 
 
 def time_base(dt: float, t0_cycle: int | None, can_log_t0_s: float | None = None) -> dict:

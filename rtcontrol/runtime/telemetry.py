@@ -25,6 +25,9 @@ from multiprocessing import resource_tracker, shared_memory
 from pathlib import Path
 
 # Per-cycle fields, in order. Pose values in m/rad; forces N; voltages V; times in us or s.
+# The cycle writes t_s = cycle * dt (it cannot know when an experiment will start); a run folder's
+# telemetry.csv has it on the run's time base, t = 0 at the first RUNNING cycle, put there outside the
+# real-time process (the service, or run --sim once the drainer is done; docs/run-folder.md).
 FIELDS: tuple[str, ...] = (
     "cycle", "t_s", "state", "phase", "wakeup_latency_us", "compute_us", "deadline_missed", "missed_total",
     "ref_x", "ref_y", "ref_z", "ref_roll", "ref_pitch", "ref_yaw",
