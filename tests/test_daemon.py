@@ -272,6 +272,20 @@ def test_operator_session(base: Path, notify: NotifyListener) -> None:
         states = {int(r["state"]) for r in rows}
         assert 3 in states and int(rows[-1]["state"]) == 2  # RUNNING recorded, then back to HOLD
         assert (run1 / "config" / "experiment.yaml").exists()
+        # run.mcap after the summary (a child process of the service): one message per row on the time base
+        wait_for(lambda: (run1 / "run.mcap").exists(), 60, "run.mcap of run 1", d)
+        from mcap.reader import make_reader
+
+        with (run1 / "run.mcap").open("rb") as f:
+            reader = make_reader(f)
+            s = reader.get_summary()
+            assert s is not None and s.statistics is not None
+            counts = {s.channels[i].topic: n for i, n in s.statistics.channel_message_counts.items()}
+            assert counts["/telemetry/state"] == len(rows) == summary["rows"]
+            t0_ns = int({m.name: m.metadata for m in reader.iter_metadata()}["time_base"]["t0_unix_ns"])
+            first = next(reader.iter_messages(topics=["/telemetry/state"]))[2]
+        assert first.log_time == t0_ns and float(rows[0]["t_s"]) == 0.0  # t = 0: the run's first cycle
+        assert abs(t0_ns / 1e9 - time.time()) < 600  # the daemon's t = 0 is on the wall clock
 
         # run 2: an unprivileged user may not start anything, but may e-stop
         def unprivileged() -> dict:

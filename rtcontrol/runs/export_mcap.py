@@ -30,6 +30,9 @@ import csv
 import heapq
 import json
 import math
+import os
+import subprocess
+import sys
 from collections.abc import Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -197,10 +200,10 @@ def export(folder: str | Path, out: str | Path | None = None, t0_unix_ns: int | 
     out = Path(out) if out is not None else folder / MCAP_NAME
     tb = time_base(folder)
     csv_path = folder / "telemetry.csv"
-    rows = list(read_telemetry(csv_path))
+    if t0_unix_ns is None and tb.get("t0_unix_ns") is not None:
+        t0_unix_ns = int(tb["t0_unix_ns"])  # the daemon's estimate of the start's wall-clock time
     if t0_unix_ns is None:
-        last = rows[-1]["t_s"] if rows else 0.0
-        t0_unix_ns = csv_path.stat().st_mtime_ns - int(round(last * 1e9))
+        t0_unix_ns = csv_path.stat().st_mtime_ns - int(round(_last_t(csv_path) * 1e9))
     t0_unix_ns = max(t0_unix_ns, 0)
     counts: dict[str, int] = {}
     tmp = out.with_name(out.name + ".part")
@@ -236,7 +239,8 @@ def export(folder: str | Path, out: str | Path | None = None, t0_unix_ns: int | 
         frames = _can_messages(can_log, float(can_t0), t0_unix_ns) if can_log.is_file() and can_t0 is not None \
             else iter(())
         # in log_time order across channels (a reader need not sort): telemetry and can.log are each in order
-        for ns, topic, msg in heapq.merge(_telemetry_messages(rows, t0_unix_ns), frames,
+        # streamed, file to file: an hour at 1 kHz is 3.6 million rows
+        for ns, topic, msg in heapq.merge(_telemetry_messages(read_telemetry(csv_path), t0_unix_ns), frames,
                                           _event_messages(folder, tb, t0_unix_ns), key=lambda m: m[0]):
             put(topic, ns, msg)
 
@@ -247,13 +251,28 @@ def export(folder: str | Path, out: str | Path | None = None, t0_unix_ns: int | 
         w.add_metadata("units", dict(UNITS))
         w.finish()
     tmp.replace(out)
-    return ExportResult(out, len(rows), counts["/can"], counts["/events"], t0_unix_ns, counts)
+    return ExportResult(out, counts["/telemetry/state"], counts["/can"], counts["/events"], t0_unix_ns, counts)
 
 
 Message = tuple[int, str, dict[str, Any]]
 
 
-def _telemetry_messages(rows: list[dict[str, float]], t0_unix_ns: int) -> Iterator[Message]:
+def _last_t(path: Path) -> float:
+    """t_s of telemetry.csv's last whole row (read from the end of the file), 0 if there is none."""
+    with path.open("rb") as f:
+        f.seek(0, 2)
+        f.seek(max(0, f.tell() - 8192))
+        lines = f.read().decode(errors="replace").splitlines()
+    for line in reversed(lines[1:] if len(lines) > 1 else []):
+        parts = line.split(",")
+        try:
+            return float(parts[1])
+        except (IndexError, ValueError):
+            continue
+    return 0.0
+
+
+def _telemetry_messages(rows: Iterator[dict[str, float]], t0_unix_ns: int) -> Iterator[Message]:
     for r in rows:
         t = r["t_s"]
         ns = t0_unix_ns + int(round(t * 1e9))
@@ -306,3 +325,18 @@ def _events(folder: Path) -> list[dict[str, Any]]:
     except (OSError, ValueError):
         return []
     return [*({**e, "startup": True} for e in safety.get("startup_events") or []), *(safety.get("events") or [])]
+
+
+def export_in_child(folder: str | Path, niceness: int = 10, timeout_s: float = 3600.0) -> None:
+    """export(folder) in a child process at a lower priority: the daemon's service process keeps draining
+    the ring and answering its socket meanwhile (an hour's run is minutes of JSON and zstd, and a thread
+    would hold the service's GIL through them). Raises RuntimeError with the child's last words if it fails."""
+    proc = subprocess.run([sys.executable, "-m", "rtcontrol.runs.export_mcap", str(folder), str(niceness)],
+                          capture_output=True, text=True, timeout=timeout_s, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"run.mcap of {folder}: exit {proc.returncode}: {proc.stderr.strip()[-2000:]}")
+
+
+if __name__ == "__main__":  # export_in_child's process
+    os.nice(int(sys.argv[2]) if len(sys.argv) > 2 else 0)
+    export(sys.argv[1])

@@ -177,6 +177,7 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
     summary["can_log"] = can_entry
     summary["cycles"] = [rec.t0, rec.last_cycle]
     summary["time_base"] = {"definition": TIME_BASE, "t0_cycle": rec.t0, "dt_s": rec.dt, "started": True,
+                            "t0_unix_ns": None if rec.t0_unix_s is None else int(rec.t0_unix_s * 1e9),
                             # can.log: the kernel's wall-clock timestamps; t = 0 is the service's estimate
                             # of the start (to within a drain interval)
                             "can_log_t0_s": round(rec.t0_unix_s, 6) if rec.can_log is not None
@@ -191,8 +192,8 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
         except Exception:  # noqa: BLE001 - a plot failure must not lose the summary
             logging.getLogger("rtcontrol.service").exception("plot of %s failed", rec.folder)
     if mcap and rec.rows:
-        try:
-            export_mcap.export(rec.folder, t0_unix_ns=None if rec.t0_unix_s is None else int(rec.t0_unix_s * 1e9))
+        try:  # in a child process: the service keeps draining and answering meanwhile
+            export_mcap.export_in_child(rec.folder)
         except Exception:  # noqa: BLE001 - run.mcap is derived from the folder: `rtcontrol export` redoes it
             logging.getLogger("rtcontrol.service").exception("run.mcap of %s failed", rec.folder)
     return summary
