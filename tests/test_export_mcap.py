@@ -22,6 +22,25 @@ def _no_nan(token: str) -> float:
     raise AssertionError(f"{token} in a JSON message (PlotJuggler and Foxglove read strict JSON)")
 
 
+_TYPES = {"number": (int, float), "integer": int, "string": str, "boolean": bool, "array": list, "object": dict}
+
+
+def _conforms(value: object, schema: dict, where: str) -> None:
+    """The subset of JSON Schema the channels use: type, properties (every field declared), items, enum."""
+    kind = schema.get("type")
+    if kind is not None and value is not None:
+        assert isinstance(value, _TYPES[kind]) and not (kind != "boolean" and isinstance(value, bool)), (where, value)
+    if "enum" in schema:
+        assert value in schema["enum"], (where, value)
+    if isinstance(value, dict) and "properties" in schema:
+        assert set(value) <= set(schema["properties"]), (where, set(value) - set(schema["properties"]))
+        for k, v in value.items():
+            _conforms(v, schema["properties"][k], f"{where}.{k}")
+    if isinstance(value, list) and "items" in schema:
+        for v in value:
+            _conforms(v, schema["items"], f"{where}[]")
+
+
 @pytest.fixture(scope="module")
 def fig9(tmp_path_factory: pytest.TempPathFactory) -> Path:
     return run_experiment(FIG9, tmp_path_factory.mktemp("runs"), plot=False).folder
@@ -57,16 +76,20 @@ def test_fig9_run_mcap_reads_back_on_the_folders_time_base(fig9: Path) -> None:
         t0_ns = int(meta["time_base"]["t0_unix_ns"])
         assert meta["time_base"]["t0_cycle"] == str(tb["t0_cycle"])
 
-        state_msgs, can_msgs, last = [], [], -1
-        for _schema, ch, msg in reader.iter_messages(log_time_order=False):
+        state_msgs, can_msgs, last, checked = [], [], -1, set()
+        for schema, ch, msg in reader.iter_messages(log_time_order=False):
             assert msg.log_time >= last  # written in time order: no reader has to sort
             last = msg.log_time
             body = json.loads(msg.data, parse_constant=_no_nan)
+            if ch.topic not in checked:  # each channel's messages say what its schema says
+                checked.add(ch.topic)
+                _conforms(body, json.loads(schema.data), ch.topic)
             if ch.topic == "/telemetry/state":
                 state_msgs.append((msg.log_time, body))
             elif ch.topic == "/can":
                 can_msgs.append((msg.log_time, body))
 
+    assert checked == set(topics)
     # timestamps are t_s on the one time base: log_time = t0_unix_ns + t_s
     assert [ns - t0_ns for ns, _ in state_msgs] == [round(float(r["t_s"]) * 1e9) for r in rows]
     assert [b["cycle"] for _, b in state_msgs] == [int(r["cycle"]) for r in rows]
