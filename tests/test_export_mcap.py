@@ -169,3 +169,7 @@ def test_a_killed_run_folder_is_put_on_the_time_base_by_summarize(fig9: Path, tm
         rows = list(csv.DictReader(f))
     assert next(float(r["t_s"]) for r in rows if r["state"] == "3") == 0.0
     assert float(rows[0]["t_s"]) < 0
+    assert s["time_base"]["can_log_t0_s"] is None  # not known from telemetry alone
+    shutil.copyfile(fig9 / "summary.json", folder / "summary.json")
+    again = summarize_interrupted(folder)  # `summarize --force` on a finished folder keeps can.log's place
+    assert again["time_base"] == done["time_base"]

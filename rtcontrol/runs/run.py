@@ -265,8 +265,16 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
         "end_reason": f"interrupted: the recorder stopped before the run ended ({why})",
         "summarized_from_telemetry": True,
     }
-    # can.log's clock is not known from telemetry alone (lockstep: 1.0 s + cycle * dt; the daemon: wall clock)
-    summary["time_base"] = time_base(dt or 0.0, t0_cycle)
+    # can.log's clock is not known from telemetry alone (lockstep: 1.0 s + cycle * dt; the daemon: wall clock):
+    # a summary written before (`summarize --force`) keeps what it said
+    tb = time_base(dt or 0.0, t0_cycle)
+    try:
+        before = json.loads((folder / "summary.json").read_text()).get("time_base") or {}
+    except (OSError, ValueError):
+        before = {}
+    if before.get("t0_cycle") == t0_cycle:
+        tb.update({k: before[k] for k in ("can_log_t0_s", "t0_unix_ns") if before.get(k) is not None})
+    summary["time_base"] = tb
     summary["reference"] = {"force_N": force_ref}
     summary["rows"] = int(cols["t_s"].size)
     summary["cycles"] = [int(cols["cycle"][0]), int(cols["cycle"][-1])]
