@@ -331,9 +331,15 @@ def export_in_child(folder: str | Path, niceness: int = 10, timeout_s: float = 3
     """export(folder) in a child process at a lower priority: the daemon's service process keeps draining
     the ring and answering its socket meanwhile (an hour's run is minutes of JSON and zstd, and a thread
     would hold the service's GIL through them). Raises RuntimeError with the child's last words if it fails."""
-    proc = subprocess.run([sys.executable, "-m", "rtcontrol.runs.export_mcap", str(folder), str(niceness)],
-                          capture_output=True, text=True, timeout=timeout_s, check=False)
+    part = Path(folder) / (MCAP_NAME + ".part")
+    try:
+        proc = subprocess.run([sys.executable, "-m", "rtcontrol.runs.export_mcap", str(folder), str(niceness)],
+                              capture_output=True, text=True, timeout=timeout_s, check=False)
+    except subprocess.TimeoutExpired:
+        part.unlink(missing_ok=True)
+        raise RuntimeError(f"run.mcap of {folder}: not done in {timeout_s:g} s (rtcontrol export RUN --mcap)") from None
     if proc.returncode != 0:
+        part.unlink(missing_ok=True)
         raise RuntimeError(f"run.mcap of {folder}: exit {proc.returncode}: {proc.stderr.strip()[-2000:]}")
 
 

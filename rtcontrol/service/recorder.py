@@ -136,7 +136,7 @@ def end_reason(rec: RunRecorder, final: str, events: list[dict], rt_died: bool,
 
 
 def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: bool, plot: bool = True,
-                  mcap: bool = True) -> dict:
+                  mcap: bool = True, mcap_timeout_s: float = 3600.0) -> dict:
     """summary.json (+ plot.png, run.mcap) from the run's telemetry.csv and the last status the loop left."""
     exp = rec.experiment
     can_entry = rec.finish_can_log()  # first: the frames up to the end of the run, not the plot's time
@@ -193,9 +193,9 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
             logging.getLogger("rtcontrol.service").exception("plot of %s failed", rec.folder)
     if mcap and rec.rows:
         try:  # in a child process: the service keeps draining and answering meanwhile
-            export_mcap.export_in_child(rec.folder)
-        except Exception:  # noqa: BLE001 - run.mcap is derived from the folder: `rtcontrol export` redoes it
-            logging.getLogger("rtcontrol.service").exception("run.mcap of %s failed", rec.folder)
+            export_mcap.export_in_child(rec.folder, timeout_s=mcap_timeout_s)
+        except Exception as exc:  # noqa: BLE001 - run.mcap is derived from the folder: `rtcontrol export` redoes it
+            logging.getLogger("rtcontrol.service").error("%s", exc)
     return summary
 
 
@@ -253,15 +253,17 @@ class RunFolders:
         rec.close()
         self.log.info("run %s: %d rows in %s", rec.experiment.name, rec.rows, rec.folder)
         if background:
-            t = threading.Thread(target=self._write_summary, args=(rec, snap, rt_died), daemon=True)
+            t = threading.Thread(target=self._write_summary, args=(rec, snap, rt_died, 3600.0), daemon=True)
             t.start()
             self.finishers.append(t)
         else:
-            self._write_summary(rec, snap, rt_died)
+            # the daemon is going (systemd's TimeoutStopSec is 30 s): run.mcap only if it is quick,
+            # else `rtcontrol export RUN --mcap` writes it later
+            self._write_summary(rec, snap, rt_died, 10.0)
 
-    def _write_summary(self, rec: RunRecorder, snap: ipc.Snapshot, rt_died: bool) -> None:
+    def _write_summary(self, rec: RunRecorder, snap: ipc.Snapshot, rt_died: bool, mcap_timeout_s: float) -> None:
         try:
-            write_summary(rec, self.setup, snap, rt_died)
+            write_summary(rec, self.setup, snap, rt_died, mcap_timeout_s=mcap_timeout_s)
         except OSError as exc:  # a full or read-only disk: the folder keeps its `incomplete` marker
             rec.finish_can_log()
             self.log.error("run %s: summary.json not written (%s); the folder stays marked incomplete",
