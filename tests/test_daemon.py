@@ -272,6 +272,20 @@ def test_operator_session(base: Path, notify: NotifyListener) -> None:
         states = {int(r["state"]) for r in rows}
         assert 3 in states and int(rows[-1]["state"]) == 2  # RUNNING recorded, then back to HOLD
         assert (run1 / "config" / "experiment.yaml").exists()
+        # run.mcap after the summary (a child process of the service): one message per row on the time base
+        wait_for(lambda: (run1 / "run.mcap").exists(), 60, "run.mcap of run 1", d)
+        from mcap.reader import make_reader
+
+        with (run1 / "run.mcap").open("rb") as f:
+            reader = make_reader(f)
+            s = reader.get_summary()
+            assert s is not None and s.statistics is not None
+            counts = {s.channels[i].topic: n for i, n in s.statistics.channel_message_counts.items()}
+            assert counts["/telemetry/state"] == len(rows) == summary["rows"]
+            t0_ns = int({m.name: m.metadata for m in reader.iter_metadata()}["time_base"]["t0_unix_ns"])
+            first = next(reader.iter_messages(topics=["/telemetry/state"]))[2]
+        assert first.log_time == t0_ns and float(rows[0]["t_s"]) == 0.0  # t = 0: the run's first cycle
+        assert abs(t0_ns / 1e9 - time.time()) < 600  # the daemon's t = 0 is on the wall clock
 
         # run 2: an unprivileged user may not start anything, but may e-stop
         def unprivileged() -> dict:
@@ -425,10 +439,14 @@ def test_sigkill_leaves_a_readable_run_folder(base: Path) -> None:
         d.stop()
     rows = read_csv(run / "telemetry.csv")
     assert rows[-1]["cycle"] >= last["cycle"] - 0.2 * RATE, (rows[-1]["cycle"], last["cycle"])
-    assert rows[-1]["t_s"] >= last["t_s"] - 0.2
+    # the run folder's time base: t = 0 at the run's first RUNNING cycle, as the status's run_time_s
+    assert rows[-1]["t_s"] >= last["experiment"]["run_time_s"] - 0.2
+    assert next(r["t_s"] for r in rows if int(r["state"]) == 3) == 0.0
     summary = json.loads((run / "summary.json").read_text())
     assert summary["safety"]["daemon_died"] is True and summary["safety"]["completed"] is False
     assert summary["can_log"]["file"] is None
+    assert summary["time_base"]["t0_cycle"] == int(rows[0]["cycle"])
+    assert (run / "run.mcap").stat().st_size > 0  # written by the service once the folder is finished
 
 
 def _alive(pid: int) -> bool:

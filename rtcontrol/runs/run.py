@@ -11,7 +11,12 @@ A run folder holds:
     telemetry.csv           one row per cycle (written by the drainer process, flushed every 0.05 s)
     can.log                 the CAN traffic, python-can/candump -L format (simulator runs)
     plot.png                force and z position against time with their references
-    summary.json            rtcontrol.runs.metrics definitions, plus timing and safety
+    summary.json            rtcontrol.runs.metrics definitions, plus timing, safety and time_base
+    run.mcap                all of it for Foxglove and PlotJuggler (rtcontrol.runs.export_mcap)
+
+One time base (docs/run-folder.md): t = 0 at the experiment's first RUNNING cycle; telemetry's t_s is
+put on it once the drainer has finished, can.log keeps the simulator's clock and summary.json's
+time_base says its offset.
 
 Sequence: bring the devices up (SDO configuration of the drives, F/T streaming and software
 bias, e-stop board), reset the e-stop chain (the board closes its relay), arm (drives to
@@ -35,8 +40,16 @@ from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.model.platform import Platform
-from rtcontrol.runs import metrics
-from rtcontrol.runs.folder import INCOMPLETE, clean_json, mark_complete, mark_incomplete, run_folder
+from rtcontrol.runs import export_mcap, metrics
+from rtcontrol.runs.folder import (
+    INCOMPLETE,
+    TIME_BASE,
+    clean_json,
+    mark_complete,
+    mark_incomplete,
+    rebase_telemetry,
+    run_folder,
+)
 from rtcontrol.runs.plot import load_csv, plot_run  # matplotlib itself is imported when a plot is drawn
 from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
@@ -61,12 +74,14 @@ def run_experiment(
     plot: bool = True,
     progress=None,  # noqa: ANN001 - callable(str) or None
     sim_info: dict | None = None,
+    mcap: bool = True,
 ) -> RunResult:
     """One experiment against the embedded simulator, or (sim_info) against `hil-sim serve`.
 
     lockstep=False: wall clock, the real-time settings of controller.yaml `timing:` applied (warnings
     in the progress output when not permitted); with the embedded simulator its step runs inline in
     the cycle (one busy thread), so the host must hold the rate with the simulator's time in it.
+    `mcap`: write run.mcap beside telemetry.csv (rtcontrol.runs.export_mcap), after the run.
     """
     s = Setup.load(experiment_file, config_dir)
     if not sim and sim_info is None:
@@ -93,11 +108,18 @@ def run_experiment(
             host.release()
         session.close()
     loop = session.loop
-    summary = summarize(folder, s, loop)
+    # the folder's one time base (docs/run-folder.md): t = 0 at the first RUNNING cycle, after the drainer is done
+    t0_cycle = rebase_telemetry(folder / "telemetry.csv", s.law.dt)
+    can_t0 = None
+    if t0_cycle is not None and loop is not None and (folder / "can.log").is_file():
+        can_t0 = _can_log_t0(folder, loop, session.clock.seconds(), t0_cycle, s.law.dt)
+    summary = summarize(folder, s, loop, time_base(s.law.dt, t0_cycle, can_t0))
     if plot:
         obj = s.experiment.environment.get("object", {}) if isinstance(s.experiment.environment, dict) else {}
         plot_run(load_csv(folder / "telemetry.csv"), folder / "plot.png", s.experiment.name,
                  float(s.platform.home[2]), obj.get("z_mm") if isinstance(obj, dict) else None)
+    if mcap:
+        export_mcap.export(folder)
     mark_complete(folder)
     return RunResult(folder, summary)
 
@@ -117,7 +139,35 @@ def script(loop: ControlLoop, s: Setup, cycles: int) -> None:
     run(5)
 
 
-def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
+def _can_log_t0(folder: Path, loop: ControlLoop, clock_s: float, t0_cycle: int, dt: float) -> float:
+    """The simulator's can.log timestamp of t = 0: it stamps frames with the loop's clock. Lockstep: the
+    clock moves one period a cycle, exact. Wall clock: the last cycle's deadline less the periods since
+    the start, the skipped ones included (telemetry's missed_total)."""
+    if loop.lockstep:
+        return round(clock_s - (loop.cycle - t0_cycle) * dt, 9)
+    cols = load_csv(folder / "telemetry.csv")
+    at = cols["cycle"] >= t0_cycle
+    skipped = int(cols["missed_total"][-1] - cols["missed_total"][at][0]) if at.any() else 0
+    return round(loop.deadline_ns * 1e-9 - (loop.cycle - t0_cycle + skipped) * dt, 6)
+
+
+def time_base(dt: float, t0_cycle: int | None, can_log_t0_s: float | None = None) -> dict:
+    """summary.json's `time_base`: where t = 0 is, for telemetry.csv, can.log, plot.png and run.mcap."""
+    return {"definition": TIME_BASE, "t0_cycle": t0_cycle, "dt_s": dt, "can_log_t0_s": can_log_t0_s,
+            "started": t0_cycle is not None}
+
+
+def split_events(events: list[dict], t0_cycle: int | None) -> tuple[list[dict], list[dict]]:
+    """(start-up events, events of the run): a latch before the experiment started (the e-stop board's
+    ESTOP_LINK until its first heartbeat, cleared by the start-up reset) is not a fault of the run. A run
+    that never started keeps every event as its own: whatever kept it from starting."""
+    if t0_cycle is None:
+        return [], list(events)
+    before = [e for e in events if isinstance(e.get("cycle"), int) and e["cycle"] < t0_cycle]
+    return before, [e for e in events if e not in before]
+
+
+def summarize(folder: Path, s: Setup, loop: ControlLoop | None, tb: dict | None = None) -> dict:
     cols = load_csv(folder / "telemetry.csv")
     # metrics cover the experiment itself: the RUNNING cycles
     running = cols["state"] == int(State.RUNNING)
@@ -133,21 +183,24 @@ def summarize(folder: Path, s: Setup, loop: ControlLoop | None) -> dict:
     summary["metrics_window"] = metrics.WINDOW_LABEL
     summary["whole_run"] = metrics.whole_run(cols)
     sup = loop.sup if loop is not None else None
-    events = [e.as_dict() for e in sup.events] if sup else []
+    tb = tb if tb is not None else time_base(s.law.dt, None)
+    startup, events = split_events([e.as_dict() for e in sup.events] if sup else [], tb.get("t0_cycle"))
     completed = bool(loop is not None and loop.finished_runs > 0)
     final = sup.state.name if sup else "UNKNOWN"
     reason = None
     if final in ("FAULT", "ESTOP"):
         reason = f"{final.lower().replace('estop', 'e-stop')}: " + ", ".join(dict.fromkeys(
-            str(e.get("kind")) for e in events))
+            str(e.get("kind")) for e in (events or startup)))
     elif not completed:
         reason = "the run did not reach its end"
     summary["safety"] = {
         "final_state": final,
         "events": events,
+        "startup_events": startup,
         "completed": completed,
         "end_reason": reason,
     }
+    summary["time_base"] = tb
     summary["reference"] = {"force_N": s.experiment.force_N}
     (folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
     return summary
@@ -181,6 +234,12 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
     except Exception:  # noqa: BLE001 - a folder whose config no longer loads is still summarized
         pass
     running = cols["state"] == int(State.RUNNING)
+    t0_cycle = int(cols["cycle"][running][0]) if running.any() else None
+    dt = _period(cols)
+    if t0_cycle is not None and dt is not None and float(cols["t_s"][running][0]) != 0.0:
+        # a killed `run --sim` left the drainer's t_s (cycle * dt): put the folder on its time base
+        rebase_telemetry(folder / "telemetry.csv", dt, t0_cycle)
+        cols["t_s"] = (cols["cycle"] - t0_cycle) * dt
     sel = {k: v[running] for k, v in cols.items()} if running.any() else dict(cols)
     if sel["t_s"].size:
         sel["t_s"] = sel["t_s"] - sel["t_s"][0]
@@ -197,16 +256,36 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
     marker = folder / INCOMPLETE
     why = marker.read_text().splitlines()[0].strip() if marker.exists() else "no summary.json was written"
     last = int(cols["state"][-1])
+    startup, events = split_events(events, t0_cycle)
     summary["safety"] = {
         "final_state": State(last).name if last in State._value2member_map_ else str(last),
         "events": events,
+        "startup_events": startup,
         "completed": False,
         "end_reason": f"interrupted: the recorder stopped before the run ended ({why})",
         "summarized_from_telemetry": True,
     }
+    # can.log's clock is not known from telemetry alone (lockstep: 1.0 s + cycle * dt; the daemon: wall clock):
+    # a summary written before (`summarize --force`) keeps what it said
+    tb = time_base(dt or 0.0, t0_cycle)
+    try:
+        before = json.loads((folder / "summary.json").read_text()).get("time_base") or {}
+    except (OSError, ValueError):
+        before = {}
+    if before.get("t0_cycle") == t0_cycle:
+        tb.update({k: before[k] for k in ("can_log_t0_s", "t0_unix_ns") if before.get(k) is not None})
+    summary["time_base"] = tb
     summary["reference"] = {"force_N": force_ref}
     summary["rows"] = int(cols["t_s"].size)
     summary["cycles"] = [int(cols["cycle"][0]), int(cols["cycle"][-1])]
     (folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
     mark_complete(folder)
     return summary
+
+
+def _period(cols: dict) -> float | None:
+    """The control period from telemetry's cycle and t_s columns (t_s = (cycle - t0) * dt on any base)."""
+    c, t = cols["cycle"], cols["t_s"]
+    if c.size < 2 or c[-1] == c[0]:
+        return None
+    return round(float((t[-1] - t[0]) / (c[-1] - c[0])), 12)
