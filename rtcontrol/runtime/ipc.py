@@ -64,8 +64,20 @@ CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("meas_x", "d"), ("meas_y", "d"), ("meas_z", "d"),
     ("meas_roll", "d"), ("meas_pitch", "d"), ("meas_yaw", "d"),
     ("ring_count", "q"),  # telemetry records pushed so far
+    # for the live view (rtcontrol.service.live): this cycle's pose reference, force reference, leg
+    # lengths and the F/T wrench (plate frame, gravity-compensated, filtered: N, N m)
+    ("ref_x", "d"), ("ref_y", "d"), ("ref_z", "d"),
+    ("ref_roll", "d"), ("ref_pitch", "d"), ("ref_yaw", "d"),
+    ("force_ref_N", "d"),
+    ("leg_1", "d"), ("leg_2", "d"), ("leg_3", "d"), ("leg_4", "d"), ("leg_5", "d"), ("leg_6", "d"),
+    ("wrench_fx", "d"), ("wrench_fy", "d"), ("wrench_fz", "d"),
+    ("wrench_tx", "d"), ("wrench_ty", "d"), ("wrench_tz", "d"),
 )  # fmt: skip
 CYCLE_NAMES = tuple(n for n, _ in CYCLE_FIELDS)
+POSE_FIELDS = ("meas_x", "meas_y", "meas_z", "meas_roll", "meas_pitch", "meas_yaw")
+REFERENCE_FIELDS = ("ref_x", "ref_y", "ref_z", "ref_roll", "ref_pitch", "ref_yaw")
+LEG_FIELDS = tuple(f"leg_{i}" for i in range(1, 7))
+WRENCH_FIELDS = ("wrench_fx", "wrench_fy", "wrench_fz", "wrench_tx", "wrench_ty", "wrench_tz")
 CYCLE_INDEX = {n: i for i, n in enumerate(CYCLE_NAMES)}
 EVENTS = 8
 NAME_BYTES = 64

@@ -358,8 +358,12 @@ class Commands:
                 "drive_missing": int(s["drive_missing"]), "ft_age_periods": int(s["ft_age_periods"]),
                 "estop_reason": int(s["estop_reason"]), "estop_pressed": bool(int(s["estop_pressed"])),
             },
-            "pose": [s[k] for k in ("meas_x", "meas_y", "meas_z", "meas_roll", "meas_pitch", "meas_yaw")],
+            "pose": [s[k] for k in ipc.POSE_FIELDS],
             "force_N": s["force_N"],
+            "reference": [s[k] for k in ipc.REFERENCE_FIELDS],
+            "force_ref_N": s["force_ref_N"],
+            "legs_m": [s[k] for k in ipc.LEG_FIELDS],
+            "wrench": [s[k] for k in ipc.WRENCH_FIELDS],
         }
         if peer is not None:
             reply["you"] = {"uid": peer.uid, "may_command": may_command(peer, self.motion_gid)}

@@ -197,6 +197,12 @@ class RtDriver:
         mp = loop.law.measured_pose
         v[30], v[31], v[32], v[33], v[34], v[35] = mp[0], mp[1], mp[2], mp[3], mp[4], mp[5]
         v[36] = self.ring.count
+        # slice copies at fixed offsets (no lookups, no allocation), as the telemetry record does
+        v[37:43] = loop.reference
+        v[43] = loop.force_ref
+        m = loop.measured
+        v[44:50] = m.drives.length_m
+        v[50:56] = m.ft.wrench
         if n_events != self.status._events_written:
             self.status.publish_events(sup.events)
         self.status.publish()
