@@ -60,3 +60,14 @@ def test_the_status_client_loads_no_can_canopen_or_numpy(config: Path) -> None:
     imported = {line.rsplit("|", 1)[1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
     heavy = sorted(m for m in imported if m.split(".")[0] in ("can", "canopen", "numpy", "hil_sim", "drivers"))
     assert not heavy
+
+
+def test_status_watch_loads_no_can_canopen_numpy_or_foxglove(config: Path) -> None:
+    # `status --watch` is a socket client like `status`; the Foxglove server is the daemon's (--live) alone
+    r = subprocess.run([sys.executable, "-X", "importtime", "-m", "rtcontrol.cli", "status", "--watch", "--config",
+                        str(config)], capture_output=True, text=True, cwd=ROOT)
+    assert r.returncode == EXIT_UNREACHABLE, r.stderr[-500:]
+    imported = {line.rsplit("|", 1)[1].strip() for line in r.stderr.splitlines() if line.startswith("import time:")}
+    heavy = sorted(m for m in imported if m.split(".")[0] in ("can", "canopen", "numpy", "hil_sim", "drivers",
+                                                              "foxglove", "curses"))
+    assert not heavy, heavy

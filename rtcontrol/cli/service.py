@@ -43,7 +43,7 @@ def _cmd_daemon(args: argparse.Namespace) -> int:
     from rtcontrol.service import daemon
 
     return daemon.main(args.config, sim=args.sim, environment=args.sim_environment, socket_path=args.socket,
-                       runs_dir=args.runs, sim_info=args.sim_info)
+                       runs_dir=args.runs, sim_info=args.sim_info, live_address=args.live)
 
 
 def _client(args: argparse.Namespace) -> int:
@@ -226,6 +226,10 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
                         "builds its own)")
     p.add_argument("--socket", default=None, help="control socket path (default: service.yaml's)")
     p.add_argument("--runs", default=None, help="runs folder (default: service.yaml's runs_dir)")
+    p.add_argument("--live", default=None, metavar="HOST:PORT",
+                   help="serve a live view to Foxglove (WebSocket, read-only) from the service process: pose, "
+                        "legs, wrench, references, state, faults at 100 Hz. HOST defaults to 127.0.0.1 (`--live "
+                        "8765`); another interface only when named. Needs `pip install rtcontrol[live]`")
     p.set_defaults(func=_cmd_daemon)
 
     helps = {

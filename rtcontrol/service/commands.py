@@ -76,6 +76,7 @@ class Commands:
         self.pending: list[Pending] = []
         self.seq = 0
         self.loading: tuple[Client, dict, BackgroundLoad] | None = None  # the `start` whose file is being read
+        self.live_url: str | None = None  # the --live server's ws:// address once it serves
 
     # --- requests -------------------------------------------------------------------------------
     def handle(self, c: Client, line: bytes) -> None:
@@ -364,6 +365,7 @@ class Commands:
             "force_ref_N": s["force_ref_N"],
             "legs_m": [s[k] for k in ipc.LEG_FIELDS],
             "wrench": [s[k] for k in ipc.WRENCH_FIELDS],
+            "live": self.live_url,
         }
         if peer is not None:
             reply["you"] = {"uid": peer.uid, "may_command": may_command(peer, self.motion_gid)}

@@ -40,7 +40,7 @@ from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import ipc, rt
 from rtcontrol.runtime.loop import ControlLoop
 from rtcontrol.runtime.telemetry import INDEX, TelemetryRing
-from rtcontrol.service import service
+from rtcontrol.service import live, service
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 _RUN_STATES = (State.RUNNING, State.STOPPING)
@@ -57,6 +57,7 @@ class DaemonOptions:
     socket_path: str | None  # None: service.yaml's
     runs_dir: str | None
     sim_info: Path | None = None  # `hil-sim serve --info` JSON: the hardware path against a simulator process
+    live: tuple[str, int] | None = None  # --live HOST:PORT: the service process's Foxglove server
 
 
 def load_sim_info(path: Path) -> dict:
@@ -264,6 +265,8 @@ def run(opts: DaemonOptions) -> int:
     svc_cfg = svc_cfg.override(opts.socket_path, opts.runs_dir)
     svc_cfg.check_runtime()
     service.preflight(svc_cfg)  # the socket path and the runs folder, before anything starts
+    if opts.live is not None:
+        live.preflight(*opts.live)  # foxglove-sdk installed, the address free: exit 2 now, not after the fork
     rate = 1.0 / setup.law.dt
     status = ipc.StatusBlock()
     ring = TelemetryRing(capacity=1 << 15)
@@ -283,7 +286,8 @@ def run(opts: DaemonOptions) -> int:
             rx.close()
             code = service.serve(service.ServiceContext(
                 setup=setup, config=svc_cfg, status=status, ring=ring, conn=tx, events=events,
-                rt_pid=os.getppid(), sim=opts.sim, environment=opts.environment, config_dir=opts.config_dir))
+                rt_pid=os.getppid(), sim=opts.sim, environment=opts.environment, config_dir=opts.config_dir,
+                live=opts.live))
         except BaseException:
             logging.getLogger("rtcontrol.service").exception("service process failed")
         finally:
@@ -370,11 +374,13 @@ def _wait_child(pid: int, timeout_s: float) -> None:
 
 
 def main(config_dir: str | Path = CONFIG_DIR, sim: bool = False, environment: str | None = None,
-         socket_path: str | None = None, runs_dir: str | None = None, sim_info: str | None = None) -> int:
+         socket_path: str | None = None, runs_dir: str | None = None, sim_info: str | None = None,
+         live_address: str | None = None) -> int:
     if sim and sim_info:
         raise RtControlError("daemon: --sim (the embedded simulator) and --sim-info (a simulator process) "
                              "exclude each other")
     cdir = Path(config_dir)
     env = Path(environment) if environment else default_environment(cdir)
-    return run(DaemonOptions(cdir, sim, env, socket_path, runs_dir, Path(sim_info) if sim_info else None))
+    addr = live.parse_address(live_address) if live_address is not None else None
+    return run(DaemonOptions(cdir, sim, env, socket_path, runs_dir, Path(sim_info) if sim_info else None, addr))
 

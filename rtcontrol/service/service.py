@@ -43,7 +43,7 @@ from rtcontrol.runs.folder import INCOMPLETE, incomplete_owner
 from rtcontrol.runs.run import summarize_interrupted
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import TelemetryRing
-from rtcontrol.service import canlog
+from rtcontrol.service import canlog, live
 from rtcontrol.service.commands import Commands, LoopView
 from rtcontrol.service.config import ServiceConfig
 from rtcontrol.service.protocol import kind_name
@@ -66,6 +66,7 @@ class ServiceContext:
     sim: bool
     environment: Path
     config_dir: Path
+    live: tuple[str, int] | None = None  # --live HOST:PORT
 
 
 class Service:
@@ -89,6 +90,7 @@ class Service:
         self.notifier_stopping_sent = False
         self.loop = LoopView(ctx.status.read())
         self.can_buses, self.can_skipped = can_log_plan(ctx.setup.devices.can.buses, ctx.sim)
+        self.live: live.LiveServer | None = None
         self.commands = Commands(ctx, self.loop, self.runs, self.server.reply, self.log, motion_gid, self.rate,
                                  self._open_can_log, self.can_skipped)
 
@@ -148,6 +150,7 @@ class Service:
         self.log.info("control socket %s (mode %04o), runs in %s", self.cfg.socket, self.cfg.socket_mode,
                       self.cfg.runs_dir)
         self.log.info("%s", can_log_line(self.can_buses, self.can_skipped))
+        self._start_live()
         threading.Thread(target=summarize_left_incomplete, args=(Path(self.cfg.runs_dir), self.log),
                          name="summarize-incomplete", daemon=True).start()
         while True:
@@ -166,7 +169,27 @@ class Service:
         self.close()
         return 1 if self.loop.rt_died else 0
 
+    def _start_live(self) -> None:
+        """--live: the Foxglove server and its publishing thread. A failure is logged, never fatal: the
+        control socket (and its e-stop) matters more than the view."""
+        if self.ctx.live is None:
+            return
+        host, port = self.ctx.live
+        server = live.LiveServer(self.ctx.status, self.rate, host, port, self.log)
+        try:
+            server.start()
+        except Exception as exc:  # noqa: BLE001 - see the docstring
+            self.log.error("live view on %s:%d not started: %s", host, port, exc)
+            return
+        self.live = server
+        self.commands.live_url = server.url
+        self.log.info("live view for Foxglove at %s (read-only)%s", server.url, "" if live.is_loopback(host) else
+                      ": reachable from the network, anyone who can connect can watch")
+
     def close(self) -> None:
+        if self.live is not None:
+            self.live.stop()
+            self.live = None
         self.server.close()
         self.notifier.close()
 
