@@ -21,11 +21,46 @@ from pathlib import Path
 import pytest
 from test_daemon import ROOT, Daemon
 
+from rtcontrol.runtime import ipc
 from rtcontrol.service import client
 
-pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the daemon tests switch uids (run as root)")
+needs_root = pytest.mark.skipif(os.geteuid() != 0, reason="the daemon tests switch uids (run as root)")
 
 
+def test_the_live_part_of_the_status_block() -> None:
+    # written every live_every(rate) cycles only, in the same seqlock write as the cycle's part
+    assert ipc.live_every(250) == 1 and ipc.live_every(500) == 2 and ipc.live_every(1000) == 4
+    writer = ipc.StatusBlock()
+    try:
+        reader = ipc.StatusBlock(writer.name, create=False)
+        writer.values[ipc.CYCLE_INDEX["cycle"]] = 8
+        writer.live_values[:] = [8, *range(1, 20)]
+        writer.publish(True)
+        writer.values[ipc.CYCLE_INDEX["cycle"]] = 9
+        writer.live_values[1] = -1.0  # not published: publish() leaves the live part as it was
+        writer.publish()
+        snap = reader.read()
+        assert snap["cycle"] == 9 and snap["live_cycle"] == 8 and snap["ref_x"] == 1 and snap["wrench_tz"] == 19
+        assert [snap[k] for k in ipc.LEG_FIELDS] == [8, 9, 10, 11, 12, 13]
+        assert set(snap.values) == set(ipc.CYCLE_NAMES)  # the cycle's part is the same 37 fields as before
+        reader.close()
+    finally:
+        writer.close()
+
+
+def test_quaternion_matches_the_platforms_rotation() -> None:
+    from rtcontrol.model.platform import rotation_rpy
+    from rtcontrol.service.live import quaternion
+
+    r, p, y = 0.1, -0.2, 0.3
+    qx, qy, qz, qw = quaternion(r, p, y)
+    m = [1 - 2 * (qy * qy + qz * qz), 2 * (qx * qy - qz * qw), 2 * (qx * qz + qy * qw),
+         2 * (qx * qy + qz * qw), 1 - 2 * (qx * qx + qz * qz), 2 * (qy * qz - qx * qw),
+         2 * (qx * qz - qy * qw), 2 * (qy * qz + qx * qw), 1 - 2 * (qx * qx + qy * qy)]
+    assert all(abs(a - b) < 1e-12 for a, b in zip(m, [float(v) for v in rotation_rpy(r, p, y)], strict=True))
+
+
+@needs_root
 def test_status_watch_redraws_until_ctrl_c(tmp_path: Path) -> None:
     d = Daemon(tmp_path)
     try:
@@ -130,6 +165,7 @@ async def _watch(url: str, seconds: float) -> tuple[dict[str, int], dict[str, di
         return counts, last, schemas
 
 
+@needs_root
 def test_live_server_streams_pose_and_force_at_50_hz(tmp_path: Path) -> None:
     pytest.importorskip("foxglove", reason="foxglove-sdk not installed (pip install rtcontrol[live])")
     pytest.importorskip("websockets")

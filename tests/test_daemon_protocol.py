@@ -77,9 +77,7 @@ def test_daemon_writes_the_fields_by_their_order() -> None:
              "active_value", "active_limit", "active_index", "events_total", "wakeup_latency_us", "wakeup_max_us",
              "compute_us", "compute_max_us", "missed_total", "overruns_in_a_row", "drive_missing", "ft_age_periods",
              "estop_reason", "estop_pressed", "force_N", "meas_x", "meas_y", "meas_z", "meas_roll", "meas_pitch",
-             "meas_yaw", "ring_count", "ref_x", "ref_y", "ref_z", "ref_roll", "ref_pitch", "ref_yaw", "force_ref_N",
-             "leg_1", "leg_2", "leg_3", "leg_4", "leg_5", "leg_6", "wrench_fx", "wrench_fy", "wrench_fz", "wrench_tx",
-             "wrench_ty", "wrench_tz"]
+             "meas_yaw", "ring_count"]
     assert list(ipc.CYCLE_NAMES) == names
 
 

@@ -22,6 +22,7 @@ the real-time side drops a message rather than block when the pipe is full.
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import os
 import struct
 from dataclasses import dataclass
@@ -64,8 +65,14 @@ CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("meas_x", "d"), ("meas_y", "d"), ("meas_z", "d"),
     ("meas_roll", "d"), ("meas_pitch", "d"), ("meas_yaw", "d"),
     ("ring_count", "q"),  # telemetry records pushed so far
-    # for the live view (rtcontrol.service.live): this cycle's pose reference, force reference, leg
-    # lengths and the F/T wrench (plate frame, gravity-compensated, filtered: N, N m)
+)  # fmt: skip
+CYCLE_NAMES = tuple(n for n, _ in CYCLE_FIELDS)
+# For the live view (rtcontrol.service.live), written every `live_every(rate)` cycles only (at >= LIVE_HZ):
+# the pose reference, force reference, leg lengths and F/T wrench (plate frame, gravity-compensated,
+# filtered: N, N m) of cycle `live_cycle`. A part of its own so that a 1 kHz loop does not pay for it
+# every cycle: with it the status publish costs what it did without it (docs/service.md, "What it costs").
+LIVE_FIELDS: tuple[tuple[str, str], ...] = (
+    ("live_cycle", "q"),
     ("ref_x", "d"), ("ref_y", "d"), ("ref_z", "d"),
     ("ref_roll", "d"), ("ref_pitch", "d"), ("ref_yaw", "d"),
     ("force_ref_N", "d"),
@@ -73,7 +80,15 @@ CYCLE_FIELDS: tuple[tuple[str, str], ...] = (
     ("wrench_fx", "d"), ("wrench_fy", "d"), ("wrench_fz", "d"),
     ("wrench_tx", "d"), ("wrench_ty", "d"), ("wrench_tz", "d"),
 )  # fmt: skip
-CYCLE_NAMES = tuple(n for n, _ in CYCLE_FIELDS)
+LIVE_NAMES = tuple(n for n, _ in LIVE_FIELDS)
+LIVE_HZ = 250.0  # 2.5 x the live view's 100 Hz
+
+
+def live_every(rate_hz: float) -> int:
+    """The live part is written every this many cycles (1 up to LIVE_HZ)."""
+    return max(1, int(rate_hz // LIVE_HZ))
+
+
 POSE_FIELDS = ("meas_x", "meas_y", "meas_z", "meas_roll", "meas_pitch", "meas_yaw")
 REFERENCE_FIELDS = ("ref_x", "ref_y", "ref_z", "ref_roll", "ref_pitch", "ref_yaw")
 LEG_FIELDS = tuple(f"leg_{i}" for i in range(1, 7))
@@ -88,7 +103,9 @@ _NAME = struct.Struct(f"<{NAME_BYTES}s")
 _OFF_CYCLE = 8
 _OFF_NAME = _OFF_CYCLE + _CYCLE.size
 _OFF_EVENTS = _OFF_NAME + _NAME.size
-SIZE = _OFF_EVENTS + EVENTS * _EVENT.size
+_LIVE = struct.Struct("<" + "".join(c for _, c in LIVE_FIELDS))
+_OFF_LIVE = _OFF_EVENTS + EVENTS * _EVENT.size
+SIZE = _OFF_LIVE + _LIVE.size
 
 
 @dataclass(frozen=True)
@@ -98,9 +115,11 @@ class Snapshot:
     values: dict[str, float | int]
     experiment: str
     events: tuple[tuple[int, int, float, float, int], ...]  # oldest first, at most EVENTS
+    live: dict[str, float | int] = dataclasses.field(default_factory=dict)  # LIVE_FIELDS
 
     def __getitem__(self, name: str) -> float | int:
-        return self.values[name]
+        v = self.values.get(name)
+        return self.live[name] if v is None else v
 
 
 class StatusBlock:
@@ -118,6 +137,7 @@ class StatusBlock:
         self.buf: memoryview = mapped(self.shm)
         self._seq_word = self.buf[:8].cast("Q")  # word 0: the seqlock counter, stored/loaded whole
         self.values: list[float | int] = [0] * len(CYCLE_FIELDS)  # the writer fills these, then publish()
+        self.live_values: list[float | int] = [0] * len(LIVE_FIELDS)  # and these, then publish(live=True)
         self._seq = 0
         self._events_written = 0
 
@@ -126,11 +146,13 @@ class StatusBlock:
         return self.shm.name
 
     # --- writer (the real-time process; allocation-free apart from the packed ints) --------------
-    def publish(self) -> None:
+    def publish(self, live: bool = False) -> None:
         seq = self._seq + 1
         word = self._seq_word
         word[0] = seq  # odd: write in progress
         _CYCLE.pack_into(self.buf, _OFF_CYCLE, *self.values)
+        if live:
+            _LIVE.pack_into(self.buf, _OFF_LIVE, *self.live_values)
         self._seq = seq + 1
         word[0] = seq + 1
 
@@ -159,10 +181,12 @@ class StatusBlock:
             vals = _CYCLE.unpack_from(buf, _OFF_CYCLE)
             raw_name = _NAME.unpack_from(buf, _OFF_NAME)[0]
             evs = [_EVENT.unpack_from(buf, _OFF_EVENTS + i * _EVENT.size) for i in range(EVENTS)]
+            live = _LIVE.unpack_from(buf, _OFF_LIVE)
             if word[0] == s1:
                 values = dict(zip(CYCLE_NAMES, vals, strict=True))
                 n = min(int(values["events_total"]), EVENTS)
-                return Snapshot(values, raw_name.rstrip(b"\0").decode("utf-8", "replace"), tuple(evs[:n]))
+                return Snapshot(values, raw_name.rstrip(b"\0").decode("utf-8", "replace"), tuple(evs[:n]),
+                                dict(zip(LIVE_NAMES, live, strict=True)))
         raise TimeoutError("status block: the writer never left a consistent copy")
 
     def close(self) -> None:

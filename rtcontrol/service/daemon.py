@@ -127,6 +127,7 @@ class RtDriver:
         self._wake_max = 0.0
         self._compute_max = 0.0
         self._check_every = max(1, int(rate_hz))
+        self._live_every = ipc.live_every(rate_hz)
         v = status.values
         v[_I["pid"]] = os.getpid()
         v[_I["rate_hz"]] = float(rate_hz)
@@ -195,18 +196,21 @@ class RtDriver:
             v[27] = int(estop.reason)
             v[28] = 1 if estop.pressed else 0
         v[29] = loop.force
-        mp = loop.law.measured_pose
-        v[30], v[31], v[32], v[33], v[34], v[35] = mp[0], mp[1], mp[2], mp[3], mp[4], mp[5]
+        v[30:36] = loop.law.measured_pose  # a slice copy: no allocation, cheaper than six stores
         v[36] = self.ring.count
-        # slice copies at fixed offsets (no lookups, no allocation), as the telemetry record does
-        v[37:43] = loop.reference
-        v[43] = loop.force_ref
-        m = loop.measured
-        v[44:50] = m.drives.length_m
-        v[50:56] = m.ft.wrench
         if n_events != self.status._events_written:
             self.status.publish_events(sup.events)
-        self.status.publish()
+        if loop.cycle % self._live_every:
+            self.status.publish()
+        else:  # the live view's part, at >= ipc.LIVE_HZ only (slice copies at fixed offsets)
+            lv = self.status.live_values
+            lv[0] = loop.cycle
+            lv[1:7] = loop.reference
+            lv[7] = loop.force_ref
+            m = loop.measured
+            lv[8:14] = m.drives.length_m
+            lv[14:20] = m.ft.wrench
+            self.status.publish(True)
         if self.conn.poll(0):
             self._receive()
         if loop.cycle % self._check_every == 0:

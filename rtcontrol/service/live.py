@@ -16,7 +16,8 @@ services, parameters or client publishing, so a viewer can watch but never comma
     /platform/log         foxglove.Log: state changes and new faults, for Foxglove's Log panel
 
 Times: log time and the messages' timestamps are the wall clock at publication; every JSON message
-also carries the loop's `cycle` and `t_s` (cycle / rate) to line up with the status socket.
+also carries the loop's `cycle` and `t_s` (cycle / rate) to line up with the status socket (for the
+wrench and the legs, the cycle of the status block's live part they come from; `force_N` is the newest).
 
 foxglove-sdk is an optional dependency (`pip install rtcontrol[live]`): imported only when the server
 starts, in the service process after the fork (its runtime starts threads, which must not exist in
@@ -163,6 +164,8 @@ class LiveServer:
         self._legs = foxglove.Channel("/platform/legs", schema=LEGS_SCHEMA, context=ctx)
         self._state = foxglove.Channel("/platform/state", schema=STATE_SCHEMA, context=ctx)
         self._timing = foxglove.Channel("/platform/timing", schema=TIMING_SCHEMA, context=ctx)
+        self._channels = (self._pose, self._ref, self._tf, self._logch, self._wrench, self._legs, self._state,
+                          self._timing)
         self._thread = threading.Thread(target=self._run, name="live-view", daemon=True)
         self._thread.start()
 
@@ -183,6 +186,8 @@ class LiveServer:
             now = time.monotonic()
             if next_t < now:
                 next_t = now  # fell behind (the service was not scheduled): no burst to catch up
+            if not any(ch.has_sinks() for ch in self._channels):
+                continue  # nobody watches: not even the status block is read
             try:
                 self.publish(self.status.read(), time.time_ns())
                 self.frames += 1
@@ -210,13 +215,15 @@ class LiveServer:
             self._tf.log(m.FrameTransforms(transforms=[_transform(m, stamp, "platform", pose),
                                                        _transform(m, stamp, "platform_reference", ref)]),
                          log_time=now_ns)
+        live_cycle = int(s["live_cycle"])  # the references, legs and wrench are from this cycle (ipc.LIVE_FIELDS)
+        live_t = live_cycle / self.rate
         if self._wrench.has_sinks():
             w = [s[k] for k in ipc.WRENCH_FIELDS]
-            self._wrench.log({"cycle": cycle, "t_s": t_s, "force_N": s["force_N"], "force_ref_N": s["force_ref_N"],
-                              "fx_N": w[0], "fy_N": w[1], "fz_N": w[2], "tx_Nm": w[3], "ty_Nm": w[4],
-                              "tz_Nm": w[5]}, log_time=now_ns)
+            self._wrench.log({"cycle": live_cycle, "t_s": live_t, "force_N": s["force_N"],
+                              "force_ref_N": s["force_ref_N"], "fx_N": w[0], "fy_N": w[1], "fz_N": w[2],
+                              "tx_Nm": w[3], "ty_Nm": w[4], "tz_Nm": w[5]}, log_time=now_ns)
         if self._legs.has_sinks():
-            self._legs.log({"cycle": cycle, "t_s": t_s, "length_m": [s[k] for k in ipc.LEG_FIELDS]},
+            self._legs.log({"cycle": live_cycle, "t_s": live_t, "length_m": [s[k] for k in ipc.LEG_FIELDS]},
                            log_time=now_ns)
         state = int(s["state"])
         if self._state.has_sinks():
