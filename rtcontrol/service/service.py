@@ -18,6 +18,7 @@ reads the status block and the telemetry ring, and sends commands down the comma
     sdnotify.py   READY=1 once the loop reports the devices up; STATUS= on every state change;
                   WATCHDOG=1 every WATCHDOG_USEC/2, only while the loop's heartbeat advances
     config.py     service.yaml
+    live.py       --live: a read-only Foxglove WebSocket server fed from the status block by a thread
 """
 
 from __future__ import annotations
