@@ -124,8 +124,9 @@ SECONDS = 2.0
 FLOOR_HZ = 50.0
 
 
-async def _watch(url: str, seconds: float) -> tuple[dict[str, int], dict[str, dict], dict[str, str]]:
-    """Subscribe to every channel; count the message frames per topic for `seconds`; the last JSON of each."""
+async def _watch(url: str, seconds: float) -> tuple[dict[str, int], dict[str, dict], dict[str, dict], dict[str, str]]:
+    """Subscribe to every channel; count the message frames per topic for `seconds`; the first and last JSON
+    message of each topic, and each topic's schema name."""
     import websockets
 
     async with websockets.connect(url, subprotocols=["foxglove.sdk.v1", "foxglove.websocket.v1"],
@@ -147,6 +148,7 @@ async def _watch(url: str, seconds: float) -> tuple[dict[str, int], dict[str, di
         await ws.send(json.dumps({"op": "subscribe",
                                   "subscriptions": [{"id": i, "channelId": c} for i, c in enumerate(subs)]}))
         counts = dict.fromkeys(topics.values(), 0)
+        first: dict[str, dict] = {}
         last: dict[str, dict] = {}
         t0 = None
         while True:
@@ -162,7 +164,8 @@ async def _watch(url: str, seconds: float) -> tuple[dict[str, int], dict[str, di
             counts[topic] += 1
             if encodings[subs[sub]] == "json":
                 last[topic] = json.loads(msg[13:])
-        return counts, last, schemas
+                first.setdefault(topic, last[topic])
+        return counts, first, last, schemas
 
 
 @needs_root
@@ -173,7 +176,10 @@ def test_live_server_streams_pose_and_force_at_50_hz(tmp_path: Path) -> None:
     try:
         url = d.status()["live"]
         assert url and url.startswith("ws://127.0.0.1:"), d.logtext()
-        counts, last, schemas = asyncio.run(_watch(url, SECONDS))
+        d.arm()
+        rep = d.req(cmd="start", experiment=str(d.cfg / "slow.yaml"))  # z up 3 mm in 3 s: the legs move
+        assert rep["ok"], rep
+        counts, first, last, schemas = asyncio.run(_watch(url, SECONDS))
         print(f"\nlive: {', '.join(f'{t} {n / SECONDS:.0f} Hz' for t, n in sorted(counts.items()))}")
         assert schemas["/platform/pose"] == "foxglove.PoseInFrame"
         assert schemas["/tf"] == "foxglove.FrameTransforms"
@@ -183,6 +189,9 @@ def test_live_server_streams_pose_and_force_at_50_hz(tmp_path: Path) -> None:
         w, legs, st = last["/platform/wrench"], last["/platform/legs"], last["/platform/state"]
         assert all(math.isfinite(w[k]) for k in ("force_N", "fx_N", "fz_N", "tz_Nm")), w
         assert len(legs["length_m"]) == 6 and all(0.1 < v < 2.0 for v in legs["length_m"]), legs
-        assert st["state"] == "ESTOP" and st["faults"] and st["faults"][0] == "ESTOP_LINK", st
+        moved = max(abs(a - b) for a, b in zip(legs["length_m"], first["/platform/legs"]["length_m"], strict=True))
+        assert moved > 2e-4, (first["/platform/legs"], legs)  # ~1 mm/s for 2 s
+        assert st["state"] == "RUNNING" and st["experiment"] == "slow" and st["running"], st
+        assert st["faults"] and st["faults"][0] == "ESTOP_LINK", st  # the board's start-up latch, by name
     finally:
         d.stop()
