@@ -40,7 +40,7 @@ from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import ipc, rt
 from rtcontrol.runtime.loop import ControlLoop
 from rtcontrol.runtime.telemetry import INDEX, TelemetryRing
-from rtcontrol.service import service
+from rtcontrol.service import live, service
 
 EXIT_OK, EXIT_FAILED, EXIT_CONFIG = 0, 1, 2
 _RUN_STATES = (State.RUNNING, State.STOPPING)
@@ -57,6 +57,7 @@ class DaemonOptions:
     socket_path: str | None  # None: service.yaml's
     runs_dir: str | None
     sim_info: Path | None = None  # `hil-sim serve --info` JSON: the hardware path against a simulator process
+    live: tuple[str, int] | None = None  # --live HOST:PORT: the service process's Foxglove server
 
 
 def load_sim_info(path: Path) -> dict:
@@ -126,6 +127,7 @@ class RtDriver:
         self._wake_max = 0.0
         self._compute_max = 0.0
         self._check_every = max(1, int(rate_hz))
+        self._live_every = ipc.live_every(rate_hz)
         v = status.values
         v[_I["pid"]] = os.getpid()
         v[_I["rate_hz"]] = float(rate_hz)
@@ -194,12 +196,21 @@ class RtDriver:
             v[27] = int(estop.reason)
             v[28] = 1 if estop.pressed else 0
         v[29] = loop.force
-        mp = loop.law.measured_pose
-        v[30], v[31], v[32], v[33], v[34], v[35] = mp[0], mp[1], mp[2], mp[3], mp[4], mp[5]
+        v[30:36] = loop.law.measured_pose  # a slice copy: no allocation, cheaper than six stores
         v[36] = self.ring.count
         if n_events != self.status._events_written:
             self.status.publish_events(sup.events)
-        self.status.publish()
+        if loop.cycle % self._live_every:
+            self.status.publish()
+        else:  # the live view's part, at >= ipc.LIVE_HZ only (slice copies at fixed offsets)
+            lv = self.status.live_values
+            lv[0] = loop.cycle
+            lv[1:7] = loop.reference
+            lv[7] = loop.force_ref
+            m = loop.measured
+            lv[8:14] = m.drives.length_m
+            lv[14:20] = m.ft.wrench
+            self.status.publish(True)
         if self.conn.poll(0):
             self._receive()
         if loop.cycle % self._check_every == 0:
@@ -258,6 +269,8 @@ def run(opts: DaemonOptions) -> int:
     svc_cfg = svc_cfg.override(opts.socket_path, opts.runs_dir)
     svc_cfg.check_runtime()
     service.preflight(svc_cfg)  # the socket path and the runs folder, before anything starts
+    if opts.live is not None:
+        live.preflight(*opts.live)  # foxglove-sdk installed, the address free: exit 2 now, not after the fork
     rate = 1.0 / setup.law.dt
     status = ipc.StatusBlock()
     ring = TelemetryRing(capacity=1 << 15)
@@ -277,7 +290,8 @@ def run(opts: DaemonOptions) -> int:
             rx.close()
             code = service.serve(service.ServiceContext(
                 setup=setup, config=svc_cfg, status=status, ring=ring, conn=tx, events=events,
-                rt_pid=os.getppid(), sim=opts.sim, environment=opts.environment, config_dir=opts.config_dir))
+                rt_pid=os.getppid(), sim=opts.sim, environment=opts.environment, config_dir=opts.config_dir,
+                live=opts.live))
         except BaseException:
             logging.getLogger("rtcontrol.service").exception("service process failed")
         finally:
@@ -364,11 +378,13 @@ def _wait_child(pid: int, timeout_s: float) -> None:
 
 
 def main(config_dir: str | Path = CONFIG_DIR, sim: bool = False, environment: str | None = None,
-         socket_path: str | None = None, runs_dir: str | None = None, sim_info: str | None = None) -> int:
+         socket_path: str | None = None, runs_dir: str | None = None, sim_info: str | None = None,
+         live_address: str | None = None) -> int:
     if sim and sim_info:
         raise RtControlError("daemon: --sim (the embedded simulator) and --sim-info (a simulator process) "
                              "exclude each other")
     cdir = Path(config_dir)
     env = Path(environment) if environment else default_environment(cdir)
-    return run(DaemonOptions(cdir, sim, env, socket_path, runs_dir, Path(sim_info) if sim_info else None))
+    addr = live.parse_address(live_address) if live_address is not None else None
+    return run(DaemonOptions(cdir, sim, env, socket_path, runs_dir, Path(sim_info) if sim_info else None, addr))
 
