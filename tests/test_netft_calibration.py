@@ -37,6 +37,8 @@ def test_parse_converts_non_si_units():
         (doc(cfgcpf="1", cfgcpt="0"), "cfgcpt"),
         (doc(cfgcpf="1", cfgcpt="-5"), "cfgcpt"),
         (doc(cfgcpf="nan", cfgcpt="1"), "cfgcpf"),
+        (doc(cfgcpf="1e15", cfgcpt="1"), "cfgcpf"),  # every force scaled to nothing: the limit would never trip
+        (doc(cfgcpf="1", cfgcpt="0.001"), "cfgcpt"),
         (doc(cfgcpf="1", cfgcpt="1", scfgfu="furlong"), "furlong"),
         (doc(cfgcpf="1", cfgcpt="1", scfgtu="bogus"), "bogus"),
         ("<netft><cfgcpf>1</cfg", "well-formed"),

@@ -43,6 +43,8 @@ def test_explicit_url_and_filter():
     [
         ({"counts_per_force": "1e6"}, "ft_sensor.counts_per_force"),  # a string that is not `auto`
         ({"counts_per_force": 0}, "ft_sensor.counts_per_force"),
+        ({"counts_per_force": 1e15}, "ft_sensor.counts_per_force"),  # forces scaled to nothing
+        ({"counts_per_torque": 0.5}, "ft_sensor.counts_per_torque"),
         ({"counts_per_torque": None}, "ft_sensor.counts_per_torque"),  # missing: never a silent 1e6
         ({"port": 70000}, "ft_sensor.port"),
         ({"timeout_periods": 0}, "ft_sensor.timeout_periods"),

@@ -71,14 +71,22 @@ def _positive(root: ET.Element, tag: str, source: str) -> float:
     return value
 
 
+def _counts_per_unit(root: ET.Element, tag: str, source: str) -> float:
+    """cfgcpf / cfgcpt: as the config's bounds (drivers.netft.config), 1 .. 2**31 - 1 counts per unit."""
+    value = _positive(root, tag, source)
+    if not 1.0 <= value <= 2**31 - 1:
+        raise CalibrationError(f"{source}: <{tag}> must be 1 .. 2147483647 counts per unit (got {value:g})")
+    return value
+
+
 def parse_netftapi2(document: bytes | str, source: str = "netftapi2.xml") -> Calibration:
     """Calibration from the XML text; errors name the source and the offending element."""
     try:
         root = ET.fromstring(document)
     except ET.ParseError as exc:
         raise CalibrationError(f"{source}: not well-formed XML ({exc})") from None
-    cpf = _positive(root, "cfgcpf", source)
-    cpt = _positive(root, "cfgcpt", source)
+    cpf = _counts_per_unit(root, "cfgcpf", source)
+    cpt = _counts_per_unit(root, "cfgcpt", source)
     fu = _text(root, "scfgfu") or "N"
     tu = _text(root, "scfgtu") or "Nm"
     if fu not in FORCE_UNITS_TO_N:

@@ -84,6 +84,10 @@ class NetFTConfig:
         return cls.from_section(load_yaml(path).section("ft_sensor"))
 
 
+COUNTS_PER_UNIT_MIN = 1.0
+COUNTS_PER_UNIT_MAX = float(2**31 - 1)
+
+
 def _counts(s: Section, name: str) -> float | None:
     """A positive number of counts per N (or N m), or the string `auto`; never a silent default."""
     value = s.raw(name)
@@ -91,4 +95,6 @@ def _counts(s: Section, name: str) -> float | None:
         return None
     if isinstance(value, str):
         raise s.error(name, "must be a positive number or 'auto'", value)
-    return s.number(name, gt=0)
+    # below 1 count per unit the sensor could not resolve a newton; above int32 one unit would not fit the
+    # RDT's counts: a value out there reads every force scaled away (and the force limit would never trip)
+    return s.number(name, ge=COUNTS_PER_UNIT_MIN, le=COUNTS_PER_UNIT_MAX)
