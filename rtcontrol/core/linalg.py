@@ -92,3 +92,12 @@ lu_solve6.__doc__ = "Solve with a factorisation from lu_factor6; returns a new l
 def solve6(a: list[list[float]], b: list[float]) -> list[float]:
     """Solve a x = b for 6x6 a (a and b are not modified)."""
     return lu_solve6(lu_factor6(a), b)
+
+
+def quaternion_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
+    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll), the platform's convention (rtcontrol.model.platform)."""
+    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
+    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
+    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
+    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
+            cr * cp * cy + sr * sp * sy)

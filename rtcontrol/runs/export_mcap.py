@@ -40,6 +40,7 @@ from typing import Any
 
 from rtcontrol.control.control_law import Phase
 from rtcontrol.control.supervisor import FaultKind, State
+from rtcontrol.core.linalg import quaternion_rpy
 
 MCAP_NAME = "run.mcap"
 
@@ -110,15 +111,6 @@ class ExportResult:
 def _name(enum: Any, value: float) -> str:  # noqa: ANN401 - an IntEnum class
     v = int(value)
     return enum(v).name if v in enum._value2member_map_ else str(v)
-
-
-def quaternion_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll), the platform's convention (rtcontrol.model.platform)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy)
 
 
 def _finite(v: float) -> float | None:

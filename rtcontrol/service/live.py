@@ -30,7 +30,6 @@ import contextlib
 import importlib.util
 import ipaddress
 import logging
-import math
 import socket
 import threading
 import time
@@ -38,6 +37,7 @@ from typing import Any
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.core.errors import RtControlError
+from rtcontrol.core.linalg import quaternion_rpy as quaternion
 from rtcontrol.runtime import ipc
 from rtcontrol.service.protocol import kind_name
 
@@ -113,15 +113,6 @@ def preflight(host: str, port: int) -> None:
             s.bind(addr)
         except OSError as exc:
             raise RtControlError(f"--live {host}:{port}: cannot bind ({exc.strerror})") from None
-
-
-def quaternion(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
-    """(x, y, z, w) of R = Rz(yaw) Ry(pitch) Rx(roll), the platform's convention (rtcontrol.model.platform)."""
-    cr, sr = math.cos(roll / 2), math.sin(roll / 2)
-    cp, sp = math.cos(pitch / 2), math.sin(pitch / 2)
-    cy, sy = math.cos(yaw / 2), math.sin(yaw / 2)
-    return (sr * cp * cy - cr * sp * sy, cr * sp * cy + sr * cp * sy, cr * cp * sy - sr * sp * cy,
-            cr * cp * cy + sr * sp * sy)
 
 
 class LiveServer:
