@@ -79,6 +79,7 @@ def test_stop_is_idempotent_and_flushes(tmp_path: Path, virtual_pair) -> None:
     listeners, tx = virtual_pair
     path = tmp_path / "can.log"
     rec = canlog.CanRecorder(path, listeners, hold_s=0.0, flush_s=0.01).start()
+    rec.set_t0(0.0)  # t = 0 known (here the bus clock's own zero): the writer writes as the frames come
     for m in _frames(20, 0):
         tx[0].send(m)
     deadline = time.monotonic() + 30  # the writer flushes while the run goes on (a crash loses little)
@@ -226,6 +227,7 @@ def test_a_frame_later_than_the_reorder_window_is_written_and_counted(tmp_path: 
     stalling = StallingBus(listeners[0][1], stall_s=1.0)
     rec = canlog.CanRecorder(tmp_path / "can.log", [("can0", stalling), listeners[1]], hold_s=0.2,  # type: ignore[list-item]
                              flush_s=0.02).start()
+    rec.set_t0(0.0)
     stalling.trigger.set()
     time.sleep(0.1)  # can0's reader is stalled now
     tx[0].send(_frames(1, 0)[0])
@@ -237,3 +239,98 @@ def test_a_frame_later_than_the_reorder_window_is_written_and_counted(tmp_path: 
         time.sleep(0.02)
     entry = rec.stop()
     assert entry["frames"] == 2 and entry["late"] == 1, entry
+
+
+def test_frames_are_held_until_t0_then_written_on_the_runs_time_base(tmp_path: Path, virtual_pair) -> None:
+    """The service confirms a run's start after its first frames: they wait, then all go out at stamp - t0,
+    the ones before the start negative, in a file python-can's reader takes as it is."""
+    listeners, tx = virtual_pair
+    path = tmp_path / "can.log"
+    rec = canlog.CanRecorder(path, listeners, hold_s=0.0, flush_s=0.01).start()
+    before = _frames(5, 0)
+    a = time.time()
+    for m in before:  # the virtual bus stamps each frame time.time() as it is sent
+        tx[0].send(m)
+    b = time.time()
+    time.sleep(0.2)  # many flush intervals, hold_s 0: still nothing written, t = 0 is not known
+    assert rec.frames == 0 and path.read_text() == ""
+    t0 = time.time()  # the start
+    time.sleep(0.01)
+    c = time.time()
+    for m in _frames(4, 1):
+        tx[1].send(m)
+    d = time.time()
+    rec.set_t0(t0)
+    deadline = time.monotonic() + 30
+    while rec.frames < 9:
+        assert time.monotonic() < deadline, "frames not written once t0 was set"
+        time.sleep(0.01)
+    rec.set_t0(t0 + 5.0)  # once: a second call changes nothing
+    tx[0].send(_frames(1, 0)[0])
+    e = time.time()
+    rec.stop()
+    got = list(can.LogReader(str(path)))
+    assert len(got) == 10
+    us = 1e-6  # the file's resolution
+    assert all(a - t0 - us <= m.timestamp <= b - t0 + us < 0 for m in got[:5])  # before the start: negative
+    assert all(0 < c - t0 - us <= m.timestamp <= d - t0 + us for m in got[5:9])
+    assert d - t0 - us <= got[9].timestamp <= e - t0 + us
+    assert [m.timestamp for m in got] == sorted(m.timestamp for m in got)
+
+
+def test_the_service_puts_t0_at_the_deadline_of_the_start_cycle(tmp_path: Path) -> None:
+    """RunFolders estimates where cycle t0's deadline fell on the wall clock from the drains' timing (each
+    record pushed latency + compute after its deadline, drained some time later), to within the shortest
+    drain delay, not a drain interval; the recorder writes can.log on it, the marker keeps it for summarize."""
+    import logging
+    import random
+
+    from rtcontrol.runs.folder import marker_time_base, mark_incomplete
+    from rtcontrol.runtime.telemetry import FIELDS
+
+    setup = Setup.load(EXPERIMENT, CONFIG_DIR)
+    exp = Experiment.from_yaml(EXPERIMENT)
+    rate, dt = 1000.0, 0.001
+    runs = recorder.RunFolders(setup, rate, logging.getLogger("test_canlog"))
+    origin = 1.7e9 + 0.123456  # the wall clock of cycle 0's deadline
+    now = {"t": origin}
+    runs.wall = lambda: now["t"]
+    rng = random.Random(7)
+    idx = {n: i for i, n in enumerate(FIELDS)}
+
+    def row(c: int, missed: int) -> tuple[float, ...]:
+        r = [0.0] * len(FIELDS)
+        r[idx["cycle"]], r[idx["t_s"]], r[idx["missed_total"]] = c, c * dt, missed
+        r[idx["wakeup_latency_us"]], r[idx["compute_us"]] = 40.0 + rng.random() * 60, 150.0 + rng.random() * 100
+        return tuple(r)
+
+    cycle, missed = 0, 0
+    rows = []
+    for tick in range(300):  # 20 ms drains, each one a random 0.02-2 ms after its last record was pushed
+        batch = []
+        for _ in range(20):
+            cycle += 1
+            if tick == 100 and not batch:
+                missed += 3  # an overrun: three periods skipped, the deadlines move on without cycles
+            batch.append(row(cycle, missed))
+        last = batch[-1]
+        pushed = origin + (cycle + missed) * dt + (last[idx["wakeup_latency_us"]] + last[idx["compute_us"]]) * 1e-6
+        now["t"] = pushed + 2e-5 + rng.random() * 2e-3
+        runs.feed(batch)
+        rows.extend(batch)
+    t0 = cycle - 150  # the start was 150 cycles ago (its rows already drained)
+    folder = tmp_path / "run"
+    folder.mkdir()
+    mark_incomplete(folder, "started")
+    chan = _channels(1)[0]
+    can_rec = canlog.CanRecorder.open(folder / "can.log", [BusConfig("can0", "virtual", chan, 1_000_000)]).start()
+    rec = runs.begin(folder, exp, 1, t0, 0, can_rec, None, {})
+    truth = origin + (t0 + missed) * dt
+    assert abs(rec.t0_unix_s - truth) < 1e-4  # within 0.1 ms (the drain interval is 20 ms)
+    assert can_rec.clock_at_t0_s == rec.t0_unix_s
+    noted = marker_time_base(folder)
+    assert noted["t0_cycle"] == t0 and noted["can_log_t0_s"] == 0.0
+    assert noted["can_log_clock_at_t0_s"] == round(rec.t0_unix_s, 6) and noted["t0_unix_ns"] == round(rec.t0_unix_s * 1e9)
+    assert rec.rows == 151  # the rows from t0 on (t0 itself included), already drained, in telemetry.csv
+    rec.close()
+    can_rec.stop()

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import os
 import shutil
@@ -49,6 +50,29 @@ def incomplete_owner(folder: Path) -> int | None:
     except (OSError, ValueError):
         pass
     return None
+
+
+def note_time_base(folder: Path, tb: dict) -> None:
+    """Keep the run's time base in its `incomplete` marker once it is known: a recorder killed before
+    summary.json leaves can.log already on it, and `rtcontrol summarize` must say so (marker_time_base)."""
+    with (folder / INCOMPLETE).open("a") as f:
+        f.write("time_base: " + json.dumps(clean_json(tb), sort_keys=True) + "\n")
+
+
+def marker_time_base(folder: Path) -> dict:
+    """The time base note_time_base left in the folder's `incomplete` marker ({} if none)."""
+    try:
+        lines = (folder / INCOMPLETE).read_text().splitlines()
+    except OSError:
+        return {}
+    for line in reversed(lines):
+        if line.startswith("time_base: "):
+            try:
+                tb = json.loads(line[len("time_base: "):])
+            except ValueError:
+                return {}
+            return tb if isinstance(tb, dict) else {}
+    return {}
 
 
 def mark_complete(folder: Path) -> None:
@@ -132,3 +156,35 @@ def rebase_telemetry(path: Path, dt: float, t0_cycle: int | None = None) -> int 
             dst.write(",".join(parts) + "\n")
     tmp.replace(path)
     return t0_cycle
+
+
+def rebase_can_log(path: Path, clock_at_t0_s: float) -> int:
+    """Put can.log on the folder's time base: every frame's timestamp less `clock_at_t0_s` (the recorder's
+    clock at t = 0), so the frames of the start-up get t < 0. The rest of each line is kept byte for byte;
+    the file is replaced whole, atomically. Returns the frames rewritten.
+
+    The timestamps stay candump -L's `(seconds.microseconds)`; python-can's readers take a negative one
+    (can.LogReader, `python -m can.logconvert`), can-utils' parse the seconds as unsigned (docs/run-folder.md).
+    """
+    tmp = path.with_name(path.name + ".part")
+    n = 0
+    with path.open() as src, tmp.open("w", buffering=1 << 16) as dst:
+        for line in src:
+            stamp, sep, rest = line.partition(") ")
+            if sep and stamp.startswith("("):
+                try:
+                    t = float(stamp[1:]) - clock_at_t0_s
+                except ValueError:
+                    dst.write(line)
+                    continue
+                dst.write(f"({can_stamp(t)}) {rest}")
+                n += 1
+            else:
+                dst.write(line)
+    tmp.replace(path)
+    return n
+
+
+def can_stamp(t_s: float) -> str:
+    """A can.log timestamp as candump -L writes it (microseconds), never `-0.000000`."""
+    return f"{round(t_s, 6) + 0.0:.6f}"

@@ -14,9 +14,10 @@ A run folder holds:
     summary.json            rtcontrol.runs.metrics definitions, plus timing, safety and time_base
     run.mcap                all of it for Foxglove and PlotJuggler (rtcontrol.runs.export_mcap)
 
-One time base (docs/run-folder.md): t = 0 at the experiment's first RUNNING cycle; telemetry's t_s is
-put on it once the drainer has finished, can.log keeps the simulator's clock and summary.json's
-time_base says its offset.
+One time base (docs/run-folder.md): t = 0 at the experiment's first RUNNING cycle; telemetry's t_s and
+can.log's timestamps are put on it once the run is over (the drainer and the simulator's CAN log write
+their own clocks: the loop cannot know in advance when the start will come); summary.json's time_base
+says where t = 0 was on those clocks.
 
 Sequence: bring the devices up (SDO configuration of the drives, F/T streaming and software
 bias, e-stop board), reset the e-stop chain (the board closes its relay), arm (drives to
@@ -47,6 +48,8 @@ from rtcontrol.runs.folder import (
     clean_json,
     mark_complete,
     mark_incomplete,
+    marker_time_base,
+    rebase_can_log,
     rebase_telemetry,
     run_folder,
 )
@@ -113,6 +116,7 @@ def run_experiment(
     can_t0 = None
     if t0_cycle is not None and loop is not None and (folder / "can.log").is_file():
         can_t0 = _can_log_t0(folder, loop, session.clock.seconds(), t0_cycle, s.law.dt)
+        rebase_can_log(folder / "can.log", can_t0)  # the simulator stamped its own clock: now t = 0 at the start
     summary = summarize(folder, s, loop, time_base(s.law.dt, t0_cycle, can_t0))
     if plot:
         obj = s.experiment.environment.get("object", {}) if isinstance(s.experiment.environment, dict) else {}
@@ -151,10 +155,15 @@ def _can_log_t0(folder: Path, loop: ControlLoop, clock_s: float, t0_cycle: int, 
     return round(loop.deadline_ns * 1e-9 - (loop.cycle - t0_cycle + skipped) * dt, 6)
 
 
-def time_base(dt: float, t0_cycle: int | None, can_log_t0_s: float | None = None) -> dict:
-    """summary.json's `time_base`: where t = 0 is, for telemetry.csv, can.log, plot.png and run.mcap."""
-    return {"definition": TIME_BASE, "t0_cycle": t0_cycle, "dt_s": dt, "can_log_t0_s": can_log_t0_s,
-            "started": t0_cycle is not None}
+def time_base(dt: float, t0_cycle: int | None, can_clock_at_t0_s: float | None = None) -> dict:
+    """summary.json's `time_base`: where t = 0 is, for telemetry.csv, can.log, plot.png and run.mcap.
+
+    `can_clock_at_t0_s`: the CAN recorder's own clock at t = 0, subtracted from can.log's timestamps
+    (rebase_can_log); can.log's timestamp of t = 0 (`can_log_t0_s`) is then 0.0, null if can.log was not
+    put on the base (no can.log, the run never started, or a killed run whose recorder's clock is not known)."""
+    return {"definition": TIME_BASE, "t0_cycle": t0_cycle, "dt_s": dt,
+            "can_log_t0_s": None if can_clock_at_t0_s is None else 0.0,
+            "can_log_clock_at_t0_s": can_clock_at_t0_s, "started": t0_cycle is not None}
 
 
 def split_events(events: list[dict], t0_cycle: int | None) -> tuple[list[dict], list[dict]]:
@@ -265,15 +274,19 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
         "end_reason": f"interrupted: the recorder stopped before the run ended ({why})",
         "summarized_from_telemetry": True,
     }
-    # can.log's clock is not known from telemetry alone (lockstep: 1.0 s + cycle * dt; the daemon: wall clock):
-    # a summary written before (`summarize --force`) keeps what it said
+    # whether can.log is on the base is not known from telemetry alone: the daemon writes it so from the
+    # start and notes that in the marker; a killed `run --sim` leaves the simulator's clock (can_log_t0_s
+    # null); a summary written before (`summarize --force`) keeps what it said
     tb = time_base(dt or 0.0, t0_cycle)
     try:
         before = json.loads((folder / "summary.json").read_text()).get("time_base") or {}
     except (OSError, ValueError):
         before = {}
+    if before.get("t0_cycle") != t0_cycle:  # a daemon's recorder notes it in the marker at the start
+        before = marker_time_base(folder)
     if before.get("t0_cycle") == t0_cycle:
-        tb.update({k: before[k] for k in ("can_log_t0_s", "t0_unix_ns") if before.get(k) is not None})
+        tb.update({k: before[k] for k in ("can_log_t0_s", "can_log_clock_at_t0_s", "t0_unix_ns")
+                   if before.get(k) is not None})
     summary["time_base"] = tb
     summary["reference"] = {"force_N": force_ref}
     summary["rows"] = int(cols["t_s"].size)

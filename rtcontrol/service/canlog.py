@@ -23,8 +23,11 @@ as the simulator's log of `rtcontrol run --sim` does. `dropped` counts the frame
 not queue on the recorder's sockets (their receive buffer was full: SO_MEMINFO's drop counter);
 0 where the bus has no socket (python-can's `virtual`, whose queue does not drop).
 
-Time: the file keeps the kernel's wall-clock stamps (candump tools read them as they are); the run
-folder's summary.json `time_base.can_log_t0_s` is the stamp of the run's t = 0 (docs/run-folder.md).
+Time: the file is on the run folder's time base (docs/run-folder.md), t = 0 at the experiment's first
+RUNNING cycle: each frame is written at its kernel stamp less `clock_at_t0_s`, the wall-clock time of t = 0,
+which the service knows only once the loop has confirmed the start (`set_t0`). Until then the writer
+holds every frame (a run's first frames come before the confirmation); frames before t = 0 get negative
+times. A recorder stopped without a t0 (the start was refused: its folder is removed) writes the raw stamps.
 """
 
 from __future__ import annotations
@@ -94,6 +97,7 @@ class CanRecorder:
         self._drops0 = [_kernel_drops(b) for _, b in self.buses]
         self._dropped_final: int | None = None
         self._stopped = False
+        self.clock_at_t0_s: float | None = None  # the wall-clock time of the run's t = 0 (set_t0)
         for _, bus in self.buses:
             _grow_rcvbuf(bus)
 
@@ -134,6 +138,12 @@ class CanRecorder:
         w.start()
         self._threads.append(w)
         return self
+
+    def set_t0(self, wall_s: float) -> None:
+        """The wall-clock time of the run's t = 0: every frame is written at its stamp less it (once)."""
+        with self._lock:
+            if self.clock_at_t0_s is None:
+                self.clock_at_t0_s = float(wall_s)
 
     def stop(self) -> dict[str, Any]:
         """Stop reading, write and flush everything received so far, close the file (and the buses it opened).
@@ -215,6 +225,9 @@ class CanRecorder:
         than hold_s); `final`: everything. Then flush."""
         out = []
         with self._lock:
+            t0 = self.clock_at_t0_s
+            if t0 is None and not final:
+                return  # the run's t = 0 is not known yet: hold the frames (a start is confirmed within seconds)
             heap = self._heap
             upto = math.inf if final else min(self._marks.values(), default=math.inf)
             overdue = time.monotonic() - self.hold_s
@@ -228,6 +241,8 @@ class CanRecorder:
                 self.late += 1
             else:
                 self._last_written = msg.timestamp
+            if t0 is not None:  # on the run's base (+ 0.0: never a `-0.000000` in the file)
+                msg.timestamp = round(msg.timestamp - t0, 6) + 0.0
             w.on_message_received(msg)
         w.file.flush()
         self.frames += len(out)

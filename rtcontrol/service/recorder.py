@@ -2,7 +2,9 @@
 summary.json, plot.png and run.mcap when the run ends (or from the rows it left, if the real-time process died).
 
 Time base (docs/run-folder.md): the rows' t_s is rewritten here, in the service process, to (cycle - t0) * dt,
-t = 0 at the run's first RUNNING cycle; the real-time process keeps writing cycle * dt (no cost to the cycle)."""
+t = 0 at the run's first RUNNING cycle; the real-time process keeps writing cycle * dt (no cost to the cycle).
+can.log's frames are written at their kernel stamp less the wall-clock time of that cycle's deadline
+(rtcontrol.service.cycle_clock), so the same base holds there too."""
 
 from __future__ import annotations
 
@@ -20,11 +22,12 @@ import numpy as np
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.runs import export_mcap, metrics
-from rtcontrol.runs.folder import TIME_BASE, clean_json, mark_complete
+from rtcontrol.runs.folder import TIME_BASE, clean_json, mark_complete, note_time_base
 from rtcontrol.runs.plot import load_csv, plot_run
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import FIELDS, format_row
 from rtcontrol.service import canlog
+from rtcontrol.service.cycle_clock import CycleClock
 from rtcontrol.service.protocol import kind_name
 
 
@@ -51,7 +54,7 @@ class RunRecorder:
         self.end: int | None = None
         self.tail = int(self.TAIL_S * rate_hz)
         self.dt = 1.0 / rate_hz
-        # the wall clock at t = 0 (can.log's kernel timestamps are wall clock): set by RunFolders.begin
+        # the wall clock at t = 0, the deadline of cycle t0 (can.log's kernel stamps are wall clock): RunFolders.begin
         self.t0_unix_s: float | None = None
         self.last_cycle = -1
         self.rows = 0
@@ -135,6 +138,16 @@ def end_reason(rec: RunRecorder, final: str, events: list[dict], rt_died: bool,
     return None
 
 
+def time_base(rec: RunRecorder) -> dict[str, Any]:
+    """summary.json's `time_base` of a daemon run: can.log was written on it (its kernel stamps less the wall
+    clock of t = 0, the service's estimate of cycle t0's deadline: rtcontrol.service.cycle_clock)."""
+    clock = rec.can_log.clock_at_t0_s if rec.can_log is not None else None
+    return {"definition": TIME_BASE, "t0_cycle": rec.t0, "dt_s": rec.dt, "started": True,
+            "t0_unix_ns": None if rec.t0_unix_s is None else int(round(rec.t0_unix_s * 1e9)),
+            "can_log_t0_s": None if clock is None else 0.0,
+            "can_log_clock_at_t0_s": None if clock is None else round(clock, 6)}
+
+
 def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: bool, plot: bool = True,
                   mcap: bool = True, mcap_timeout_s: float = 3600.0) -> dict:
     """summary.json (+ plot.png, run.mcap) from the run's telemetry.csv and the last status the loop left."""
@@ -176,12 +189,7 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
     summary["rows"] = rec.rows
     summary["can_log"] = can_entry
     summary["cycles"] = [rec.t0, rec.last_cycle]
-    summary["time_base"] = {"definition": TIME_BASE, "t0_cycle": rec.t0, "dt_s": rec.dt, "started": True,
-                            "t0_unix_ns": None if rec.t0_unix_s is None else int(rec.t0_unix_s * 1e9),
-                            # can.log: the kernel's wall-clock timestamps; t = 0 is the service's estimate
-                            # of the start (to within a drain interval)
-                            "can_log_t0_s": round(rec.t0_unix_s, 6) if rec.can_log is not None
-                            and rec.t0_unix_s is not None else None}
+    summary["time_base"] = time_base(rec)
     (rec.folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
     mark_complete(rec.folder)
     if plot and rec.rows > 1:
@@ -208,11 +216,16 @@ class RunFolders:
         self.rate = rate_hz
         self.log = log
         self.backlog: deque[tuple[float, ...]] = deque(maxlen=int(rate_hz * 2))
+        self.cycle_clock = CycleClock(1.0 / rate_hz)
+        self.wall = time.time  # the clock of can.log's kernel stamps
         self.recorder: RunRecorder | None = None
         self.last_run: Path | None = None
         self.finishers: list[threading.Thread] = []
 
     def feed(self, rows: list[tuple[float, ...]]) -> None:
+        if rows:  # the latest record had been pushed by now: a sample of where the loop's deadlines fall
+            r = rows[-1]
+            self.cycle_clock.sample(self.wall(), int(r[0]), *(_field(r, k) for k in _CLOCK_FIELDS))
         self.backlog.extend(rows)
         if self.recorder is not None:
             self.recorder.feed(rows)
@@ -223,13 +236,24 @@ class RunFolders:
         """The loop confirmed the run `token` from `t0_cycle`: record it, starting with the rows already drained."""
         rec = self.recorder = RunRecorder(folder, experiment, token, t0_cycle, finished_before, self.rate,
                                           can_log, can_log_reason, can_log_skipped)
-        # the wall clock at t0: now, less the cycles drained since (the rows reach here a drain interval late)
-        latest = int(self.backlog[-1][0]) if self.backlog else rec.t0
-        rec.t0_unix_s = time.time() - max(0, latest - rec.t0) * rec.dt
+        rec.t0_unix_s = self._t0_wall(rec.t0, rec.dt)
+        if can_log is not None:
+            can_log.set_t0(rec.t0_unix_s)  # from here on it writes can.log on the run's base
+        with contextlib.suppress(OSError):  # for `summarize` if the service is killed before summary.json
+            note_time_base(folder, time_base(rec))
         rec.feed([r for r in self.backlog if int(r[0]) >= rec.t0])
         self.last_run = folder
         self.log.info("run %s started at cycle %d: %s", experiment.name, rec.t0, folder)
         return rec
+
+    def _t0_wall(self, t0: int, dt: float) -> float:
+        """The wall-clock time of cycle t0's deadline: from the drains' samples (cycle_clock), else (none yet,
+        or a loop not on the wall clock) now less the cycles drained since: a drain interval late."""
+        latest = int(self.backlog[-1][0]) if self.backlog else t0
+        rough = self.wall() - max(0, latest - t0) * dt
+        row = next((r for r in reversed(self.backlog) if int(r[0]) == t0), None)
+        est = self.cycle_clock.deadline(t0, _field(row, "missed_total") if row is not None else 0.0)
+        return est if est is not None and abs(est - rough) < 1.0 else rough
 
     def update(self, s: ipc.Snapshot, rt_died: bool) -> None:
         """Note the run's last cycle once the loop published it; finish the folder once its tail is in."""
@@ -275,6 +299,15 @@ class RunFolders:
     def join(self, timeout_s: float) -> None:
         for t in self.finishers:
             t.join(timeout=timeout_s)
+
+
+_CLOCK_FIELDS = ("missed_total", "wakeup_latency_us", "compute_us")
+_INDEX = {name: i for i, name in enumerate(FIELDS)}
+
+
+def _field(row: tuple[float, ...], name: str) -> float:
+    i = _INDEX.get(name)
+    return float(row[i]) if i is not None and i < len(row) else 0.0
 
 
 def can_log_plan(buses: Any, sim: bool) -> tuple[list[Any], dict[str, str]]:  # noqa: ANN401
