@@ -97,7 +97,8 @@ def test_fig9_run_mcap_reads_back_on_the_folders_time_base(fig9: Path) -> None:
     assert first_running["t_s"] == 0.0 and first_running["cycle"] == tb["t0_cycle"]
     assert {b["phase"] for _, b in state_msgs} >= {"FREE_SPACE", "IMPACT", "FORCE"}
     assert {b["state"] for _, b in state_msgs} >= {"ESTOP", "DISABLED", "HOLD", "RUNNING"}
-    # CAN frames on the same base: can.log's timestamp less can_log_t0_s, in can.log's order
+    # CAN frames on the same base: can.log's timestamp (on it already: can_log_t0_s is 0), in can.log's order
+    assert tb["can_log_t0_s"] == 0.0
     ts0 = float(frames[0].split()[0][1:-1])
     assert can_msgs[0][0] - t0_ns == round((ts0 - tb["can_log_t0_s"]) * 1e9)
     first = frames[0].split()
@@ -173,3 +174,57 @@ def test_a_killed_run_folder_is_put_on_the_time_base_by_summarize(fig9: Path, tm
     shutil.copyfile(fig9 / "summary.json", folder / "summary.json")
     again = summarize_interrupted(folder)  # `summarize --force` on a finished folder keeps can.log's place
     assert again["time_base"] == done["time_base"]
+
+
+def _can_log(folder: Path) -> list[tuple[float, str, int, str]]:
+    """can.log as python-can's reader gives it: (timestamp, bus, id, data hex)."""
+    import can
+
+    return [(m.timestamp, str(m.channel), m.arbitration_id, bytes(m.data).hex()) for m in can.LogReader(str(folder / "can.log"))]
+
+
+def test_one_event_has_one_time_in_can_log_telemetry_mcap_and_summary(fig9: Path) -> None:
+    """The first RUNNING cycle's drive command, and the cycle of first contact: the same t in every file.
+
+    Leg 1's RPDO (0x201 on can0: controlword, then the command in mV) carries telemetry's volt_1 of its cycle."""
+    summary = json.loads((fig9 / "summary.json").read_text())
+    tb = summary["time_base"]
+    with (fig9 / "telemetry.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    frames = _can_log(fig9)  # python-can reads the negative timestamps of the start-up as they are
+    assert frames[0][0] < 0 and [f[0] for f in frames] == sorted(f[0] for f in frames)
+    rpdo = {round(t, 6): int.from_bytes(bytes.fromhex(d)[2:4], "little", signed=True)
+            for t, bus, i, d in frames if bus == "can0" and i == 0x201}
+    syncs = [t for t, bus, i, _ in frames if bus == "can0" and i == 0x80]
+    assert sum(t < 0 for t in syncs) == tb["t0_cycle"] - int(rows[0]["cycle"])  # one a cycle before the start
+
+    start = next(r for r in rows if r["state"] == "3")  # State.RUNNING
+    from rtcontrol.runs.setup import Setup
+
+    threshold = Setup.load(FIG9, CONFIG_DIR).law.force_law.contact_threshold  # controller.yaml's
+    contact = next(r for r in rows if r["state"] == "3" and float(r["force_N"]) > threshold)
+    assert int(start["cycle"]) == tb["t0_cycle"] and float(start["t_s"]) == 0.0
+    assert float(contact["t_s"]) == summary["contact"]["time_s"] > 0
+    for r in (start, contact):  # can.log: that cycle's SYNC and leg 1's command, at the row's t_s
+        t = float(r["t_s"])
+        assert t in syncs
+        assert abs(rpdo[t] - float(r["volt_1"]) * 1000) <= 1, (t, rpdo[t], r["volt_1"])
+    assert rpdo[0.0] != rpdo[-0.001]  # the start is where the command changes
+
+    with (fig9 / "run.mcap").open("rb") as f:
+        reader = make_reader(f)
+        t0_ns = int({m.name: m.metadata for m in reader.iter_metadata()}["time_base"]["t0_unix_ns"])
+        at: dict[tuple[str, int], list[dict]] = {}
+        for _, ch, msg in reader.iter_messages(topics=["/can", "/telemetry/force", "/telemetry/state"]):
+            body = json.loads(msg.data)
+            at.setdefault((ch.topic, msg.log_time - t0_ns), []).append(body)
+    for r in (start, contact):
+        ns = round(float(r["t_s"]) * 1e9)
+        (state,) = at[("/telemetry/state", ns)]
+        (force,) = at[("/telemetry/force", ns)]
+        assert state["cycle"] == int(r["cycle"]) and state["state"] == "RUNNING"
+        assert force["force_N"] == float(r["force_N"])
+        cmd = [b for b in at[("/can", ns)] if b["bus"] == "can0" and b["id"] == 0x201]
+        assert len(cmd) == 1 and cmd[0]["t_s"] == float(r["t_s"])
+    first_contact = at[("/telemetry/force", round(summary["contact"]["time_s"] * 1e9))][0]
+    assert first_contact["force_N"] > threshold

@@ -62,3 +62,30 @@ def test_an_interrupted_folder_is_summarized_from_its_telemetry(tmp_path: Path) 
     assert json.loads((run / "summary.json").read_text()) == s
     assert not (run / INCOMPLETE).exists()
     mark_complete(run)  # idempotent
+
+
+def test_a_run_without_a_force_reference_reports_the_contact_not_a_force_response(capsys) -> None:  # noqa: ANN001
+    """Teleoperation touches the sponge under position control (force reference 0 N): overshoot, settling
+    and steady-state error against 0 N would restate the contact force, so they are null, and said so."""
+    from rtcontrol.cli.summary import print_summary
+
+    rows = _rows(n_after=0)
+    cols = _cols(rows)
+    cols["force_ref_N"] = np.zeros_like(cols["force_ref_N"])
+    s = metrics.summarize(cols, 0.5)
+    f = s["force"]
+    assert f["regulated"] is False and f["reference"] == "none"
+    assert f["overshoot_N"] is None and f["settling_time_s"] is None and f["steady_state_error_N"] is None
+    assert f["max_N"] == round(float(cols["force_N"].max()), 6)
+    touching = cols["force_N"] > 0.5
+    assert f["mean_N"] == round(float(cols["force_N"][touching].mean()), 6)
+    assert s["contact"]["time_s"] == round(float(cols["t_s"][touching][0]), 6)
+
+    regulated = metrics.summarize(_cols(rows), 0.5)["force"]  # the same run pressing to a 25 N reference
+    assert regulated["regulated"] is True and abs(regulated["overshoot_N"] - (29.0 * 199 / 200 - 25.0)) < 1e-6
+
+    full = {**s, "name": "tele", "safety": {"final_state": "DISABLED", "events": []}}
+    full["timing"]["mode"] = "lockstep"
+    print_summary(full, Path("/nonexistent"), as_json=False)
+    out = capsys.readouterr().out
+    assert "no force reference (position control)" in out and "overshoot" not in out.replace("no force overshoot", "")

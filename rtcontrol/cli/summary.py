@@ -14,9 +14,13 @@ def print_summary(s: dict[str, Any], folder: Path, as_json: bool) -> None:
     else:
         f, c, t = s["force"], s["contact"], s["timing"]
         print(f"run {s['name']}: final state {s['safety']['final_state']}, {_events_line(s['safety'])}")
-        if c["time_s"] is not None:
-            print(f"  contact at {c['time_s']:.3f} s; force overshoot {f['overshoot_N']:.3f} N, "
-                  f"settling {_fmt(f['settling_time_s'], 's')}, steady-state error {f['steady_state_error_N']:.4f} N")
+        if c["time_s"] is not None and f.get("regulated", True):
+            print(f"  contact at {c['time_s']:.3f} s; force overshoot {_fmt(f['overshoot_N'], 'N')}, "
+                  f"settling {_fmt(f['settling_time_s'], 's')}, steady-state error {_fmt(f['steady_state_error_N'], 'N')}")
+        elif c["time_s"] is not None:  # a position run that touched something: nothing regulated the force
+            print(f"  contact at {c['time_s']:.3f} s for {c['duration_s']:.3f} s, peak {_fmt(f.get('max_N'), 'N')}, "
+                  f"mean {_fmt(f.get('mean_N'), 'N')}; no force reference (position control): no force "
+                  f"overshoot, settling or steady-state error")
         print(f"  position steady-state error {_fmt(s['position']['steady_state_error_um'], 'um')}, "
               f"orientation {_fmt(s['orientation']['steady_state_error_udeg'], 'udeg')}")
         print(f"  compute p50/p99/max {t['compute_us']['p50']}/{t['compute_us']['p99']}/{t['compute_us']['max']} us, "

@@ -12,6 +12,10 @@ RUNNING cycle, the run folder's one time base, docs/run-folder.md):
   +-max(2 % of the reference, 0.1 N) of the reference for the rest of the contact window; null if
   it never settles.
 * force.steady_state_error_N — mean of |force - reference| over the last 0.5 s of the contact window.
+* force.regulated — whether the force was regulated: a non-zero force reference somewhere in the contact
+  window. A run without one (free space, teleoperation: force_N 0) touches an object under position
+  control; overshoot, settling and steady-state error against a 0 N reference would only restate the
+  contact force, so they are null there (`reference: "none"`), and max_N / mean_N say what the contact was.
 * position.steady_state_error_um — mean over the last 0.5 s of the run of the Euclidean distance
   between the commanded position (the reference after the force law's modification) and the
   position from forward kinematics of the encoder readings.
@@ -48,6 +52,19 @@ def _none_if_nan(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else x
 
 
+def _force_response(t: np.ndarray, err: np.ndarray, ref: np.ndarray, window_s: float) -> dict:
+    """Overshoot, settling time and steady-state error over a contact window (t, force - reference, ref)."""
+    out: dict = {"overshoot_N": round(max(0.0, float(np.max(err))), 6), "settling_time_s": None}
+    outside = np.nonzero(np.abs(err) > np.maximum(0.02 * np.abs(ref), 0.1))[0]
+    if outside.size == 0:
+        out["settling_time_s"] = 0.0
+    elif outside[-1] < err.size - 1:
+        out["settling_time_s"] = round(float(t[outside[-1] + 1] - t[0]), 6)
+    tail = t >= t[-1] - window_s
+    out["steady_state_error_N"] = round(float(np.mean(np.abs(err[tail]))), 6)
+    return out
+
+
 def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: float = 0.5) -> dict:
     t = cols["t_s"]
     force = cols["force_N"]
@@ -62,17 +79,13 @@ def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: f
         contact["time_s"] = round(float(t[first]), 6)
         contact["duration_s"] = round(float(t[last] - t[first]), 6)
         w = slice(first, last + 1)
-        err = force[w] - ref[w]
-        force_m["overshoot_N"] = round(max(0.0, float(np.max(err))), 6)
-        band = np.maximum(0.02 * np.abs(ref[w]), 0.1)
-        outside = np.nonzero(np.abs(err) > band)[0]
-        if outside.size == 0:
-            force_m["settling_time_s"] = 0.0
-        elif outside[-1] < err.size - 1:
-            force_m["settling_time_s"] = round(float(t[first + outside[-1] + 1] - t[first]), 6)
-        tail = t[w] >= t[last] - window_s
-        force_m["steady_state_error_N"] = round(float(np.mean(np.abs(err[tail]))), 6)
         force_m["max_N"] = round(float(np.max(force[w])), 6)
+        force_m["regulated"] = bool(np.any(np.abs(ref[w]) > 0))
+        if force_m["regulated"]:
+            force_m.update(_force_response(t[w], force[w] - ref[w], ref[w], window_s))
+        else:  # position control in contact: no force response to measure
+            force_m["mean_N"] = round(float(np.mean(force[w])), 6)
+            force_m["reference"] = "none"
     out["force"] = force_m
     out["contact"] = contact
 
