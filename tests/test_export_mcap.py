@@ -26,14 +26,20 @@ _TYPES = {"number": (int, float), "integer": int, "string": str, "boolean": bool
 
 
 def _conforms(value: object, schema: dict, where: str) -> None:
-    """The subset of JSON Schema the channels use: type, properties (every field declared), items, enum."""
-    kind = schema.get("type")
-    if kind is not None and value is not None:
-        assert isinstance(value, _TYPES[kind]) and not (kind != "boolean" and isinstance(value, bool)), (where, value)
+    """The subset of JSON Schema the channels use: type (a null only where the type allows it), properties
+    (every field declared), required, items, enum, minimum/maximum."""
+    kinds = schema.get("type")
+    if kinds is not None:
+        kinds = [kinds] if isinstance(kinds, str) else kinds
+        assert any(value is None if k == "null" else isinstance(value, _TYPES[k]) and
+                   not (k != "boolean" and isinstance(value, bool)) for k in kinds), (where, value, kinds)
     if "enum" in schema:
         assert value in schema["enum"], (where, value)
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        assert schema.get("minimum", value) <= value <= schema.get("maximum", value), (where, value)
     if isinstance(value, dict) and "properties" in schema:
         assert set(value) <= set(schema["properties"]), (where, set(value) - set(schema["properties"]))
+        assert set(schema.get("required", ())) <= set(value), (where, set(schema["required"]) - set(value))
         for k, v in value.items():
             _conforms(v, schema["properties"][k], f"{where}.{k}")
     if isinstance(value, list) and "items" in schema:
@@ -77,13 +83,15 @@ def test_fig9_run_mcap_reads_back_on_the_folders_time_base(fig9: Path) -> None:
         assert meta["time_base"]["t0_cycle"] == str(tb["t0_cycle"])
 
         state_msgs, can_msgs, last, checked = [], [], -1, set()
+        schemas_read: dict[str, dict] = {}
         for schema, ch, msg in reader.iter_messages(log_time_order=False):
             assert msg.log_time >= last  # written in time order: no reader has to sort
             last = msg.log_time
             body = json.loads(msg.data, parse_constant=_no_nan)
-            if ch.topic not in checked:  # each channel's messages say what its schema says
-                checked.add(ch.topic)
-                _conforms(body, json.loads(schema.data), ch.topic)
+            if ch.topic not in schemas_read:
+                schemas_read[ch.topic] = json.loads(schema.data)
+            _conforms(body, schemas_read[ch.topic], ch.topic)  # every message says what its schema says
+            checked.add(ch.topic)
             if ch.topic == "/telemetry/state":
                 state_msgs.append((msg.log_time, body))
             elif ch.topic == "/can":

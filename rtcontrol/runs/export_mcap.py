@@ -45,11 +45,15 @@ from rtcontrol.core.linalg import quaternion_rpy
 MCAP_NAME = "run.mcap"
 
 _NUM = {"type": "number"}
-_NUMS6 = {"type": "array", "items": {"type": "number"}, "minItems": 6, "maxItems": 6}
+# telemetry's numbers: null where the record has NaN (JSON has none: a lockstep run's wake-up latency, a lost
+# feedback); the schema says so, or a validating reader rejects the message
+_NUM_OR_NULL = {"type": ["number", "null"]}
+_NUMS6 = {"type": "array", "items": _NUM_OR_NULL, "minItems": 6, "maxItems": 6}
 
 
 def _schema(title: str, props: dict[str, Any]) -> dict[str, Any]:
-    return {"title": title, "type": "object", "properties": {"t_s": _NUM, "cycle": {"type": "integer"}, **props}}
+    return {"title": title, "type": "object", "required": ["t_s", "cycle", *props],
+            "properties": {"t_s": _NUM, "cycle": {"type": "integer"}, **props}}
 
 
 _POSE_AXES = (("x", "m"), ("y", "m"), ("z", "m"), ("roll", "rad"), ("pitch", "rad"), ("yaw", "rad"))
@@ -64,31 +68,35 @@ LEG_GROUPS = {"leg_ref_m": "leg_ref_", "leg_m": "leg_", "leg_rate_m_per_s": "leg
 
 TELEMETRY_SCHEMAS: dict[str, tuple[str, dict[str, Any]]] = {
     "/telemetry/pose": ("rtcontrol.Pose", _schema("rtcontrol.Pose", {
-        **{k: _NUM for k in POSE_FIELDS}, "cmd_z_m": _NUM})),
-    "/telemetry/force": ("rtcontrol.Force", _schema("rtcontrol.Force", {k: _NUM for k in FORCE_FIELDS})),
+        **{k: _NUM_OR_NULL for k in POSE_FIELDS}, "cmd_z_m": _NUM_OR_NULL})),
+    "/telemetry/force": ("rtcontrol.Force", _schema("rtcontrol.Force", {k: _NUM_OR_NULL for k in FORCE_FIELDS})),
     "/telemetry/legs": ("rtcontrol.Legs", _schema("rtcontrol.Legs", {k: _NUMS6 for k in LEG_GROUPS})),
     "/telemetry/state": ("rtcontrol.State", _schema("rtcontrol.State", {
         "state": {"type": "string", "enum": [s.name for s in State]},
         "phase": {"type": "string", "enum": [p.name for p in Phase]},
         "fault": {"type": "string"},
         "state_id": {"type": "integer"}, "phase_id": {"type": "integer"}, "fault_id": {"type": "integer"},
-        "drive_missing": {"type": "integer"}, "ft_age_periods": _NUM})),
-    "/telemetry/timing": ("rtcontrol.Timing", _schema("rtcontrol.Timing", {k: _NUM for k in TIMING_FIELDS})),
+        "drive_missing": {"type": "integer"}, "ft_age_periods": _NUM_OR_NULL})),
+    "/telemetry/timing": ("rtcontrol.Timing", _schema("rtcontrol.Timing", {k: _NUM_OR_NULL for k in TIMING_FIELDS})),
 }
 
-_TIME = {"type": "object", "title": "time", "properties": {"sec": {"type": "integer", "minimum": 0},
-                                                           "nsec": {"type": "integer", "minimum": 0}}}
-_VEC3 = {"type": "object", "properties": {a: _NUM for a in "xyz"}}
-_QUAT = {"type": "object", "properties": {a: _NUM for a in "xyzw"}}
-# Foxglove's well-known schemas (foxglove/schemas, jsonschema): the fields Foxglove's 3D panel reads
-POSE_IN_FRAME = {"title": "foxglove.PoseInFrame", "type": "object", "properties": {
-    "timestamp": _TIME, "frame_id": {"type": "string"},
-    "pose": {"type": "object", "properties": {"position": _VEC3, "orientation": _QUAT}}}}
-LOG = {"title": "foxglove.Log", "type": "object", "properties": {
-    "timestamp": _TIME, "level": {"type": "integer"}, "message": {"type": "string"},
-    "name": {"type": "string"}, "file": {"type": "string"}, "line": {"type": "integer"}}}
+_TIME = {"type": "object", "title": "time", "required": ["sec", "nsec"], "properties": {
+    "sec": {"type": "integer", "minimum": 0}, "nsec": {"type": "integer", "minimum": 0, "maximum": 999_999_999}}}
+_VEC3 = {"type": "object", "required": list("xyz"), "properties": {a: _NUM for a in "xyz"}}
+_QUAT = {"type": "object", "required": list("xyzw"), "properties": {a: _NUM for a in "xyzw"}}
+# Foxglove's well-known schemas (foxglove.PoseInFrame, foxglove.Log; JSON Schema): the same fields, types and
+# required lists (checked against the published schemas: docs/mcap.md), without their descriptions
+POSE_IN_FRAME = {"title": "foxglove.PoseInFrame", "type": "object", "required": ["timestamp", "frame_id", "pose"],
+                 "properties": {"timestamp": _TIME, "frame_id": {"type": "string"},
+                                "pose": {"type": "object", "required": ["position", "orientation"],
+                                         "properties": {"position": _VEC3, "orientation": _QUAT}}}}
+LOG = {"title": "foxglove.Log", "type": "object", "required": ["timestamp", "level", "message", "name", "file", "line"],
+       "properties": {"timestamp": _TIME, "level": {"type": "integer", "enum": [0, 1, 2, 3, 4, 5]},
+                      "message": {"type": "string"}, "name": {"type": "string"}, "file": {"type": "string"},
+                      "line": {"type": "integer", "minimum": 0}}}
 LOG_ERROR = 4  # foxglove.LogLevel
-CAN_FRAME = {"title": "rtcontrol.CanFrame", "type": "object", "properties": {
+CAN_FRAME = {"title": "rtcontrol.CanFrame", "type": "object", "required": [
+    "t_s", "bus", "id", "id_hex", "extended", "remote", "fd", "dlc", "data", "direction"], "properties": {
     "t_s": _NUM, "bus": {"type": "string"}, "id": {"type": "integer"}, "id_hex": {"type": "string"},
     "extended": {"type": "boolean"}, "remote": {"type": "boolean"}, "fd": {"type": "boolean"},
     "dlc": {"type": "integer"}, "data": {"type": "string", "description": "payload bytes, hex"},
@@ -283,6 +291,8 @@ def _telemetry_messages(rows: Iterator[dict[str, float]], t0_unix_ns: int) -> It
         stamp = _stamp(max(ns, 0))
         for topic, (x, y, z, pre) in (("/platform/pose", ("meas_x", "meas_y", "meas_z", "meas_")),
                                       ("/platform/reference", ("ref_x", "ref_y", "cmd_z", "ref_"))):
+            if not all(math.isfinite(r[k]) for k in (x, y, z, f"{pre}roll", f"{pre}pitch", f"{pre}yaw")):
+                continue  # foxglove.PoseInFrame takes numbers only: no pose this cycle (the /telemetry row has nulls)
             qx, qy, qz, qw = quaternion_rpy(r[f"{pre}roll"], r[f"{pre}pitch"], r[f"{pre}yaw"])
             yield ns, topic, {"timestamp": stamp, "frame_id": "base", "pose": {
                 "position": {"x": r[x], "y": r[y], "z": r[z]},
