@@ -8,7 +8,8 @@ Time (docs/run-folder.md): t = 0 at the experiment's start (its first RUNNING cy
 `t_s`. An MCAP timestamp is unsigned nanoseconds and the cycles before the start have t < 0, so every
 message's log_time is `t0_unix_ns + t_s * 1e9`: the metadata record `time_base` says `t0_unix_ns`
 (the wall clock at t = 0, as near as the folder knows it) and each message carries its `t_s` too.
-CAN frames are placed with summary.json's `time_base.can_log_t0_s` (the can.log timestamp of t = 0).
+can.log is on the same base (its timestamps are t); a frame's t is its timestamp less summary.json's
+`time_base.can_log_t0_s` (0.0; an older folder's can.log kept its recorder's clock and said its offset there).
 
 Channels (one message per telemetry row on each `/telemetry/*` and `/platform/*` channel, one per frame
 on `/can`, one per safety event on `/events`):
