@@ -301,6 +301,7 @@ def test_the_service_puts_t0_at_the_deadline_of_the_start_cycle(tmp_path: Path) 
     def row(c: int, missed: int) -> tuple[float, ...]:
         r = [0.0] * len(FIELDS)
         r[idx["cycle"]], r[idx["t_s"]], r[idx["missed_total"]] = c, c * dt, missed
+        r[idx["state"]] = 3.0 if c >= 300 * 20 - 150 else 2.0  # RUNNING from t0 on, HOLD before
         r[idx["wakeup_latency_us"]], r[idx["compute_us"]] = 40.0 + rng.random() * 60, 150.0 + rng.random() * 100
         return tuple(r)
 
@@ -334,3 +335,9 @@ def test_the_service_puts_t0_at_the_deadline_of_the_start_cycle(tmp_path: Path) 
     assert rec.rows == 151  # the rows from t0 on (t0 itself included), already drained, in telemetry.csv
     rec.close()
     can_rec.stop()
+    # the service killed here: `summarize` finds from the marker that can.log is on the time base
+    from rtcontrol.runs.run import summarize_interrupted
+
+    s = summarize_interrupted(folder)
+    assert s["time_base"]["t0_cycle"] == t0 and s["time_base"]["can_log_t0_s"] == 0.0
+    assert s["time_base"]["can_log_clock_at_t0_s"] == noted["can_log_clock_at_t0_s"]
