@@ -89,3 +89,37 @@ def test_a_run_without_a_force_reference_reports_the_contact_not_a_force_respons
     print_summary(full, Path("/nonexistent"), as_json=False)
     out = capsys.readouterr().out
     assert "no force reference (position control)" in out and "overshoot" not in out.replace("no force overshoot", "")
+
+
+def _leave_contact(with_phase: bool) -> dict[str, np.ndarray]:
+    """10 N reached in 0.1 s and held within the band under force control, then the platform is pulled off
+    the object while the reference stays 10 N (Fig 17): the force falls through the band to contact loss."""
+    from rtcontrol.control.control_law import Phase
+
+    dt, n = 0.001, 1400
+    rows = []
+    for i in range(n):
+        r = dict.fromkeys(FIELDS, 0.0)
+        t = i * dt
+        r["cycle"], r["t_s"], r["state"], r["force_ref_N"] = float(i), t, float(State.RUNNING), 10.0
+        if t < 0.1:
+            f = 100.0 * t
+        elif t < 1.0:
+            f = 10.0 + 0.05 * np.sin(200 * t)  # regulated: within +-0.2 N
+        else:
+            f = max(0.0, 10.0 - 40.0 * (t - 1.0))  # the release: 0 N after 0.25 s
+        r["force_N"] = f
+        if with_phase:
+            r["phase"] = float(Phase.FORCE if abs(f - 10.0) < 1.0 else Phase.IMPACT if f > 0.3 else Phase.FREE_SPACE)
+        rows.append(tuple(r[k] for k in FIELDS))
+    return _cols(rows)
+
+
+def test_a_run_that_leaves_contact_is_judged_on_its_regulation_not_its_release() -> None:
+    f = metrics.summarize(_leave_contact(with_phase=True), 0.3)["force"]
+    assert f["window_end_s"] < 1.01  # where the force was last within the band under force control
+    assert f["settling_time_s"] is not None and 0.09 < f["settling_time_s"] < 0.1
+    assert f["steady_state_error_N"] < 0.05  # the regulation's, not the fall's
+    # never under force control (no FORCE cycle): the window is the whole contact, the release in it
+    old = metrics.summarize(_leave_contact(with_phase=False), 0.3)["force"]
+    assert old["settling_time_s"] is None and old["steady_state_error_N"] > 1.0

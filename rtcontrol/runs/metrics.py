@@ -7,11 +7,16 @@ RUNNING cycle, the run folder's one time base, docs/run-folder.md):
   (the force law's contact_threshold_N); null if there was no contact.
 * The *contact window* runs from first contact to the last cycle in contact (force above the
   threshold); force metrics are taken inside it, against the force reference of each cycle.
-* force.overshoot_N — max(force - reference) over the contact window, floored at 0.
+* The *force window* is the contact window, except for a run that leaves contact under way (Fig 17: the
+  reference pose pulls the platform off the object, force control ends before contact does): it then
+  ends at the last cycle under force control (phase FORCE) with the force within the settling band,
+  so that its settling and steady-state error are those of the regulation, not of the release. Without
+  a FORCE cycle (never within the law's band) it is the contact window. force.window_end_s is its last t.
+* force.overshoot_N — max(force - reference) over the force window, floored at 0.
 * force.settling_time_s — time from first contact until the force enters and then stays within
-  +-max(2 % of the reference, 0.1 N) of the reference for the rest of the contact window; null if
+  +-max(2 % of the reference, 0.1 N) of the reference for the rest of the force window; null if
   it never settles.
-* force.steady_state_error_N — mean of |force - reference| over the last 0.5 s of the contact window.
+* force.steady_state_error_N — mean of |force - reference| over the last 0.5 s of the force window.
 * force.regulated — whether the force was regulated: a non-zero force reference somewhere in the contact
   window. A run without one (free space, teleoperation: force_N 0) touches an object under position
   control; overshoot, settling and steady-state error against a 0 N reference would only restate the
@@ -35,6 +40,7 @@ import math
 
 import numpy as np
 
+from rtcontrol.control.control_law import Phase
 from rtcontrol.control.supervisor import State
 
 
@@ -82,7 +88,16 @@ def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: f
         force_m["max_N"] = round(float(np.max(force[w])), 6)
         force_m["regulated"] = bool(np.any(np.abs(ref[w]) > 0))
         if force_m["regulated"]:
-            force_m.update(_force_response(t[w], force[w] - ref[w], ref[w], window_s))
+            phase = cols.get("phase")
+            under_force = np.nonzero(phase[w] == int(Phase.FORCE))[0] if phase is not None else np.zeros(0, int)
+            end = first + int(under_force[-1]) if under_force.size else last  # the release is not the regulation
+            if end < last:  # it left contact: the release begins where the force last was within the band
+                err = force[first:end + 1] - ref[first:end + 1]
+                inside = np.nonzero(np.abs(err) <= np.maximum(0.02 * np.abs(ref[first:end + 1]), 0.1))[0]
+                end = first + int(inside[-1]) if inside.size else end
+            f = slice(first, end + 1)
+            force_m.update(_force_response(t[f], force[f] - ref[f], ref[f], window_s))
+            force_m["window_end_s"] = round(float(t[end]), 6)
         else:  # position control in contact: no force response to measure
             force_m["mean_N"] = round(float(np.mean(force[w])), 6)
             force_m["reference"] = "none"
