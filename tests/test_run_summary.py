@@ -123,3 +123,16 @@ def test_a_run_that_leaves_contact_is_judged_on_its_regulation_not_its_release()
     # never under force control (no FORCE cycle): the window is the whole contact, the release in it
     old = metrics.summarize(_leave_contact(with_phase=False), 0.3)["force"]
     assert old["settling_time_s"] is None and old["steady_state_error_N"] > 1.0
+
+
+def test_a_run_still_in_contact_out_of_the_band_at_its_end_is_not_settled() -> None:
+    """Only a release (contact lost for good, in one fall) shortens the window: a run that ends oscillating out
+    of the band, in contact, is judged on its whole contact (tuning must not credit it)."""
+    from rtcontrol.control.control_law import Phase
+
+    cols = _leave_contact(with_phase=True)
+    late = cols["t_s"] >= 1.0
+    cols["force_N"][late] = 10.0 + 1.5 * np.sin(60 * cols["t_s"][late])  # in contact, in and out of the band
+    cols["phase"][late] = np.where(np.abs(cols["force_N"][late] - 10.0) < 1.0, float(Phase.FORCE), float(Phase.IMPACT))
+    f = metrics.summarize(cols, 0.3)["force"]
+    assert f["settling_time_s"] is None and f["window_end_s"] == round(float(cols["t_s"][-1]), 6)

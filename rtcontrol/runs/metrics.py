@@ -8,7 +8,9 @@ RUNNING cycle, the run folder's one time base, docs/run-folder.md):
 * The *contact window* runs from first contact to the last cycle in contact (force above the
   threshold); force metrics are taken inside it, against the force reference of each cycle.
 * The *force window* is the contact window, except for a run that leaves contact under way (Fig 17: the
-  reference pose pulls the platform off the object, force control ends before contact does): it then
+  reference pose pulls the platform off the object, force control ends before contact does, and the
+  force falls in one continuous contact to its loss before the run's end; a run that bounces, or that is
+  still in contact out of the band when it ends, keeps the whole contact window): it then
   ends at the last cycle under force control (phase FORCE) with the force within the settling band,
   so that its settling and steady-state error are those of the regulation, not of the release. Without
   a FORCE cycle (never within the law's band) it is the contact window. force.window_end_s is its last t.
@@ -91,7 +93,13 @@ def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: f
             phase = cols.get("phase")
             under_force = np.nonzero(phase[w] == int(Phase.FORCE))[0] if phase is not None else np.zeros(0, int)
             end = first + int(under_force[-1]) if under_force.size else last  # the release is not the regulation
-            if end < last:  # it left contact: the release begins where the force last was within the band
+            # it left contact for good before the run ended, in one continuous fall after force control (not a
+            # run still bouncing, nor one out of the band at its end): the release begins where the force
+            # last was within the band
+            released = last < t.size - 1 and end < last and bool(np.all(in_contact[end:last + 1]))
+            if not released:
+                end = last
+            else:
                 err = force[first:end + 1] - ref[first:end + 1]
                 inside = np.nonzero(np.abs(err) <= np.maximum(0.02 * np.abs(ref[first:end + 1]), 0.1))[0]
                 end = first + int(inside[-1]) if inside.size else end
