@@ -285,7 +285,7 @@ def test_the_service_puts_t0_at_the_deadline_of_the_start_cycle(tmp_path: Path) 
     import logging
     import random
 
-    from rtcontrol.runs.folder import marker_time_base, mark_incomplete
+    from rtcontrol.runs.folder import mark_incomplete, marker_time_base
     from rtcontrol.runtime.telemetry import FIELDS
 
     setup = Setup.load(EXPERIMENT, CONFIG_DIR)
@@ -331,7 +331,8 @@ def test_the_service_puts_t0_at_the_deadline_of_the_start_cycle(tmp_path: Path) 
     assert can_rec.clock_at_t0_s == rec.t0_unix_s
     noted = marker_time_base(folder)
     assert noted["t0_cycle"] == t0 and noted["can_log_t0_s"] == 0.0
-    assert noted["can_log_clock_at_t0_s"] == round(rec.t0_unix_s, 6) and noted["t0_unix_ns"] == round(rec.t0_unix_s * 1e9)
+    assert noted["can_log_clock_at_t0_s"] == round(rec.t0_unix_s, 6)
+    assert noted["t0_unix_ns"] == round(rec.t0_unix_s * 1e9)
     assert rec.rows == 151  # the rows from t0 on (t0 itself included), already drained, in telemetry.csv
     rec.close()
     can_rec.stop()

@@ -188,7 +188,8 @@ def _can_log(folder: Path) -> list[tuple[float, str, int, str]]:
     """can.log as python-can's reader gives it: (timestamp, bus, id, data hex)."""
     import can
 
-    return [(m.timestamp, str(m.channel), m.arbitration_id, bytes(m.data).hex()) for m in can.LogReader(str(folder / "can.log"))]
+    return [(m.timestamp, str(m.channel), m.arbitration_id, bytes(m.data).hex())
+            for m in can.LogReader(str(folder / "can.log"))]
 
 
 def test_one_event_has_one_time_in_can_log_telemetry_mcap_and_summary(fig9: Path) -> None:

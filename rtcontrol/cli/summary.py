@@ -16,7 +16,8 @@ def print_summary(s: dict[str, Any], folder: Path, as_json: bool) -> None:
         print(f"run {s['name']}: final state {s['safety']['final_state']}, {_events_line(s['safety'])}")
         if c["time_s"] is not None and f.get("regulated", True):
             print(f"  contact at {c['time_s']:.3f} s; force overshoot {_fmt(f['overshoot_N'], 'N')}, "
-                  f"settling {_fmt(f['settling_time_s'], 's')}, steady-state error {_fmt(f['steady_state_error_N'], 'N')}")
+                  f"settling {_fmt(f['settling_time_s'], 's')}, "
+                  f"steady-state error {_fmt(f['steady_state_error_N'], 'N')}")
         elif c["time_s"] is not None:  # a position run that touched something: nothing regulated the force
             print(f"  contact at {c['time_s']:.3f} s for {c['duration_s']:.3f} s, peak {_fmt(f.get('max_N'), 'N')}, "
                   f"mean {_fmt(f.get('mean_N'), 'N')}; no force reference (position control): no force "
