@@ -155,7 +155,7 @@ def test_the_start_up_latch_is_told_from_the_run(fig9: Path, capsys: pytest.Capt
 def test_a_killed_run_folder_is_put_on_the_time_base_by_summarize(fig9: Path, tmp_path: Path) -> None:
     import shutil
 
-    from rtcontrol.runs.folder import mark_incomplete
+    from rtcontrol.runs.folder import mark_incomplete, rebase_can_log
     from rtcontrol.runs.run import summarize_interrupted
 
     folder = tmp_path / "killed"
@@ -169,8 +169,12 @@ def test_a_killed_run_folder_is_put_on_the_time_base_by_summarize(fig9: Path, tm
         parts[1] = f"{int(parts[0]) * 0.001:.10g}"
         raw.append(",".join(parts))
     (folder / "telemetry.csv").write_text("\n".join(raw) + "\n")
-    s = summarize_interrupted(folder)
     done = json.loads((fig9 / "summary.json").read_text())
+    clock = done["time_base"]["can_log_clock_at_t0_s"]
+    assert clock == 1.0 + done["time_base"]["t0_cycle"] * 0.001  # the stepped clock: 1 s + cycle * dt
+    rebase_can_log(folder / "can.log", -clock)  # and can.log as the simulator left it: on its stepped clock
+    assert (folder / "can.log").read_text().startswith("(1.000000) ")
+    s = summarize_interrupted(folder)
     assert s["time_base"]["t0_cycle"] == done["time_base"]["t0_cycle"]
     assert s["contact"]["time_s"] == done["contact"]["time_s"]
     assert s["safety"]["events"] == [] and [e["kind"] for e in s["safety"]["startup_events"]] == ["ESTOP_LINK"]
@@ -178,7 +182,9 @@ def test_a_killed_run_folder_is_put_on_the_time_base_by_summarize(fig9: Path, tm
         rows = list(csv.DictReader(f))
     assert next(float(r["t_s"]) for r in rows if r["state"] == "3") == 0.0
     assert float(rows[0]["t_s"]) < 0
-    assert s["time_base"]["can_log_t0_s"] is None  # not known from telemetry alone
+    # lockstep (no wake-up measured): can.log is put back on the base, as the finished run's
+    assert s["time_base"]["can_log_t0_s"] == 0.0 and s["time_base"]["can_log_clock_at_t0_s"] == clock
+    assert (folder / "can.log").read_text() == (fig9 / "can.log").read_text()
     shutil.copyfile(fig9 / "summary.json", folder / "summary.json")
     again = summarize_interrupted(folder)  # `summarize --force` on a finished folder keeps can.log's place
     assert again["time_base"] == done["time_base"]

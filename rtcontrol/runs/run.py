@@ -54,7 +54,7 @@ from rtcontrol.runs.folder import (
     run_folder,
 )
 from rtcontrol.runs.plot import load_csv, plot_run  # matplotlib itself is imported when a plot is drawn
-from rtcontrol.runs.session import SimSession
+from rtcontrol.runs.session import LOCKSTEP_START_NS, SimSession
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runs.sim import faults
 from rtcontrol.runtime import rt
@@ -275,8 +275,9 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
         "summarized_from_telemetry": True,
     }
     # whether can.log is on the base is not known from telemetry alone: the daemon writes it so from the
-    # start and notes that in the marker; a killed `run --sim` leaves the simulator's clock (can_log_t0_s
-    # null); a summary written before (`summarize --force`) keeps what it said
+    # start and notes that in the marker; a killed lockstep `run --sim` left the stepped clock (below), a
+    # killed wall-clock one the monotonic clock (can_log_t0_s null); a summary written before
+    # (`summarize --force`) keeps what it said
     tb = time_base(dt or 0.0, t0_cycle)
     try:
         before = json.loads((folder / "summary.json").read_text()).get("time_base") or {}
@@ -287,6 +288,14 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
     if before.get("t0_cycle") == t0_cycle:
         tb.update({k: before[k] for k in ("can_log_t0_s", "can_log_clock_at_t0_s", "t0_unix_ns")
                    if before.get(k) is not None})
+    can_log = folder / "can.log"
+    if tb.get("can_log_t0_s") is None and t0_cycle is not None and dt and can_log.is_file() \
+            and not np.isfinite(cols["wakeup_latency_us"]).any():
+        # a killed lockstep `run --sim` (no wake-up is measured in lockstep): the simulator stamped can.log with
+        # the stepped clock, cycle c at LOCKSTEP_START_NS + c * dt, so it goes on the base as a finished run's
+        clock = round(LOCKSTEP_START_NS * 1e-9 + t0_cycle * dt, 9)
+        rebase_can_log(can_log, clock)
+        tb.update({"can_log_t0_s": 0.0, "can_log_clock_at_t0_s": clock})
     summary["time_base"] = tb
     summary["reference"] = {"force_N": force_ref}
     summary["rows"] = int(cols["t_s"].size)

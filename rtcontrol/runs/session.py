@@ -25,6 +25,9 @@ from rtcontrol.runtime.telemetry import TelemetryRing, drain_to_csv
 # SYNC (every TPDO, the F/T datagram) before the run fails. Typically ms; 0.3-1.6 s in the emulated VM
 # under load. It was 1 s, after which the cycle went on with stale feedback: a silent divergence.
 REMOTE_ANSWER_S = 30.0
+# Lockstep: the stepped clock's reading at cycle 0 (one period a cycle from there): the embedded simulator
+# stamps can.log with it, so a lockstep folder's can.log has cycle c at LOCKSTEP_START_NS + c * dt.
+LOCKSTEP_START_NS = 1_000_000_000
 
 
 class SimSession:
@@ -48,7 +51,7 @@ class SimSession:
             self.drainer = ctx.Process(target=drain_to_csv, args=(self.ring.name, str(folder / "telemetry.csv")),
                                        daemon=True)
             self.drainer.start()
-        self.clock = SteppedClock(start_ns=1_000_000_000) if lockstep else MonotonicClock()
+        self.clock = SteppedClock(start_ns=LOCKSTEP_START_NS) if lockstep else MonotonicClock()
         self.simulator: Simulator | None = None
         if remote_info is None:
             self.simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=self.clock,
