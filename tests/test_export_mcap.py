@@ -177,6 +177,7 @@ def test_a_killed_run_folder_is_put_on_the_time_base_by_summarize(fig9: Path, tm
     s = summarize_interrupted(folder)
     assert s["time_base"]["t0_cycle"] == done["time_base"]["t0_cycle"]
     assert s["contact"]["time_s"] == done["contact"]["time_s"]
+    assert s["timing"]["mode"] == "lockstep"  # told from the telemetry: no wake-up measured
     assert s["safety"]["events"] == [] and [e["kind"] for e in s["safety"]["startup_events"]] == ["ESTOP_LINK"]
     with (folder / "telemetry.csv").open() as f:
         rows = list(csv.DictReader(f))

@@ -254,6 +254,8 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
         sel["t_s"] = sel["t_s"] - sel["t_s"][0]
     summary: dict = {"name": name, "experiment": exp_file}
     summary.update(metrics.summarize(sel, 0.5 if threshold is None else threshold))
+    lockstep = not np.isfinite(cols["wakeup_latency_us"]).any()  # no wake-up is measured in lockstep
+    summary["timing"]["mode"] = "lockstep" if lockstep else "wallclock"
     summary["metrics_window"] = metrics.WINDOW_LABEL
     summary["whole_run"] = metrics.whole_run(cols)
     events = []
@@ -289,8 +291,7 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
         tb.update({k: before[k] for k in ("can_log_t0_s", "can_log_clock_at_t0_s", "t0_unix_ns")
                    if before.get(k) is not None})
     can_log = folder / "can.log"
-    if tb.get("can_log_t0_s") is None and t0_cycle is not None and dt and can_log.is_file() \
-            and not np.isfinite(cols["wakeup_latency_us"]).any():
+    if tb.get("can_log_t0_s") is None and t0_cycle is not None and dt and can_log.is_file() and lockstep:
         # a killed lockstep `run --sim` (no wake-up is measured in lockstep): the simulator stamped can.log with
         # the stepped clock, cycle c at LOCKSTEP_START_NS + c * dt, so it goes on the base as a finished run's
         clock = round(LOCKSTEP_START_NS * 1e-9 + t0_cycle * dt, 9)
