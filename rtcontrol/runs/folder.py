@@ -188,3 +188,11 @@ def rebase_can_log(path: Path, clock_at_t0_s: float) -> int:
 def can_stamp(t_s: float) -> str:
     """A can.log timestamp as candump -L writes it (microseconds), never `-0.000000`."""
     return f"{round(t_s, 6) + 0.0:.6f}"
+
+
+def write_summary_json(folder: Path, summary: dict) -> None:
+    """summary.json, whole or not at all: written beside it and renamed, so that a reader waiting for the
+    file (`rtcontrol run` on the daemon, a test) never reads it half-written."""
+    tmp = folder / "summary.json.part"
+    tmp.write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
+    tmp.replace(folder / "summary.json")

@@ -45,13 +45,13 @@ from rtcontrol.runs import export_mcap, metrics
 from rtcontrol.runs.folder import (
     INCOMPLETE,
     TIME_BASE,
-    clean_json,
     mark_complete,
     mark_incomplete,
     marker_time_base,
     rebase_can_log,
     rebase_telemetry,
     run_folder,
+    write_summary_json,
 )
 from rtcontrol.runs.plot import load_csv, plot_run  # matplotlib itself is imported when a plot is drawn
 from rtcontrol.runs.session import LOCKSTEP_START_NS, SimSession
@@ -211,7 +211,7 @@ def summarize(folder: Path, s: Setup, loop: ControlLoop | None, tb: dict | None 
     }
     summary["time_base"] = tb
     summary["reference"] = {"force_N": s.experiment.force_N}
-    (folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
+    write_summary_json(folder, summary)
     return summary
 
 
@@ -301,7 +301,7 @@ def summarize_interrupted(folder: Path, contact_threshold: float | None = None) 
     summary["reference"] = {"force_N": force_ref}
     summary["rows"] = int(cols["t_s"].size)
     summary["cycles"] = [int(cols["cycle"][0]), int(cols["cycle"][-1])]
-    (folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
+    write_summary_json(folder, summary)
     mark_complete(folder)
     return summary
 

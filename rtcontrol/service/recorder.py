@@ -9,7 +9,6 @@ can.log's frames are written at their kernel stamp less the wall-clock time of t
 from __future__ import annotations
 
 import contextlib
-import json
 import logging
 import os
 import threading
@@ -22,7 +21,7 @@ import numpy as np
 
 from rtcontrol.control.supervisor import State
 from rtcontrol.runs import export_mcap, metrics
-from rtcontrol.runs.folder import TIME_BASE, clean_json, mark_complete, note_time_base
+from rtcontrol.runs.folder import TIME_BASE, mark_complete, note_time_base, write_summary_json
 from rtcontrol.runs.plot import load_csv, plot_run
 from rtcontrol.runtime import ipc
 from rtcontrol.runtime.telemetry import FIELDS, format_row
@@ -190,7 +189,7 @@ def write_summary(rec: RunRecorder, setup: Any, snap: ipc.Snapshot, rt_died: boo
     summary["can_log"] = can_entry
     summary["cycles"] = [rec.t0, rec.last_cycle]
     summary["time_base"] = time_base(rec)
-    (rec.folder / "summary.json").write_text(json.dumps(clean_json(summary), indent=2, sort_keys=True))
+    write_summary_json(rec.folder, summary)
     mark_complete(rec.folder)
     if plot and rec.rows > 1:
         obj = exp.environment.get("object", {}) if isinstance(exp.environment, dict) else {}
