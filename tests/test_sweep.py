@@ -85,3 +85,60 @@ def test_small_sweep_on_the_simulator(tmp_path):
                                        "heatmap-steady_state_error_N.png"]
     assert all(p.stat().st_size > 1000 for p in plots)
     assert result.grid("force_N").shape == (2, 1)
+
+
+# --- the issue 18 envelope: bounds, the judge, the cells ---------------------------------------------
+
+from rtcontrol.lab.tuning import envelope  # noqa: E402
+
+
+def _env_result(os_=0.1, st=0.1, sse=0.01, fault=None, final="STOPPING", contact=0.2):
+    return {"force": {"overshoot_N": os_, "settling_time_s": st, "steady_state_error_N": sse},
+            "contact": {"time_s": contact}, "completed": fault is None, "final_state": final, "fault": fault}
+
+
+def test_envelope_bounds_scale_with_the_force_and_the_compression():
+    small, large = envelope.bounds(1.0, 5000.0), envelope.bounds(50.0, 5000.0)
+    assert small.overshoot_N == 0.5 and large.overshoot_N == pytest.approx(5.0)  # max(0.5 N, 10 %)
+    assert small.steady_state_error_N == 0.05 and large.steady_state_error_N == pytest.approx(0.5)  # max(0.05, 1 %)
+    # 0.3 s + (f_r / K_e) / (50 mm/s): 1 N on 5000 N/m is 0.2 mm, 50 N is 10 mm
+    assert small.settling_time_s == pytest.approx(0.304) and large.settling_time_s == pytest.approx(0.5)
+    assert envelope.compression_mm(12.0, 1000.0) == pytest.approx(12.0)
+
+
+def test_envelope_judge_each_bound_and_each_failure():
+    assert envelope.judge(_env_result(), 10.0, 5000.0) == []
+    assert envelope.judge(_env_result(os_=0.99), 10.0, 5000.0) == []  # 10 % of 10 N is 1 N
+    assert envelope.judge(_env_result(os_=1.01), 10.0, 5000.0)[0].startswith("overshoot")
+    assert envelope.judge(_env_result(os_=0.51), 1.0, 5000.0)[0].startswith("overshoot")  # the 0.5 N floor
+    assert envelope.judge(_env_result(sse=0.11), 10.0, 5000.0)[0].startswith("steady-state")
+    assert envelope.judge(_env_result(sse=0.049), 0.5, 5000.0) == []  # the 0.05 N floor
+    assert envelope.judge(_env_result(st=0.35), 10.0, 5000.0)[0].startswith("settling")  # bound 0.34 s
+    assert envelope.judge(_env_result(st=0.35), 20.0, 5000.0) == []  # bound 0.38 s
+    assert envelope.judge(_env_result(st=None), 10.0, 5000.0) == ["never settles"]
+    assert envelope.judge(_env_result(contact=None), 10.0, 5000.0) == ["no contact"]
+    faulted = envelope.judge(_env_result(fault="TRACKING_ERROR at cycle 9", final="FAULT"), 10.0, 5000.0)
+    assert faulted == ["fault: TRACKING_ERROR at cycle 9"]
+    assert envelope.judge(_env_result(final="ESTOP"), 10.0, 5000.0) == ["fault: ESTOP"]
+    assert envelope.judge(_env_result(os_=None), 10.0, 5000.0)[0].startswith("overshoot")  # no metric, no pass
+
+
+def test_envelope_cell_overlays_the_object_the_force_and_the_pose():
+    base = tuning.experiment_scenario(FIG9, "force", CFG.bounds)
+    base.experiment["reference"]["pose"]["x_mm"] = 3.0
+    c = envelope.Cell(20000.0, 40.0, 12.0, 1.5, (("mass_scale", 1.3),))
+    sc = envelope.cell(base, c, approach_speed_mm_per_s=40.0, hard_limit_N=60.0)
+    exp = sc.experiment
+    assert exp["environment"]["object"] == {"z_mm": 12.0, "stiffness_N_per_m": 20000.0}
+    assert exp["environment"]["plant"] == {"mass_scale": 1.3}
+    assert exp["reference"]["force_N"] == 40.0
+    assert exp["reference"]["pose"] == {"z_mm": 13.5, "x_mm": 3.0}  # z replaced, the rest kept
+    assert exp["limits"]["max_force_N"] == 60.0  # 2 x 40 N, capped at the controller's hard limit
+    # 12 mm / 40 mm/s + (0.3 + 2 mm / 50 mm/s) + the 0.5 s window + 0.2 s, rounded up to 50 ms
+    assert exp["duration_s"] == pytest.approx(1.35)
+    assert base.experiment["environment"]["object"]["stiffness_N_per_m"] == 4700  # untouched
+    assert "plant" not in base.experiment["environment"]
+    assert envelope.approach_speed({"shaping": {"max_speed_mm_per_s": 40.0},
+                                    "force_law": {"approach_speed_mm_per_s": 10.0}}) == 10.0
+    with pytest.raises(ConfigError, match="exactly one"):
+        envelope.cell(tuning.Scenario("x", "force", {"environment": {"objects": []}}), c)

@@ -125,16 +125,23 @@ def run_sweep(experiment_file: str | Path, stiffness: Sequence[float], forces: S
     controller = load_controller(paths.controller)
     hard = controller.get("limits", {}).get("max_force_N")
     scenarios = [cell(base, k, f, float(hard) if isinstance(hard, int | float) else None) for k, f in cells]
+    results = run_scenarios(scenarios, controller, paths, executor=executor, progress=progress)
+    rows = [row(r, k, f, cfg) for r, (k, f) in zip(results, cells, strict=True)]
+    return SweepResult(np.asarray(stiffness, float), np.asarray(forces, float), rows)
+
+
+def run_scenarios(scenarios: Sequence[Scenario], controller: dict[str, Any], paths: Paths, *,
+                  executor: Executor | None = None, progress: bool = True,
+                  label: str = "sweep") -> list[dict[str, Any]]:
+    """`simulate` on each scenario with one controller, over `executor` (inline when None), in order."""
     ex = executor or Executor("process", 1)
-    bar = Progress(len(cells), "sweep", progress)
+    bar = Progress(len(scenarios), label, progress)
     try:
-        results = ex.map(simulate, [(sc, controller, paths) for sc in scenarios], bar.update)
+        return ex.map(simulate, [(sc, controller, paths) for sc in scenarios], bar.update)
     finally:
         bar.close()
         if executor is None:
             ex.close()
-    rows = [row(r, k, f, cfg) for r, (k, f) in zip(results, cells, strict=True)]
-    return SweepResult(np.asarray(stiffness, float), np.asarray(forces, float), rows)
 
 
 def write_csv(result: SweepResult, path: str | Path) -> Path:

@@ -1,0 +1,162 @@
+"""The force-control envelope of issue 18: its bounds as a function of a run's result, and its cells.
+
+The envelope (with the shipped config, no per-experiment tuning): force reference 0.5-50 N, object
+stiffness 500-50 000 N/m, required compression f_r / K_e up to 12 mm, the object's surface 2-14 mm
+above home, the reference pose anywhere above the surface. Per run, after first contact:
+
+* overshoot <= max(0.5 N, 10 % of f_r);
+* steady-state error <= max(0.05 N, 1 % of f_r);
+* settling <= 0.3 s + compression / (50 mm/s), compression = f_r / K_e;
+* no fault, no e-stop (leg tracking inside the supervisor's limits is one of its faults).
+
+The metrics are the run summary's (rtcontrol.runs.metrics: overshoot and settling from first contact,
+the steady-state error over the last 0.5 s of contact). `bounds` and `judge` are pure; `cell` builds
+one experiment mapping from a base experiment with rtcontrol.core.overlay (parsed data, never text).
+Object stiffness, surface height and the plant's deviations go in `environment:`, which only the
+simulator reads: the controller is never told where the object is or how stiff it is.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from typing import Any
+
+from rtcontrol.core import overlay
+from rtcontrol.core.errors import ConfigError
+from rtcontrol.lab.tuning.config import Scenario
+
+FORCE_RANGE_N = (0.5, 50.0)
+STIFFNESS_RANGE_N_PER_M = (500.0, 50_000.0)
+SURFACE_RANGE_MM = (2.0, 14.0)
+MAX_COMPRESSION_MM = 12.0
+
+OVERSHOOT_FLOOR_N, OVERSHOOT_FRACTION = 0.5, 0.10
+STEADY_FLOOR_N, STEADY_FRACTION = 0.05, 0.01
+SETTLING_BASE_S, SETTLING_SPEED_MM_PER_S = 0.3, 50.0
+STEADY_WINDOW_S = 0.5  # rtcontrol.runs.metrics: the steady-state error is the mean over the last 0.5 s
+DURATION_MARGIN_S = 0.2  # after the settling bound and the steady-state window: a late settle still shows
+
+
+@dataclass(frozen=True)
+class CellBounds:
+    """The bounds of one cell (force reference f_r, object stiffness K_e)."""
+
+    overshoot_N: float
+    steady_state_error_N: float
+    settling_time_s: float
+
+
+def compression_mm(force_N: float, stiffness_N_per_m: float) -> float:
+    """f_r / K_e in mm: how far the object must be pressed in to give the force."""
+    return 1000.0 * force_N / stiffness_N_per_m
+
+
+def bounds(force_N: float, stiffness_N_per_m: float) -> CellBounds:
+    """The envelope's bounds for one force reference and object stiffness."""
+    return CellBounds(
+        overshoot_N=max(OVERSHOOT_FLOOR_N, OVERSHOOT_FRACTION * force_N),
+        steady_state_error_N=max(STEADY_FLOOR_N, STEADY_FRACTION * force_N),
+        settling_time_s=SETTLING_BASE_S + compression_mm(force_N, stiffness_N_per_m) / SETTLING_SPEED_MM_PER_S,
+    )
+
+
+def judge(result: Mapping[str, Any], force_N: float, stiffness_N_per_m: float) -> list[str]:
+    """The reasons a run (simulate()'s result or a summary.json) is outside its cell's bounds; [] = inside.
+
+    A fault or an e-stop fails the cell whatever the metrics; no contact and never settling fail it too.
+    """
+    b = bounds(force_N, stiffness_N_per_m)
+    reasons = []
+    final = result.get("final_state")
+    if result.get("fault") or final in ("FAULT", "ESTOP") or not result.get("completed", False):
+        reasons.append(f"fault: {result.get('fault') or final}")
+    if (result.get("contact") or {}).get("time_s") is None:
+        reasons.append("no contact")
+        return reasons
+    f = result.get("force") or {}
+    os_, st, sse = f.get("overshoot_N"), f.get("settling_time_s"), f.get("steady_state_error_N")
+    if os_ is None or not os_ <= b.overshoot_N:
+        reasons.append(f"overshoot {_num(os_)} N > {b.overshoot_N:.3g}")
+    if st is None:
+        reasons.append("never settles")
+    elif not st <= b.settling_time_s:
+        reasons.append(f"settling {_num(st)} s > {b.settling_time_s:.3g}")
+    if sse is None or not sse <= b.steady_state_error_N:
+        reasons.append(f"steady-state error {_num(sse)} N > {b.steady_state_error_N:.3g}")
+    return reasons
+
+
+def _num(x: object) -> str:
+    return "?" if not isinstance(x, int | float) else f"{x:.3g}"
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One point of the envelope: the object, the force reference, where the reference pose asks for it,
+    and the plant's deviations (simulator-only `environment.plant` scale factors; empty = nominal)."""
+
+    stiffness_N_per_m: float
+    force_N: float
+    surface_mm: float
+    ref_above_mm: float  # reference pose z minus the surface's z (> 0: the pose lies beyond the surface)
+    plant: tuple[tuple[str, float], ...] = ()
+
+    @property
+    def compression_mm(self) -> float:
+        return compression_mm(self.force_N, self.stiffness_N_per_m)
+
+    @property
+    def label(self) -> str:
+        extra = "".join(f"-{k.removesuffix('_scale')}{v:g}" for k, v in self.plant)
+        return (f"k{self.stiffness_N_per_m:g}-f{self.force_N:g}-s{self.surface_mm:g}-r{self.ref_above_mm:g}"
+                f"{extra}")
+
+
+def duration_s(c: Cell, approach_speed_mm_per_s: float) -> float:
+    """A run just long enough to judge the cell: the approach to the surface, the settling bound, the
+    steady-state window and a margin (a shorter run could not show that the force stays settled)."""
+    approach = max(0.0, c.surface_mm) / approach_speed_mm_per_s
+    settle = bounds(c.force_N, c.stiffness_N_per_m).settling_time_s
+    return round(math.ceil((approach + settle + STEADY_WINDOW_S + DURATION_MARGIN_S) * 20.0) / 20.0, 3)
+
+
+def approach_speed(controller: Mapping[str, Any]) -> float:
+    """How fast the platform reaches an object (mm/s): the slower of the reference shaping and the force
+    law's approach speed, when the controller has them (40 mm/s, the shipped value, otherwise)."""
+    speeds = []
+    for section, key in (("shaping", "max_speed_mm_per_s"), ("force_law", "approach_speed_mm_per_s")):
+        v = (controller.get(section) or {}).get(key)
+        if isinstance(v, int | float) and not isinstance(v, bool) and v > 0:
+            speeds.append(float(v))
+    return min(speeds) if speeds else 40.0
+
+
+def cell(base: Scenario, c: Cell, *, approach_speed_mm_per_s: float = 40.0,
+         hard_limit_N: float | None = None) -> Scenario:
+    """The base experiment overlaid with one cell: object stiffness and surface height, the force
+    reference, the reference pose's z (its x, y and angles kept), a run long enough to judge it, and
+    `limits.max_force_N` raised to twice the force if needed (never above the controller's hard limit
+    `hard_limit_N`). The base must have exactly one `environment.object`."""
+    env = base.experiment.get("environment") or {}
+    if not isinstance(env, dict) or "object" not in env or "objects" in env:
+        raise ConfigError(base.source, "environment.object", "an envelope cell needs exactly one `object`")
+    if "waypoints" in (base.experiment.get("reference") or {}):
+        raise ConfigError(base.source, "reference.waypoints", "an envelope cell needs a fixed `reference.pose`")
+    limit = max(float((base.experiment.get("limits") or {}).get("max_force_N", 30.0)), 2.0 * c.force_N)
+    if hard_limit_N is not None:
+        limit = min(limit, hard_limit_N)
+    changes: dict[str, Any] = {
+        "name": f"{base.name}-{c.label}",
+        "duration_s": duration_s(c, approach_speed_mm_per_s),
+        "environment.object.stiffness_N_per_m": float(c.stiffness_N_per_m),
+        "environment.object.z_mm": float(c.surface_mm),
+        "reference.force_N": float(c.force_N),
+        "reference.pose.z_mm": round(float(c.surface_mm + c.ref_above_mm), 6),
+        "limits.max_force_N": float(limit),
+    }
+    if c.plant:
+        changes["environment.plant"] = dict(c.plant)
+    exp = overlay.apply(base.experiment, changes, create=True, where=base.source)
+    return Scenario(exp["name"], "force", exp, base.source, None, base.bounds)
