@@ -31,6 +31,7 @@ from hil_sim.estop_emulator import EStopEmulator
 from hil_sim.haptic_emulator import HapticEmulator
 from hil_sim.netft_emulator import NetFTEmulator
 from hil_sim.plant import StewartPlant, load_simulation
+from hil_sim.plant_overrides import parse_plant
 from rtcontrol.core.clock import Clock, SteppedClock
 from rtcontrol.core.config import Section
 
@@ -81,9 +82,13 @@ class Simulator:
         self.clock = clock or SteppedClock()
         env = dict(environment or {})
         stylus = env.pop("haptic", None)  # a scripted stylus for teleoperation runs
+        # the plant's deviations from platform.yaml (simulator-only: the controller reads the nominal file)
+        deviations = parse_plant(Section({"plant": env.pop("plant")} if "plant" in env else {},
+                                         environment_file, "environment"))
         objects = parse_environment(Section(env, environment_file, "environment"))
-        self.plant = StewartPlant(platform, physics, objects)
+        self.plant = StewartPlant(deviations.platform(platform), physics, objects)
         self.sampler = self.plant.ft_sampler(sim_section)
+        self.sampler.noise_std = tuple(v * deviations.ft_noise_scale for v in self.sampler.noise_std)
         prefix = f"sim{next(_run_ids)}-{time.monotonic_ns() % 1_000_000}-"
         can_cfg: CanConfig = device_config.can
         if can_interface in ("virtual", "inproc"):

@@ -111,6 +111,24 @@ EXPERIMENT_CASES = {
     "environment-bad-stylus": (BASE + "reference: {pose: {z_mm: 1}}\n"
                                "environment: {haptic: {waypoints: [{t_s: -1}]}}\n",
                                "environment.haptic.waypoints[0].t_s"),
+    # issue 18: a force no law can reach inside the workspace and the legs' stroke (the declared object's
+    # surface + f_r / K_e): 25 mm + 40 N / 4700 N/m = 33.5 mm > the workspace's 30 mm
+    "force-beyond-workspace": (BASE + "reference: {pose: {z_mm: 26}, force_N: 40}\nlimits: {max_force_N: 60}\n"
+                               "environment: {object: {z_mm: 25, stiffness_N_per_m: 4700}}\n", "reference.force_N"),
+    # 20 mm + 9 N / 1000 N/m = 29 mm: inside the workspace, but at x = y = 40 mm a leg leaves the stroke
+    "force-beyond-stroke": (BASE + "reference: {pose: {x_mm: 40, y_mm: 40, z_mm: 20}, force_N: 9}\n"
+                            "environment: {object: {z_mm: 20, stiffness_N_per_m: 1000}}\n", "reference.force_N"),
+    "waypoint-force-beyond-workspace": (BASE + "reference:\n  force_N: 5\n  waypoints:\n    - {t_s: 0, z_mm: 11}\n"
+                                        "    - {t_s: 0.5, z_mm: 11, force_N: 25}\nlimits: {max_force_N: 30}\n"
+                                        "environment: {object: {z_mm: 9, stiffness_N_per_m: 1000}}\n",
+                                        "reference.waypoints[1].force_N"),
+    # the simulated plant's deviations (environment.plant, simulator-only) are validated at load too
+    "plant-unknown-key": (BASE + "reference: {pose: {z_mm: 1}}\nenvironment: {plant: {mass: 2}}\n",
+                          "environment.plant.mass"),
+    "plant-scale-absurd": (BASE + "reference: {pose: {z_mm: 1}}\nenvironment: {plant: {mass_scale: 100}}\n",
+                           "environment.plant.mass_scale"),
+    "plant-noise-negative": (BASE + "reference: {pose: {z_mm: 1}}\nenvironment: {plant: {ft_noise_scale: -1}}\n",
+                             "environment.plant.ft_noise_scale"),
     "name-with-control-char": ('name: "a\\u0007b"\nduration_s: 1\nreference: {pose: {z_mm: 1}}\n', "name"),
     "name-dots": ('name: ".."\nduration_s: 1\nreference: {pose: {z_mm: 1}}\n', "name"),
     "duration-huge": ("name: e\nduration_s: 100000000\nreference: {pose: {z_mm: 1}}\n", "duration_s"),
@@ -243,3 +261,60 @@ def test_the_daemons_start_loader_refuses_what_setup_load_refuses(tmp_path: Path
     with pytest.raises(LoadError) as err:
         load_experiment(path, 1_000_000, setup, sim=False)
     assert err.value.code == "config" and key in str(err.value) and "\n" not in str(err.value), str(err.value)
+
+
+def test_contact_height_springs_in_parallel() -> None:
+    from rtcontrol.runs.validate import contact_height
+
+    assert contact_height(5.0, [(0.009, 5000.0)]) == pytest.approx(0.010)  # 9 mm + 1 mm
+    # 2000 N/m at 4 mm alone gives 4 N at 6 mm; beyond, the 3000 N/m object at 6 mm adds its share
+    assert contact_height(3.0, [(0.006, 3000.0), (0.004, 2000.0)]) == pytest.approx(0.0055)
+    assert contact_height(14.0, [(0.006, 3000.0), (0.004, 2000.0)]) == pytest.approx(0.008)
+
+
+def test_a_reachable_force_near_the_workspace_edge_passes(tmp_path: Path) -> None:
+    """25 mm + 20 N / 4700 N/m = 29.3 mm: inside the 30 mm workspace, so it loads."""
+    cfg = _config(tmp_path)
+    exp = cfg / "experiments" / "edge.yaml"
+    exp.write_text(BASE + "reference: {pose: {z_mm: 26}, force_N: 20}\nlimits: {max_force_N: 60}\n"
+                   "environment: {object: {z_mm: 25, stiffness_N_per_m: 4700}}\n")
+    Setup.load(exp, cfg)
+    exp.write_text(BASE + "reference: {pose: {z_mm: 26}, force_N: 25}\nlimits: {max_force_N: 60}\n"
+                   "environment: {object: {z_mm: 25, stiffness_N_per_m: 4700}}\n")
+    with pytest.raises(ConfigError) as err:
+        Setup.load(exp, cfg)
+    _one_line(err.value, "edge.yaml", "reference.force_N", "25", "environment.object", "30 mm")
+
+
+def test_plant_deviations_reach_the_simulator_only() -> None:
+    """environment.plant scales the simulated plant; the controller's Setup keeps platform.yaml's numbers."""
+    from hil_sim.plant_overrides import PlantOverrides
+    from rtcontrol.core.config import Section
+    from rtcontrol.model.platform import Platform
+
+    nominal = Platform.from_yaml(CONFIG / "platform.yaml")
+    dev = PlantOverrides.from_section(Section({"mass_scale": 1.3, "motor_constant_scale": 0.7,
+                                               "friction_scale": 1.3, "ft_noise_scale": 3.0}, "e.yaml",
+                                              "environment.plant"))
+    p = dev.platform(nominal)
+    assert p.moving_mass.mass == pytest.approx(1.3 * nominal.moving_mass.mass)
+    assert p.moving_mass.inertia[2] == pytest.approx(1.3 * nominal.moving_mass.inertia[2])
+    assert p.actuator.leg_moving_mass == pytest.approx(1.3 * nominal.actuator.leg_moving_mass)
+    assert p.actuator.motor.Kt == pytest.approx(0.7 * nominal.actuator.motor.Kt)
+    assert p.actuator.motor.Kb == pytest.approx(0.7 * nominal.actuator.motor.Kb)
+    assert p.actuator.motor.B == pytest.approx(1.3 * nominal.actuator.motor.B)
+    assert 1 - p.actuator.screw_efficiency == pytest.approx(1.3 * (1 - nominal.actuator.screw_efficiency))
+    assert p.inverse_list(list(p.home)) == nominal.inverse_list(list(nominal.home))  # geometry unchanged
+
+    from rtcontrol.runs.session import SimSession
+
+    setup = Setup.load(CONFIG / "experiments" / FIG9, CONFIG)
+    setup.experiment.environment["plant"] = {"mass_scale": 1.3, "ft_noise_scale": 3.0}
+    session = SimSession(setup, None, telemetry=False)
+    try:
+        sim = session.simulator
+        assert sim.plant.mass == pytest.approx(1.3 * nominal.moving_mass.mass)
+        assert sim.sampler.noise_std[2] == pytest.approx(3 * 0.02)  # platform.yaml simulation noise_std_N
+        assert setup.platform.moving_mass.mass == nominal.moving_mass.mass  # the controller's view
+    finally:
+        session.close()

@@ -190,10 +190,11 @@ def check_experiment(exp: Experiment, platform: Platform, controller: Controller
                     raise _error(file, where[i], f"puts leg {leg + 1} at {length * 1000:.1f} mm{between}, "
                                       f"outside the soft stroke {lim.leg_min * 1000:.1f}-{lim.leg_max * 1000:.1f} mm")
     check_objects(exp, controller.law)
+    check_reachable(exp, platform, controller)
 
 
-def check_objects(exp: Experiment, law: ControlLaw) -> None:
-    """Eq 19 for each object of `environment:`: xi >= 0.5 (sqrt(1 + 2 K_e/K) - 1), else a config error."""
+def _object_sections(exp: Experiment) -> list[Section]:
+    """The objects of `environment:` (`object:` and `objects:`), as sections naming their keys."""
     env = Section(exp.environment, exp.file, "environment")
     objects = []
     if "object" in env:
@@ -206,6 +207,12 @@ def check_objects(exp: Experiment, law: ControlLaw) -> None:
             if not isinstance(item, dict):
                 raise env.error(f"objects[{i}]", "must be a mapping", item)
             objects.append(Section(item, exp.file, env.key(f"objects[{i}]")))
+    return objects
+
+
+def check_objects(exp: Experiment, law: ControlLaw) -> None:
+    """Eq 19 for each object of `environment:`: xi >= 0.5 (sqrt(1 + 2 K_e/K) - 1), else a config error."""
+    objects = _object_sections(exp)
     xi, k_filter = law.impedance.damping_ratio, law.impedance.stiffness
     for o in objects:
         o.number("z_mm")
@@ -214,6 +221,59 @@ def check_objects(exp: Experiment, law: ControlLaw) -> None:
         if margin < 0:
             raise o.error("stiffness_N_per_m", f"eq 19 stability needs xi >= {xi - margin:.3f} against the "
                           f"filter's K = {k_filter:g} N/m, the controller has xi = {xi:.3f}", ke)
+
+
+def contact_height(force: float, objects: list[tuple[float, float]]) -> float:
+    """The tool's z offset from home (m) at which the objects, (surface z m, stiffness N/m) each, press
+    back with `force` N in total: the springs act in parallel once touched (the simulator's contact)."""
+    total_k, total_kz = 0.0, 0.0
+    ordered = sorted(objects)
+    for i, (z, k) in enumerate(ordered):
+        total_k += k
+        total_kz += k * z
+        height = (force + total_kz) / total_k  # force = sum k_j (height - z_j) over the touched ones
+        if i == len(ordered) - 1 or height <= ordered[i + 1][0]:
+            return height
+    raise AssertionError("unreachable")
+
+
+def check_reachable(exp: Experiment, platform: Platform, controller: Controller) -> None:
+    """Each force reference against the objects the experiment declares (`environment:`, which the simulator
+    knows and the controller does not): the height at which they press back with that force, f_r / K_e into
+    the object, must lie inside the workspace's z range, and that pose (the waypoint's x, y and angles)
+    must keep every leg inside the soft stroke. Else no law could reach the force: a config error naming
+    the force's key and value. (The force against the force limits is refused in check_experiment and
+    Experiment; plate tilt is ignored: the objects' heights are taken at the tool's own z.)"""
+    sections = _object_sections(exp)
+    if not sections:
+        return
+    objects = [(o.number("z_mm") / 1000.0, o.number("stiffness_N_per_m", gt=0)) for o in sections]
+    lim = controller.limits
+    home = [float(v) for v in platform.home]
+    for i, w in enumerate(exp.waypoints):
+        force = exp.force_N if w.force is None else w.force
+        if force <= 0:
+            continue
+        key = f"reference.waypoints[{i}].force_N" if w.force is not None else "reference.force_N"
+        z = contact_height(force, objects)
+        what = f"needs z = {z * 1000:.2f} mm against {_described(sections, objects)}"
+        if z > lim.workspace_hi[2] + 1e-12:
+            raise _error(exp.file, key, f"unreachable: it {what}, beyond the workspace's {lim.workspace_hi[2] * 1000:g}"
+                              f" mm ({Path(controller.file).name} limits.workspace.z_mm)", force)
+        pose = [h + o for h, o in zip(home, w.offset, strict=True)]
+        pose[2] = home[2] + z
+        for leg, length in enumerate(platform.inverse_list(pose)):
+            if not lim.leg_min <= length <= lim.leg_max:
+                raise _error(exp.file, key, f"unreachable: it {what}, which puts leg {leg + 1} at "
+                                  f"{length * 1000:.1f} mm, outside the soft stroke {lim.leg_min * 1000:.1f}-"
+                                  f"{lim.leg_max * 1000:.1f} mm", force)
+
+
+def _described(sections: list[Section], objects: list[tuple[float, float]]) -> str:
+    if len(objects) == 1:
+        z, k = objects[0]
+        return f"{sections[0].prefix.rstrip('.')} (surface {z * 1000:g} mm, {k:g} N/m)"
+    return f"the {len(objects)} objects of environment"
 
 
 def _error(file: str, key: str, problem: str, value: object = None) -> ConfigError:

@@ -1,6 +1,6 @@
 """The simulator's own sections, parsed by the simulator's parsers so check-config and runs refuse what
-`hil-sim` would: platform.yaml `simulation:`, an experiment's `environment:` (objects, scripted stylus)
-and its `faults:`. The one module of rtcontrol.runs.sim that rtcontrol.runs.setup imports."""
+`hil-sim` would: platform.yaml `simulation:`, an experiment's `environment:` (objects, scripted stylus,
+the plant's deviations) and its `faults:`. The one module of rtcontrol.runs.sim that rtcontrol.runs.setup imports."""
 
 from __future__ import annotations
 
@@ -10,6 +10,7 @@ from typing import Any
 
 from hil_sim.contact import parse_environment
 from hil_sim.plant import load_simulation
+from hil_sim.plant_overrides import parse_plant
 from hil_sim.sensors import FtSampler
 from rtcontrol.core.config import Section
 from rtcontrol.runs.sim.faults import load_faults
@@ -25,6 +26,8 @@ def check_environment(environment: Mapping[str, Any], file: str) -> None:
     """An experiment's `environment:`, as `Simulator` reads it (its `haptic:` stylus script included)."""
     env = dict(environment)
     stylus = env.pop("haptic", None)
+    if "plant" in env:  # the simulated plant's deviations from platform.yaml
+        parse_plant(Section({"plant": env.pop("plant")}, file, "environment"))
     parse_environment(Section(env, file, "environment"))
     if stylus is not None:
         from hil_sim.simulator import parse_stylus  # the emulators: only for experiments that script a stylus
