@@ -302,7 +302,8 @@ def test_plant_deviations_reach_the_simulator_only() -> None:
     assert p.actuator.leg_moving_mass == pytest.approx(1.3 * nominal.actuator.leg_moving_mass)
     assert p.actuator.motor.Kt == pytest.approx(0.7 * nominal.actuator.motor.Kt)
     assert p.actuator.motor.Kb == pytest.approx(0.7 * nominal.actuator.motor.Kb)
-    assert p.actuator.motor.B == pytest.approx(1.3 * nominal.actuator.motor.B)
+    viscous, viscous_nominal = p.actuator.motor.B, nominal.actuator.motor.B
+    assert viscous == pytest.approx(1.3 * viscous_nominal)
     assert 1 - p.actuator.screw_efficiency == pytest.approx(1.3 * (1 - nominal.actuator.screw_efficiency))
     assert p.inverse_list(list(p.home)) == nominal.inverse_list(list(nominal.home))  # geometry unchanged
 
