@@ -80,8 +80,14 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
     cfg = tuning.TuningConfig.from_yaml(args.tuning or Path(args.config) / "tuning.yaml")
     paths = _paths(tuning, args)
-    stiffness = sweep.parse_grid(args.stiffness, "--stiffness")
-    forces = sweep.parse_grid(args.force, "--force")
+    if args.envelope or args.robust:
+        return _envelope(args, tuning, paths, cfg)
+    for flag, value in (("--surface", args.surface), ("--ref-above", args.ref_above)):
+        if value is not None:
+            print(f"rtcontrol sweep: {flag} needs --envelope", file=sys.stderr)
+            return 2
+    stiffness = sweep.parse_grid(args.stiffness or "1000:20000:10", "--stiffness")
+    forces = sweep.parse_grid(args.force or "1:50:8", "--force")
     name = Path(args.experiment).stem
     folder = Path(args.out) / f"{name}-sweep-{time.strftime('%Y%m%d-%H%M%S')}"
     folder.mkdir(parents=True, exist_ok=False)
@@ -96,6 +102,34 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
     print(f"  table {table}")
     for p in plots:
         print(f"  plot  {p}")
+    return 0
+
+
+def _envelope(args: argparse.Namespace, tuning: ModuleType, paths: Paths, cfg: object) -> int:
+    """`sweep --envelope [coarse|fine]` (and `--robust`): issue 18's grid, the pass fraction, a table, a heat map."""
+    from rtcontrol.lab.tuning import envelope_sweep, sweep
+
+    def axis(text: str | None, flag: str) -> list[float] | None:
+        return None if text is None else [float(v) for v in sweep.parse_grid(text, flag)]
+
+    grid = envelope_sweep.grid_from(args.envelope or "coarse", axis(args.stiffness, "--stiffness"),
+                                    axis(args.force, "--force"), axis(args.surface, "--surface"),
+                                    axis(args.ref_above, "--ref-above"))
+    name = Path(args.experiment).stem
+    kind = "robust" if args.robust else "envelope"
+    folder = Path(args.out) / f"{name}-{kind}-{time.strftime('%Y%m%d-%H%M%S')}"
+    folder.mkdir(parents=True, exist_ok=False)
+    with _executor(tuning, args) as ex:
+        result = envelope_sweep.run_envelope(args.experiment, grid, paths, cfg, robust=args.robust, executor=ex,
+                                             progress=not args.quiet)
+        executor = ex.describe()
+    table = envelope_sweep.write_csv(result, folder / f"{kind}.csv")
+    plot = envelope_sweep.plot_heatmap(result, folder / f"heatmap-{kind}.png", name)
+    for line in envelope_sweep.report(result, name):
+        print(line)
+    print(f"  ({executor}; {paths.controller})")
+    print(f"  table {table}")
+    print(f"  plot  {plot}")
     return 0
 
 
@@ -126,10 +160,23 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
                         "--iterations extends a finished run")
     p.set_defaults(func=_cmd_tune)
 
-    p = sub.add_parser("sweep", help="an experiment over a stiffness x force grid: CSV, heat maps, Fig 9 flags")
-    p.add_argument("experiment", help="experiment YAML with one environment.object")
+    p = sub.add_parser("sweep", help="an experiment over a stiffness x force grid: CSV, heat maps, Fig 9 flags; "
+                                     "--envelope: issue 18's envelope grid and its pass fraction (docs/envelope.md)")
+    p.add_argument("experiment", help="experiment YAML with one environment.object (and a fixed reference.pose)")
     _common(p)
-    p.add_argument("--stiffness", default="1000:20000:10", help="object stiffness N/m, lo:hi:n or a,b,c")
-    p.add_argument("--force", default="1:50:8", help="force reference N, lo:hi:n or a,b,c")
+    p.add_argument("--stiffness", help="object stiffness N/m, lo:hi:n[:log] or a,b,c (default 1000:20000:10; "
+                                       "with --envelope the preset's)")
+    p.add_argument("--force", help="force reference N, lo:hi:n[:log] or a,b,c (default 1:50:8; with --envelope the "
+                                   "preset's)")
+    p.add_argument("--envelope", nargs="?", const="coarse", choices=("coarse", "fine"),
+                   help="the envelope grid (coarse: 20 cells, fine: 123), each cell judged by the envelope's bounds; "
+                        "--stiffness/--force/--surface/--ref-above replace the preset's axes")
+    p.add_argument("--robust", action="store_true",
+                   help="the envelope grid with the plant's mass, motor constants and friction each +-30 %% (one "
+                        "corner per cell, round-robin) and the F/T noise tripled (simulator-only); implies --envelope")
+    p.add_argument("--surface", help="--envelope: object surface heights above home, mm (lo:hi:n or a,b,c; "
+                                     "given: every cell at every height)")
+    p.add_argument("--ref-above", help="--envelope: reference pose z above the surface, mm (given: every cell at "
+                                       "every offset)")
     p.add_argument("--out", default="sweeps", help="folder for the sweep's folder (default sweeps/)")
     p.set_defaults(func=_cmd_sweep)

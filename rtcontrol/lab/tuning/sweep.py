@@ -34,17 +34,27 @@ COLUMNS = ("stiffness_N_per_m", "force_N", "overshoot_N", "settling_time_s", "st
 
 
 def parse_grid(text: str, name: str) -> np.ndarray:
-    """'lo:hi:n' -> n evenly spaced values (n >= 1; n = 1 gives lo); 'a,b,c' -> those values."""
+    """'lo:hi:n' -> n evenly spaced values (n >= 1; n = 1 gives lo); 'lo:hi:n:log' -> n log-spaced
+    (0 < lo); 'a,b,c' -> those values."""
     try:
         if ":" in text:
-            lo, hi, n = text.split(":")
+            parts = text.split(":")
+            if len(parts) == 4 and parts[3] == "log":
+                parts = parts[:3]
+                log = True
+            else:
+                log = False
+            lo, hi, n = parts
             count = int(n)
-            if count < 1:
+            if count < 1 or (log and not 0 < float(lo) <= float(hi)):
                 raise ValueError
-            return np.linspace(float(lo), float(hi), count) if count > 1 else np.array([float(lo)])
+            if count == 1:
+                return np.array([float(lo)])
+            return np.geomspace(float(lo), float(hi), count) if log else np.linspace(float(lo), float(hi), count)
         return np.array([float(v) for v in text.split(",")])
     except ValueError:
-        raise ConfigError("<command line>", name, "must be lo:hi:n (n >= 1) or a comma list of numbers", text) from None
+        raise ConfigError("<command line>", name, "must be lo:hi:n[:log] (n >= 1) or a comma list of numbers",
+                          text) from None
 
 
 def cell(base: Scenario, stiffness: float, force: float, hard_limit: float | None = None) -> Scenario:
