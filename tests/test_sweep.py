@@ -134,8 +134,8 @@ def test_envelope_cell_overlays_the_object_the_force_and_the_pose():
     assert exp["reference"]["force_N"] == 40.0
     assert exp["reference"]["pose"] == {"z_mm": 13.5, "x_mm": 3.0}  # z replaced, the rest kept
     assert exp["limits"]["max_force_N"] == 60.0  # 2 x 40 N, capped at the controller's hard limit
-    # 12 mm / 40 mm/s + (0.3 + 2 mm / 50 mm/s) + the 0.5 s window + 0.2 s, rounded up to 50 ms
-    assert exp["duration_s"] == pytest.approx(1.35)
+    # 12 mm / 40 mm/s + (0.3 + 2 mm / 50 mm/s) + the 0.5 s window + 0.1 s, rounded up to 50 ms
+    assert exp["duration_s"] == pytest.approx(1.25)
     assert base.experiment["environment"]["object"]["stiffness_N_per_m"] == 4700  # untouched
     assert "plant" not in base.experiment["environment"]
     assert envelope.approach_speed({"shaping": {"max_speed_mm_per_s": 40.0},

@@ -36,7 +36,7 @@ OVERSHOOT_FLOOR_N, OVERSHOOT_FRACTION = 0.5, 0.10
 STEADY_FLOOR_N, STEADY_FRACTION = 0.05, 0.01
 SETTLING_BASE_S, SETTLING_SPEED_MM_PER_S = 0.3, 50.0
 STEADY_WINDOW_S = 0.5  # rtcontrol.runs.metrics: the steady-state error is the mean over the last 0.5 s
-DURATION_MARGIN_S = 0.2  # after the settling bound and the steady-state window: a late settle still shows
+DURATION_MARGIN_S = 0.1  # after the settling bound and the steady-state window: a late settle still shows
 
 
 @dataclass(frozen=True)
