@@ -142,3 +142,76 @@ def test_envelope_cell_overlays_the_object_the_force_and_the_pose():
                                     "force_law": {"approach_speed_mm_per_s": 10.0}}) == 10.0
     with pytest.raises(ConfigError, match="exactly one"):
         envelope.cell(tuning.Scenario("x", "force", {"environment": {"objects": []}}), c)
+
+
+# --- the envelope sweep: the grid, the table, the heat map, the command ------------------------------
+
+from rtcontrol.lab.tuning import envelope_sweep  # noqa: E402
+
+
+def test_envelope_grid_skips_cells_beyond_12_mm_and_spreads_the_placements():
+    g = envelope_sweep.Grid((500.0, 5000.0), (2.0, 6.0, 50.0), (2.0, 14.0), (1.0,))
+    cells = envelope_sweep.cells(g)
+    # 6 N and 50 N on 500 N/m need 12 mm (kept, the bound itself) and 100 mm (skipped); 50 N on 5000 is 10 mm
+    assert [(c.stiffness_N_per_m, c.force_N) for c in cells] == [(500, 2), (500, 6), (5000, 2), (5000, 6), (5000, 50)]
+    assert [c.surface_mm for c in cells] == [2.0, 14.0, 2.0, 14.0, 2.0]  # round-robin, one cell per point
+    full = envelope_sweep.cells(envelope_sweep.grid_from("coarse", [5000.0], [2.0], [2.0, 8.0], [1.0, 3.0]))
+    assert [(c.surface_mm, c.ref_above_mm) for c in full] == [(2, 1), (2, 3), (8, 1), (8, 3)]  # explicit: product
+    robust = envelope_sweep.cells(envelope_sweep.PRESETS["coarse"], robust=True)
+    corners = {tuple(v for _, v in c.plant) for c in robust}
+    assert len(corners) == 8 and all(p[3] == 3.0 for p in corners)  # every +-30 % corner, noise x 3
+    assert {v for p in corners for v in p[:3]} == {0.7, 1.3}
+    assert len(envelope_sweep.cells(envelope_sweep.PRESETS["fine"])) >= 100
+    assert list(sweep.parse_grid("500:50000:3:log", "--stiffness")) == pytest.approx([500, 5000, 50000])
+    with pytest.raises(ConfigError, match="--stiffness"):
+        sweep.parse_grid("0:10:3:log", "--stiffness")
+
+
+def _fake_row(k, f, ok, fault=None, settle=0.1):
+    c = envelope.Cell(k, f, 2.0, 1.0)
+    res = {"force": {"overshoot_N": 0.1, "settling_time_s": settle, "steady_state_error_N": 0.01, "max_N": f},
+           "contact": {"time_s": 0.1}, "completed": fault is None, "final_state": "FAULT" if fault else "STOPPING",
+           "fault": fault}
+    r = envelope_sweep.row(res, c, 1.0)
+    assert r["pass"] is (ok and fault is None and settle is not None)
+    return c, r
+
+
+def test_envelope_table_heatmap_and_report_from_rows(tmp_path):
+    grid = envelope_sweep.Grid((500.0, 5000.0), (1.0, 50.0), (2.0,), (1.0,))
+    made = [_fake_row(500.0, 1.0, True), _fake_row(5000.0, 1.0, False, "TRACKING_ERROR"),
+            _fake_row(5000.0, 50.0, False, settle=None)]
+    result = envelope_sweep.EnvelopeResult(grid, [c for c, _ in made], [r for _, r in made], 12.5)
+    assert result.passed == 1 and result.pass_fraction == pytest.approx(1 / 3)
+    worst, fail, codes = envelope_sweep.summary_grid(result)
+    assert np.isnan(fail[1, 0])  # 50 N on 500 N/m: not run
+    assert fail[0, 0] == 0 and fail[0, 1] == 1 and codes[0][1] == "F" and codes[1][1] == "U"
+    assert worst[0, 0] == pytest.approx(0.1 / 0.34, abs=1e-4)  # settling 0.1 s of 0.3 + 2 mm / 50 mm/s (> 0.1 / 0.5 N)
+    lines = envelope_sweep.report(result, "fig9")
+    assert lines[0].startswith("envelope fig9: 1/3 cells pass (33.3 %)")
+    assert "TRACKING_ERROR" in lines[1] and "never settles" in lines[2]
+    table = envelope_sweep.write_csv(result, tmp_path / "envelope.csv")
+    rows = list(csv.DictReader(table.open()))
+    assert [r["pass"] for r in rows] == ["True", "False", "False"] and rows[1]["fault"] == "TRACKING_ERROR"
+    plot = envelope_sweep.plot_heatmap(result, tmp_path / "heatmap-envelope.png", "fig9")
+    assert plot.stat().st_size > 5000
+
+
+def test_envelope_command_on_the_simulator(tmp_path, capsys):
+    """`rtcontrol sweep --robust` on the Fig 9 cell itself (4700 N/m, 5 N, surface 9 mm, reference 2 mm past
+    it): the shipped law meets the envelope there on a plant 30 % heavier, with 30 % stronger motors, 30 %
+    more friction and 3x the F/T noise (the first robustness corner)."""
+    from rtcontrol.cli.main import main
+
+    code = main(["sweep", str(FIG9), "--config", str(CONFIG), "--robust", "--stiffness", "4700", "--force", "5",
+                 "--surface", "9", "--ref-above", "2", "--workers", "1", "--quiet", "--out", str(tmp_path)])
+    out = capsys.readouterr().out
+    assert code == 0
+    assert out.startswith("robustness grid fig9-sponge-5N: 1/1 cells pass (100.0 %)"), out
+    folder = next(tmp_path.glob("fig9-sponge-5N-robust-*"))
+    rows = list(csv.DictReader((folder / "robust.csv").open()))
+    assert len(rows) == 1 and rows[0]["pass"] == "True"
+    assert rows[0]["plant"] == "mass_scale=1.3 motor_constant_scale=1.3 friction_scale=1.3 ft_noise_scale=3"
+    assert float(rows[0]["steady_state_error_N"]) <= float(rows[0]["steady_state_bound_N"])
+    assert (folder / "heatmap-robust.png").stat().st_size > 5000
+    assert main(["sweep", str(FIG9), "--config", str(CONFIG), "--surface", "9", "--out", str(tmp_path)]) == 2
