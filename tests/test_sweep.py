@@ -121,6 +121,13 @@ def test_envelope_judge_each_bound_and_each_failure():
     assert faulted == ["fault: TRACKING_ERROR at cycle 9"]
     assert envelope.judge(_env_result(final="ESTOP"), 10.0, 5000.0) == ["fault: ESTOP"]
     assert envelope.judge(_env_result(os_=None), 10.0, 5000.0)[0].startswith("overshoot")  # no metric, no pass
+    # a run folder's summary.json: the state under `safety`
+    summary = _env_result()
+    del summary["final_state"], summary["completed"], summary["fault"]
+    summary["safety"] = {"final_state": "STOPPING", "completed": True, "end_reason": None}
+    assert envelope.judge(summary, 10.0, 5000.0) == []
+    summary["safety"] = {"final_state": "FAULT", "completed": False, "end_reason": "fault: TRACKING_ERROR"}
+    assert envelope.judge(summary, 10.0, 5000.0) == ["fault: TRACKING_ERROR"]
 
 
 def test_envelope_cell_overlays_the_object_the_force_and_the_pose():

@@ -63,15 +63,20 @@ def bounds(force_N: float, stiffness_N_per_m: float) -> CellBounds:
 
 
 def judge(result: Mapping[str, Any], force_N: float, stiffness_N_per_m: float) -> list[str]:
-    """The reasons a run (simulate()'s result or a summary.json) is outside its cell's bounds; [] = inside.
+    """The reasons a run is outside its cell's bounds; [] = inside. `result` is simulate()'s (final_state,
+    completed, fault at its top level) or a run folder's summary.json (them under `safety`).
 
-    A fault or an e-stop fails the cell whatever the metrics; no contact and never settling fail it too.
+    A fault, an e-stop or a run that did not reach its end fails the cell whatever the metrics; no
+    contact and never settling fail it too.
     """
     b = bounds(force_N, stiffness_N_per_m)
     reasons = []
-    final = result.get("final_state")
-    if result.get("fault") or final in ("FAULT", "ESTOP") or not result.get("completed", False):
-        reasons.append(f"fault: {result.get('fault') or final}")
+    safety = result.get("safety") or result
+    final = safety.get("final_state")
+    fault = result.get("fault") or safety.get("end_reason")
+    if fault or final in ("FAULT", "ESTOP") or not safety.get("completed", False):
+        what = str(fault or final)
+        reasons.append(what if what.startswith(("fault:", "e-stop:")) else f"fault: {what}")
     if (result.get("contact") or {}).get("time_s") is None:
         reasons.append("no contact")
         return reasons
