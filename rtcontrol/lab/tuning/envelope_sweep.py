@@ -232,7 +232,7 @@ def plot_heatmap(result: EnvelopeResult, path: str | Path, title: str) -> Path:
                                        linewidth=0, alpha=0.4))
             if small:
                 v = worst[j, i]
-                text = "-" if math.isnan(v) else (">100" if v > 100 else f"{v:.2g}")
+                text = "-" if math.isnan(v) else _ratio_text(v)
                 ax.text(i, j, text + (f"\n{codes[j][i]}" if codes[j][i] else ""), ha="center", va="center",
                         fontsize=8 if n_k * n_f <= 40 else 6, fontweight="bold" if failed else "normal")
     fig.colorbar(im, ax=ax, label="worst of overshoot, settling, steady-state error / its bound")
@@ -240,6 +240,15 @@ def plot_heatmap(result: EnvelopeResult, path: str | Path, title: str) -> Path:
     fig.savefig(path, dpi=110)
     plt.close(fig)
     return path
+
+
+def _ratio_text(v: float) -> str:
+    """A ratio for a heat-map cell: never 1e+02, and never a failing 1.04 shown as a passing-looking 1."""
+    if v > 100:
+        return ">100"
+    if v >= 10:
+        return f"{v:.0f}"
+    return f"{v:.3g}" if 0.95 <= v <= 1.05 else f"{v:.2g}"
 
 
 def report(result: EnvelopeResult, name: str) -> list[str]:
