@@ -1,0 +1,66 @@
+"""hil_sim.frame_time: CAN frame lengths (exact stuffing against the worst case) and the wire's timing."""
+
+from __future__ import annotations
+
+import random
+
+import pytest
+
+from drivers.canopen402.busload import cyclic_load
+from hil_sim.frame_time import WireClock, exact_frame_bits, frame_bits, frame_s
+
+
+def test_all_zero_frame_reaches_the_worst_case_stuffing():
+    # id 0, DLC 0: 34 zero bits (SOF..CRC, the CRC of zeros is zero): 1 stuff bit after the first
+    # five, then one per four -> 8, the worst case floor((34 - 1) / 4)
+    assert exact_frame_bits(0, b"") == 34 + 8 + 10 + 3 == frame_bits(0)
+    assert exact_frame_bits(0, bytes(8)) == frame_bits(8)
+
+
+def test_exact_stuffing_lies_between_none_and_the_worst_case():
+    rng = random.Random(7)
+    for _ in range(300):
+        n = rng.randrange(9)
+        data = bytes(rng.randrange(256) for _ in range(n))
+        ext = rng.random() < 0.3
+        cid = rng.randrange(1 << (29 if ext else 11))
+        bits = exact_frame_bits(cid, data, extended=ext)
+        assert frame_bits(n, extended=ext, worst_case=False) <= bits <= frame_bits(n, extended=ext)
+
+
+def test_alternating_bits_need_no_stuffing():
+    # 0x555 id, 0x55 bytes: SOF 0 then 0101..., no run of five before the CRC; the count is at least
+    # the unstuffed length and far below the worst case
+    bits = exact_frame_bits(0x2AA, bytes([0x55] * 8))
+    assert bits - frame_bits(8, worst_case=False) <= 3
+
+
+def test_bad_frames_are_refused():
+    with pytest.raises(ValueError):
+        exact_frame_bits(0x800, b"")
+    with pytest.raises(ValueError):
+        exact_frame_bits(1, bytes(9))
+    with pytest.raises(ValueError):
+        frame_s(100, 0)
+
+
+def test_wire_serialises_frames_offered_together():
+    w = WireClock(1_000_000)
+    sync = w.transmit(0.0, frame_bits(0))
+    assert sync == pytest.approx(55e-6)
+    t1 = w.transmit(sync, frame_bits(8))  # the drives answer at the end of the SYNC, one after the other
+    t2 = w.transmit(sync, frame_bits(8))
+    assert (t1, t2) == (pytest.approx(55e-6 + 135e-6), pytest.approx(55e-6 + 270e-6))
+    assert w.transmit(1.0, frame_bits(4)) == pytest.approx(1.0 + 95e-6)  # an idle bus starts at once
+
+
+def test_cycle_time_matches_the_bus_load_budget():
+    # the same bits per cycle as check-config's load figure: SYNC + per drive one TPDO and one RPDO
+    load = cyclic_load("can0", 2, rate_hz=1000.0, bitrate=1_000_000, drive_heartbeat_s=0, controller_heartbeat_s=0)
+    w = WireClock(1_000_000)
+    end = w.transmit(0.0, frame_bits(0))
+    for _ in range(2):
+        end = w.transmit(end, frame_bits(8))
+    for _ in range(2):
+        end = w.transmit(end, frame_bits(4))
+    assert end * 1000.0 == pytest.approx(load.fraction)
