@@ -10,11 +10,10 @@ from drivers.canopen402.busload import cyclic_load
 from hil_sim.frame_time import WireClock, exact_frame_bits, frame_bits, frame_s
 
 
-def test_all_zero_frame_reaches_the_worst_case_stuffing():
-    # id 0, DLC 0: 34 zero bits (SOF..CRC, the CRC of zeros is zero): 1 stuff bit after the first
-    # five, then one per four -> 8, the worst case floor((34 - 1) / 4)
-    assert exact_frame_bits(0, b"") == 34 + 8 + 10 + 3 == frame_bits(0)
-    assert exact_frame_bits(0, bytes(8)) == frame_bits(8)
+def test_all_zero_frame_is_stuffed_every_five_bits():
+    # id 0, DLC 0: 34 zero bits (SOF..CRC; the CRC of zeros is zero); a stuffed 1 after the first
+    # five zeros, then after every five more: 6 stuff bits, short of the worst case's 8
+    assert exact_frame_bits(0, b"") == 34 + 6 + 10 + 3 == frame_bits(0) - 2
 
 
 def test_exact_stuffing_lies_between_none_and_the_worst_case():
