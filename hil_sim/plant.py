@@ -31,10 +31,12 @@ forces, currents, contact and Coriolis terms are evaluated every sub-step. No I/
 from __future__ import annotations
 
 import math
+import os
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+from hil_sim import plant_kernel as kernel
 from hil_sim.contact import ContactObject, ContactSet
 from hil_sim.sensors import FtMountModel, FtSampler
 from rtcontrol.core.config import Section, load_yaml
@@ -234,6 +236,24 @@ def load_simulation(path: str | Path) -> tuple[Platform, SimulationParams, Secti
     return platform, SimulationParams.from_section(sim), sim
 
 
+def _held(name: str) -> property:
+    """A term J, M, LDL^T, ... held between refreshes: the compiled plant keeps it in its state array
+    and Python's copy is brought up to date on first use; a Python write marks the array stale."""
+
+    def get(self: StewartPlant) -> object:
+        if self._held_stale:
+            self._unpack_held()
+        return self.__dict__[name]
+
+    def put(self: StewartPlant, value: object) -> None:
+        if self._held_stale:
+            self._unpack_held()
+        self.__dict__[name] = value
+        self._buffer_stale = True
+
+    return property(get, put)
+
+
 class StewartPlant:
     """The HIL plant: implements hil_sim.interfaces.LegPlant and WrenchSource.
 
@@ -294,6 +314,75 @@ class StewartPlant:
         self._step_cache: dict[float, tuple[float, float, int, int]] = {}
         self._refresh()
         self._engage_brakes()
+        # Compiled advance (hil-sim[fast], hil_sim.plant_kernel: the same arithmetic bit for bit);
+        # HIL_SIM_PLANT=python keeps the pure-Python one (the tests compare the two).
+        self.compiled = kernel.AVAILABLE and os.environ.get("HIL_SIM_PLANT", "") != "python"
+        if self.compiled:
+            self._setup_kernel()
+
+    _held_stale = False  # the compiled state array holds newer J, M, LDL^T, ... than the attributes
+    _buffer_stale = True  # the attributes hold newer ones than the array
+    _rows = _held("_rows")
+    _ldl = _held("_ldl")
+    _wconst = _held("_wconst")
+    _m = _held("_m")
+    _arms = _held("_arms")
+    _refreshes = _held("_refreshes")
+
+    def _setup_kernel(self) -> None:
+        import numpy as np
+
+        sim = self.sim
+        const = [
+            *(v for t in self._top for v in t), *(v for b in self._base for v in b), self.mass, *self.com,
+            *self.inertia, self.leg_mass, self.leg_weight, self.gravity, *self._top_sum, *self.tool, self.R_a,
+            self.force_per_amp, self.emf_per_speed, self.leg_damping, self.i_limit, self.friction_loss, self.gear,
+            sim.friction_smoothing, sim.brake_stiffness, sim.brake_damping, self.length_min, self.length_max,
+            sim.end_stop_stiffness, sim.end_stop_damping,
+        ]  # fmt: skip
+        assert len(const) == kernel.CONST_SIZE
+        self._const = np.array(const, dtype=np.float64)
+        items = self.contacts._items
+        self._objs = np.array([[*pt, z, k, c] for pt, z, k, c in items], dtype=np.float64).reshape(len(items), 6)
+        self._state = np.zeros(kernel.STATE_SIZE)
+        self._lower = np.array([kernel.LDL + 6 * i + j for i in range(6) for j in range(i)])
+
+    def _advance_compiled(self, h: float, decay: float, n: int, every: int) -> None:
+        s = self._state
+        s[: kernel.ROWS] = [
+            *self._p, *self._R, *self._xi, *self._i, *self._volts, *self._enabled, *self._brake_at, *self._direct,
+            *self._ext, *self._lengths, *self._ldot, *self._forces,
+        ]  # fmt: skip
+        if self._buffer_stale:  # Python refreshed J, M (set_state): the buffer takes its held terms
+            d = self.__dict__
+            r = d["_rows"]
+            s[kernel.ROWS : kernel.LDL] = [*r[0], *r[1], *r[2], *r[3], *r[4], *r[5]]
+            lower, inv = d["_ldl"]
+            s[self._lower] = lower
+            s[kernel.U : kernel.M] = [*inv, *d["_wconst"]]
+            s[kernel.NREF] = d["_refreshes"]
+            self._buffer_stale = False
+        kernel.advance(s, self._const, self._objs, h, decay, n, every)
+        self._held_stale = True  # J, M, LDL, ... now live in the buffer; unpacked when Python asks
+        t = s[: kernel.ROWS].tolist()
+        self._p[:] = t[0:3]
+        self._R[:] = t[3:12]
+        self._xi[:] = t[12:18]
+        self._i[:] = t[18:24]
+        self._lengths = t[54:60]
+        self._ldot = t[60:66]
+        self._forces[:] = t[66:72]
+
+    def _unpack_held(self) -> None:
+        t = self._state.tolist()
+        d = self.__dict__
+        d["_rows"] = [tuple(t[k : k + 6]) for k in range(kernel.ROWS, kernel.LDL, 6)]
+        d["_ldl"] = (tuple(t[k] for k in self._lower.tolist()), tuple(t[kernel.U : kernel.WC]))
+        d["_wconst"] = t[kernel.WC : kernel.M]
+        d["_m"] = [t[k : k + 6] for k in range(kernel.M, kernel.ARMS, 6)]
+        d["_arms"] = [tuple(t[k : k + 3]) for k in range(kernel.ARMS, kernel.NREF, 3)]
+        d["_refreshes"] = int(t[kernel.NREF])
+        self._held_stale = False
 
     @classmethod
     def from_yaml(cls, path: str | Path, objects: Sequence[ContactObject] = ()) -> StewartPlant:
@@ -577,6 +666,10 @@ class StewartPlant:
             if len(self._step_cache) < 16:
                 self._step_cache[dt] = cached
         decay, h, n, every = cached
+        if self.compiled:
+            self._advance_compiled(h, decay, n, every)
+            self.time += dt
+            return
         done = 0
         while done < n:
             block = min(every, n - done)

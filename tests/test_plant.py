@@ -338,3 +338,43 @@ def test_holding_brakes_keep_a_disarmed_platform_where_it_was() -> None:
     for _ in range(2000):
         plant.advance(PERIOD)
     assert max(abs(a - b) for a, b in zip(plant.leg_lengths(), held, strict=True)) < 2e-5
+
+
+_STATE = ("_p", "_R", "_xi", "_i", "_lengths", "_ldot", "_forces", "_rows", "_ldl", "_wconst", "_m", "_arms",
+          "_refreshes")
+
+
+@pytest.mark.parametrize("brakes", [False, True])
+def test_compiled_plant_is_bit_identical_to_python(monkeypatch: pytest.MonkeyPatch, brakes: bool) -> None:
+    """hil_sim.plant_kernel (numba) against the pure-Python plant: every state variable equal, bit for bit,
+    through contact with two objects (one off-centre), an external wrench, a disabled leg on its brake,
+    an end stop and set_state (the Python refresh handing its terms to the compiled state)."""
+    pytest.importorskip("numba")
+    platform, sim, _ = load_simulation(CONFIG)
+    if not brakes:
+        sim = dataclasses.replace(sim, brake_stiffness=0.0, brake_damping=0.0)
+    objects = [ContactObject(z=-0.0005, stiffness=4700.0, damping=50.0), ContactObject(0.001, 2000.0, 10.0, x=0.01)]
+    fast = StewartPlant(platform, sim, objects)
+    monkeypatch.setenv("HIL_SIM_PLANT", "python")
+    slow = StewartPlant(platform, sim, objects)
+    assert fast.compiled and not slow.compiled
+    hold = fast.holding_voltages()
+    for p in (fast, slow):
+        p.set_all_enabled(True)
+    for k in range(700):
+        volts = [hold[i] + 0.8 * math.sin(0.02 * k + i) for i in range(6)]
+        for p in (fast, slow):
+            if k == 250:
+                p.set_amplifier_enabled(2, False)
+                p.set_external_wrench([1.0, -2.0, 3.0, 0.1, -0.2, 0.05])
+            if k == 400:
+                p.set_state(platform.home, [0.0, 0.0, 0.02, 0.0, 0.01, 0.0])
+            if k == 500:
+                p.set_leg_forces([0.0, 0.0, 0.0, -4000.0, 0.0, 0.0])  # drives leg 4 into its end stop
+            p.set_voltages(volts)
+            p.advance(PERIOD)
+        if k % 50 == 0 or k > 690:
+            for name in _STATE:
+                assert getattr(fast, name) == getattr(slow, name), (k, name)
+    assert fast.pose() == slow.pose() and fast.sensor_wrench() == slow.sensor_wrench()
+    assert fast.energy() == slow.energy()
