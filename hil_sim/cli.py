@@ -52,6 +52,11 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--max-seconds", type=float, default=None, help="stop after this much wall time")
     p.add_argument("--busy-poll", action="store_true",
                    help="spin instead of sleeping between frames (give it a CPU: SYNCs answered without a wake-up)")
+    p.add_argument("--no-wire-time", action="store_true",
+                   help="wall clock: send TPDOs at once instead of after their bit time on the configured bitrate")
+    p.add_argument("--exact-stuffing", action="store_true",
+                   help="wire time from each frame's real stuff bits (default: the worst case, as check-config)")
+    p.add_argument("--stats", help="on exit write where each SYNC's round trip went in the simulator (JSON) here")
     p.set_defaults(run=_run_serve)
 
 

@@ -642,6 +642,9 @@ class DriveEmulator:
         self._due = 0
         self.on_step: Callable[[], None] | None = None  # called after each plant step, before the TPDOs
         self.on_advanced: Callable[[], None] | None = None  # answer_first: after the plant ran on to the next SYNC
+        # answer_first: while this says so the plant waits (hil_sim.wire holds TPDOs for their bit time:
+        # they are sent before the plant steps, not after it)
+        self.defer_advance: Callable[[], bool] | None = None
         # Sees every frame on the buses in bus order (the controller's and, with receive_own_messages
         # on the buses, the drives' own echoed back): the simulator's CAN log, with no extra receiver.
         self.tap: Callable[[int, can.Message], None] | None = None
@@ -699,8 +702,8 @@ class DriveEmulator:
             now = self.clock()
             for d in self.drives:
                 d.tick(now)
-            advanced = self.steps < self._due
-            while self.steps < self._due:  # answer_first: the plant runs on to the next SYNC
+            advanced = self.steps < self._due and (self.defer_advance is None or not self.defer_advance())
+            while advanced and self.steps < self._due:  # answer_first: the plant runs on to the next SYNC
                 self._apply_outputs()
                 self.plant.advance(self.period_s)
                 self.steps += 1

@@ -8,7 +8,15 @@ the controller needs (F/T port, pty paths, CAN channels) as JSON to `--info` (an
 Lockstep (`--lockstep`): simulated time advances exactly one period per SYNC; on each SYNC the
 plant steps, the F/T sample of that step is published, then the drives answer (the controller
 waits for both, so a two-process run equals the in-process one). Wall-clock: the same, on the
-monotonic clock, with SYNCs arriving at the controller's rate.
+monotonic clock, with SYNCs arriving at the controller's rate; the buses are serial wires at
+their configured bitrate (hil_sim.wire: each TPDO is released when it would have finished on the
+real bus, and the plant steps once the cycle's TPDOs are out), unless `--no-wire-time`.
+
+`--stats FILE` writes where each SYNC's round trip went in this process, as JSON, on exit:
+answer_us (from reading the SYNC to every drive's TPDO queued: decode, state machine, encode),
+release_late_us (a TPDO's send after its modelled end on the wire: this process's wake-up),
+plant_us (the plant's period and the F/T sample of it, after the TPDOs), and the modelled
+SYNC -> last TPDO wire time per bus.
 """
 
 from __future__ import annotations
@@ -21,14 +29,33 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from drivers.wiring import DeviceConfig
+from hil_sim.frame_time import frame_bits
 from hil_sim.simulator import Simulator
+from hil_sim.wire import TimedBus, next_release
 from rtcontrol.core.clock import MonotonicClock, SteppedClock
 from rtcontrol.core.config import load_yaml
 
+PR_SET_TIMERSLACK = 29
+
+
+def _tight_timers() -> None:
+    """Sleep no longer than asked (Linux's 50 us default timer slack would delay every TPDO release)."""
+    import ctypes
+    import ctypes.util
+
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        libc.prctl(PR_SET_TIMERSLACK, 1, 0, 0, 0)
+    except (OSError, AttributeError):  # not Linux: the default slack
+        pass
+
 
 class SimulatorProcess:
-    def __init__(self, config_dir: Path, experiment: Path | None, lockstep: bool) -> None:
+    def __init__(self, config_dir: Path, experiment: Path | None, lockstep: bool, wire_time: bool = True,
+                 exact_stuffing: bool = False) -> None:
         self.devices = DeviceConfig.from_yaml(config_dir / "devices.yaml")
         ctl = load_yaml(config_dir / "controller.yaml")
         self.period_s = 1.0 / ctl.number("rate_hz", gt=0)
@@ -40,9 +67,17 @@ class SimulatorProcess:
             env_file = exp.file
         self.clock = SteppedClock() if lockstep else MonotonicClock()
         interface = self.devices.can.buses[0].interface
+        self.wire_time = wire_time and not lockstep  # lockstep: simulated time, no wall-clock wire
+
+        def wrap(bus: Any, cfg: Any) -> TimedBus:  # noqa: ANN401 - a python-can bus
+            return TimedBus(bus, cfg.bitrate, exact_stuffing=exact_stuffing)
+
         self.sim = Simulator(config_dir / "platform.yaml", self.devices, env, self.period_s, clock=self.clock,
                              can_interface=interface, environment_file=env_file,
-                             haptic="haptic" in env)
+                             haptic="haptic" in env, wrap_bus=wrap if self.wire_time else None)
+        self.wires = [b for b in self.sim.drives.buses if isinstance(b, TimedBus)]
+        self.stats_answer_ns: list[int] = []
+        self.stats_plant_ns: list[int] = []
         self.lockstep = lockstep
         self.busy_poll = False
         self.running = True
@@ -65,18 +100,68 @@ class SimulatorProcess:
         if not self.lockstep:
             sim.serve_wall_clock()  # TPDOs at once, the plant steps after; boards on their own threads
         spin = self.busy_poll
+        wires = self.wires
+        if wires:
+            _tight_timers()
+            for w in wires:
+                w.record_lateness = True
+            sim.drives.defer_advance = lambda: any(w.pending for w in wires)  # the TPDOs first, then the plant
+        drives = sim.drives
+        answer, plant = self.stats_answer_ns, self.stats_plant_ns
+        clock = time.monotonic_ns
         while self.running and (t_end is None or time.monotonic() < t_end):
+            timeout = 0.005 if self.lockstep else drives.idle_s(0.005)
+            if wires and (due := next_release(wires)) is not None:
+                timeout = min(timeout, max(0.0, due - time.monotonic()))
             if spin:
                 pass  # the drives are always awake: no wake-up latency between a SYNC and its TPDOs
             elif fds:  # wall clock: no later than the drives' next timer (heartbeat, 0x1016 consumer)
-                select.select(fds, [], [], 0.005 if self.lockstep else sim.drives.idle_s(0.005))
+                select.select(fds, [], [], timeout)
             else:
-                time.sleep(0.0005)
+                time.sleep(min(timeout, 0.0005))
+            for w in wires:
+                w.release()
+            syncs, steps = drives._answered, drives.steps
+            t0 = clock()
             sim.service()
+            t1 = clock()
+            if drives._answered != syncs:
+                answer.append(t1 - t0)
+            elif drives.steps != steps:
+                plant.append(t1 - t0)
+            for w in wires:
+                w.release()
+
+    def stats(self) -> dict:
+        """Where the SYNC round trips went in this process (see the module doc)."""
+
+        def pct(values: list[float]) -> dict:
+            if not values:
+                return {"n": 0}
+            a = np.asarray(values)
+            return {"n": len(values), "p50": round(float(np.percentile(a, 50)), 1),
+                    "p99": round(float(np.percentile(a, 99)), 1), "max": round(float(a.max()), 1)}
+
+        late = [t * 1e6 for w in self.wires for t in w.late_s]
+        can_cfg = self.devices.can
+        wire = {}
+        for b in can_cfg.buses:
+            n = sum(1 for d in can_cfg.drives if d.bus == b.name)
+            wire[b.name] = round((frame_bits(0) + n * frame_bits(8)) / b.bitrate * 1e6, 1)
+        return {
+            "wire_time": self.wire_time,
+            "answer_us": pct([t / 1000 for t in self.stats_answer_ns]),
+            "release_late_us": pct(late),
+            "plant_us": pct([t / 1000 for t in self.stats_plant_ns]),
+            "plant_compiled": bool(getattr(self.sim.plant, "compiled", False)),
+            "modelled_sync_to_last_tpdo_us": wire,
+        }
 
 
 def main(args: Any) -> int:
-    proc = SimulatorProcess(Path(args.config), Path(args.experiment) if args.experiment else None, args.lockstep)
+    proc = SimulatorProcess(Path(args.config), Path(args.experiment) if args.experiment else None, args.lockstep,
+                            wire_time=not getattr(args, "no_wire_time", False),
+                            exact_stuffing=bool(getattr(args, "exact_stuffing", False)))
     proc.busy_poll = bool(getattr(args, "busy_poll", False))
 
     def stop(signum: int, frame: object) -> None:
@@ -94,4 +179,6 @@ def main(args: Any) -> int:
         proc.serve(args.max_seconds)
     finally:
         proc.sim.close()
+        if getattr(args, "stats", None):
+            Path(args.stats).write_text(json.dumps(proc.stats(), sort_keys=True))
     return 0

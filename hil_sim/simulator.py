@@ -74,7 +74,9 @@ class Simulator:
         can_interface: str = "inproc",
         environment_file: str = "<experiment>",
         haptic: bool = False,
+        wrap_bus: Callable[[Any, Any], Any] | None = None,
     ) -> None:
+        """`wrap_bus(bus, bus_config)`: what the drives talk through instead of each opened bus (hil_sim.wire)."""
         platform, physics, sim_section = load_simulation(platform_yaml)
         self.platform = platform
         self.period_s = period_s
@@ -89,7 +91,11 @@ class Simulator:
         if can_interface in ("virtual", "inproc"):
             can_cfg = can_cfg.with_interface(can_interface, prefix)
         self.can_config = can_cfg
-        self.drives = DriveEmulator.from_config(can_cfg, self.plant, platform, period_s, clock=self.clock.seconds)
+        buses = None
+        if wrap_bus is not None:
+            buses = [wrap_bus(open_bus(b), b) for b in can_cfg.buses]
+        self.drives = DriveEmulator.from_config(can_cfg, self.plant, platform, period_s, clock=self.clock.seconds,
+                                                buses=buses)
         ft_cfg = device_config.ft
         cpf = ft_cfg.counts_per_force or 1_000_000.0
         cpt = ft_cfg.counts_per_torque or 1_000_000.0

@@ -33,7 +33,7 @@ class SimulatorChild:
 
     def __init__(self, config_dir: Path, experiment: Path | None = None, *, lockstep: bool = True,
                  start_timeout_s: float = 300.0, settle_s: float = 0.3, busy_poll: bool = False,
-                 fifo_priority: int = 0) -> None:
+                 fifo_priority: int = 0, extra_args: tuple[str, ...] = ()) -> None:
         """`fifo_priority` > 0: the child runs SCHED_FIFO at that priority when permitted (`self.fifo` says if),
         above a controller that polls for its answers, as the drives' own hardware would (wall clock)."""
         self.config_dir = Path(config_dir)
@@ -44,6 +44,7 @@ class SimulatorChild:
         self.busy_poll = busy_poll
         self.fifo_priority = fifo_priority
         self.fifo = False
+        self.extra_args = tuple(extra_args)  # more `hil-sim serve` options (--stats FILE, --no-wire-time)
         self.proc: subprocess.Popen | None = None
         self.info: dict = {}
         self._dir = tempfile.TemporaryDirectory(prefix="hil-sim-")
@@ -58,6 +59,7 @@ class SimulatorChild:
             args.append("--busy-poll")
         if self.experiment is not None:
             args += ["--experiment", str(self.experiment)]
+        args += self.extra_args
         self.fifo = fifo_permitted(self.fifo_priority)
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True,
                                      preexec_fn=fifo_preexec(self.fifo_priority) if self.fifo else None)
