@@ -24,7 +24,6 @@ import can
 
 from hil_sim.frame_time import WireClock, exact_frame_bits, frame_bits
 
-
 _WORST = {ext: [frame_bits(n, extended=ext) for n in range(9)] for ext in (False, True)}
 
 
