@@ -32,6 +32,18 @@ a queue.Queue with its locks, and a notify per receiver:
   logging), applying can_filters itself, so recv(0) skips all rejected frames queued (BusABC.recv(0)
   returns None after the first); only a recv that must wait goes through BusABC.recv.
 
+Socket mode (`raw_endpoint()`, the controller's cyclic path, drivers.canopen402.rawframes): the
+first raw endpoint opened on a channel moves every bus of that channel, and every bus that joins
+it later, from its deque onto a Unix datagram socketpair (frames already queued move first, in
+order). A frame is then one datagram per receiver: SocketCAN's 16-byte struct can_frame followed by
+the sender's timestamp (8 bytes, float64; a raw reader's recv_into(buf, 16) truncates it away), so
+the controller's frame path makes the system calls a PC's does on SocketCAN (one recv_into per
+frame in, one send per frame and receiver out) and the bench measures them; Messages are decoded
+on the receiving side (the simulator's). In socket mode a receiver's queue is bounded by the
+socket's buffer (~1000 frames): a send that finds it full delivers to the others and raises as a
+full `rx_queue_size` does; `pending()` says only whether a frame waits (0 or 1); the blocking recv
+waits in select() on the socket. The channel stays in socket mode until its last bus leaves.
+
 `register()` adds "inproc" to python-can's backend table (no entry point needed for
 `can.Bus(interface="inproc", ..., ignore_config=True)`; without ignore_config python-can checks its
 import-time VALID_INTERFACES, which only the `can.interface` entry point extends).
@@ -39,6 +51,11 @@ import-time VALID_INTERFACES, which only the `can.interface` entry point extends
 
 from __future__ import annotations
 
+import contextlib
+import errno
+import select
+import socket
+import struct
 import threading
 import time
 from collections import deque
@@ -52,11 +69,19 @@ INTERFACE = "inproc"
 
 
 class _Channel:
-    __slots__ = ("name", "receivers")
+    __slots__ = ("name", "receivers", "sockets")
 
     def __init__(self, name: Hashable) -> None:
         self.name = name
         self.receivers: tuple[InprocBus, ...] = ()
+        self.sockets = False  # socket mode (a raw endpoint was opened on this channel)
+
+
+_FRAME = struct.Struct("=IB3x8s")  # struct can_frame: can_id (+ EFF/RTR/ERR flags), len, pad, data
+_STAMPED = struct.Struct("=IB3x8sd")  # socket mode: the frame, then the sender's timestamp
+_TS = struct.Struct("=d")
+_EFF, _RTR, _ERR = 0x80000000, 0x40000000, 0x20000000
+_WAIT_SLICE_S = 0.05  # a blocking recv in socket mode re-checks for shutdown this often
 
 
 _channels: dict[Hashable, _Channel] = {}
@@ -92,13 +117,131 @@ class InprocBus(can.BusABC):
         self._waiters = 0
         self._state = BusState.ACTIVE
         self._open = True
+        self._rx_r: socket.socket | None = None  # socket mode: this bus's receive end
+        self._rx_w: socket.socket | None = None  # and the end senders write to
+        self._txbuf = bytearray(_STAMPED.size)
+        self._rxbuf = bytearray(_STAMPED.size)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         with _channels_lock:
             chan = _channels.get(channel)
             if chan is None:
                 chan = _channels[channel] = _Channel(channel)
+            if chan.sockets:
+                self._to_sockets()
             chan.receivers = (*chan.receivers, self)
         self._chan = chan
+
+    # --- socket mode ----------------------------------------------------------------------------
+    def _to_sockets(self) -> None:
+        """This bus's receive queue onto a socketpair, the frames queued so far first (under _channels_lock)."""
+        if self._rx_r is not None or self.rx_queue_size:
+            return  # a bounded queue (a test's slow receiver) keeps its deque and its exact bound
+        r, w = socket.socketpair(socket.AF_UNIX, socket.SOCK_DGRAM)
+        r.setblocking(False)
+        w.setblocking(False)
+        with contextlib.suppress(OSError):
+            w.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)  # capped by net.core.wmem_max
+        while self._queue:
+            m = self._queue.popleft()
+            w.send(_pack_stamped(m, m.timestamp))
+        self._rx_r, self._rx_w = r, w
+
+    def raw_endpoint(self) -> InprocRawEndpoint:
+        """The cyclic frame path (see the module docstring): puts this bus's channel in socket mode."""
+        if not self._open:
+            raise can.CanOperationError("Cannot operate on a closed bus")
+        with _channels_lock:
+            self._chan.sockets = True
+            for rx in self._chan.receivers:
+                rx._to_sockets()
+        return InprocRawEndpoint(self)
+
+    def _send_raw(self, frame: bytearray) -> None:
+        """A packed 16-byte frame to every receiver's socket (socket mode; the raw endpoint's send)."""
+        if not self._open:
+            raise OSError(errno.EBADF, "inproc bus is closed")
+        if self._state is not BusState.ACTIVE:
+            raise OSError(errno.ENETDOWN, f"inproc bus state {self._state.name}")
+        tx = self._txbuf
+        tx[:16] = frame
+        _TS.pack_into(tx, 16, self._clock())
+        full = False
+        for rx in self._chan.receivers:
+            if rx is self and not self.receive_own_messages:
+                continue
+            w = rx._rx_w
+            if w is None:  # a bounded deque receiver (or one that left the channel in between)
+                if rx._open and not rx._offer(tx, rx is self):
+                    full = True
+                continue
+            try:
+                w.send(tx)
+            except BlockingIOError:
+                full = True
+            except OSError:
+                pass  # the receiver left the channel meanwhile (its socket closed)
+        if full:
+            raise OSError(errno.ENOBUFS, "Transmit buffer full: a receiver's inproc queue is full")
+
+    def _offer(self, stamped: bytearray, own: bool) -> bool:
+        """A raw frame into this deque-mode bus's queue; False if its bound is reached."""
+        q = self._queue
+        if self.rx_queue_size and len(q) >= self.rx_queue_size:
+            return False
+        m = self._decode(stamped, _STAMPED.size)
+        m.is_rx = not own
+        q.append(m)
+        if self._waiters:
+            with self._cond:
+                self._cond.notify()
+        return True
+
+    def _take_socket(self, r: socket.socket) -> can.Message | None:
+        """One frame from this bus's socket as a Message, or None if none waits."""
+        buf = self._rxbuf
+        try:
+            n = r.recv_into(buf)
+        except BlockingIOError:
+            return None
+        except OSError as exc:
+            raise can.CanOperationError(f"inproc {self.channel_id!r}: {exc}") from exc
+        return self._decode(buf, n)
+
+    def _decode(self, buf: bytearray, n: int) -> can.Message:
+        cid, dlc, payload = _FRAME.unpack_from(buf, 0)
+        ts = _TS.unpack_from(buf, 16)[0] if n == _STAMPED.size else self._clock()
+        m = _new_message(_Message)
+        m.timestamp = ts
+        m.arbitration_id = cid & 0x1FFFFFFF
+        m.is_extended_id = bool(cid & _EFF)
+        m.is_remote_frame = bool(cid & _RTR)
+        m.is_error_frame = bool(cid & _ERR)
+        m.channel = self._chan.name  # type: ignore[assignment]  # any hashable, as send() does
+        m.dlc = dlc
+        m.data = bytearray(payload[: 0 if m.is_remote_frame else min(dlc, 8)])
+        m.is_fd = False
+        m.is_rx = True
+        m.bitrate_switch = False
+        m.error_state_indicator = False
+        return m
+
+    def _recv_socket(self, r: socket.socket, timeout: float | None) -> can.Message | None:
+        deadline = None if timeout is None else time.monotonic() + timeout
+        while True:
+            m = self._take_socket(r)
+            if m is not None and (self._filters is None or self._matches_filters(m)):
+                return m
+            if m is not None:
+                continue
+            left = _WAIT_SLICE_S if deadline is None else min(_WAIT_SLICE_S, deadline - time.monotonic())
+            if left <= 0:
+                return None
+            if not self._open:
+                raise can.CanOperationError("Cannot operate on a closed bus")
+            try:
+                select.select([r], [], [], left)
+            except (OSError, ValueError) as exc:  # closed under us
+                raise can.CanOperationError("Cannot operate on a closed bus") from exc
 
     # --- transmit -------------------------------------------------------------------------------
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
@@ -109,9 +252,21 @@ class InprocBus(can.BusABC):
         ts = msg.timestamp if self.preserve_timestamps else self._clock()
         name = self._chan.name
         full = False
+        packed = b""
         for rx in self._chan.receivers:
             own = rx is self
             if own and not self.receive_own_messages:
+                continue
+            w = rx._rx_w
+            if w is not None:  # socket mode
+                if not packed:
+                    packed = _pack_stamped(msg, ts)  # bytes of its own: sends from several threads stay apart
+                try:
+                    w.send(packed)
+                except BlockingIOError:
+                    full = True
+                except OSError:
+                    pass  # the receiver left the channel meanwhile (its socket closed)
                 continue
             q = rx._queue
             if rx.rx_queue_size and len(q) >= rx.rx_queue_size:
@@ -142,6 +297,9 @@ class InprocBus(can.BusABC):
 
     # --- receive --------------------------------------------------------------------------------
     def recv(self, timeout: float | None = None) -> can.Message | None:
+        r = self._rx_r
+        if r is not None and self._open:
+            return self._recv_socket(r, timeout)
         if self._open:
             q = self._queue
             # `if q` first: an empty recv(0), twice per bus and cycle, must not raise IndexError (~1 us).
@@ -198,7 +356,10 @@ class InprocBus(can.BusABC):
                 self._waiters -= 1
 
     def pending(self) -> int:
-        """Frames waiting in this bus's receive queue."""
+        """Frames waiting in this bus's receive queue (socket mode: 1 if any waits, else 0)."""
+        r = self._rx_r
+        if r is not None:
+            return 1 if select.select([r], [], [], 0)[0] else 0
         return len(self._queue)
 
     # --- state and lifetime ---------------------------------------------------------------------
@@ -222,6 +383,10 @@ class InprocBus(can.BusABC):
             with self._cond:
                 self._cond.notify_all()
             self._queue.clear()
+            for sock in (self._rx_r, self._rx_w):
+                if sock is not None:
+                    sock.close()
+            self._rx_w = None
         super().shutdown()
 
     @staticmethod
@@ -229,6 +394,33 @@ class InprocBus(can.BusABC):
         with _channels_lock:
             names = list(_channels)
         return [{"interface": INTERFACE, "channel": name} for name in names]
+
+
+class InprocRawEndpoint:
+    """recv_into / send of 16-byte frames on an InprocBus in socket mode (drivers.canopen402.rawframes)."""
+
+    def __init__(self, bus: InprocBus) -> None:
+        assert bus._rx_r is not None
+        self.bus = bus
+        self.rx = bus._rx_r  # the datagrams themselves: one recv_into per frame
+        self.send = bus._send_raw  # one send per receiver
+
+    def datagram(self, buf: bytearray, n: int) -> bool:
+        return False  # only frames travel on an inproc socket (n == 16 after truncation)
+
+
+def _pack_stamped(msg: can.Message, ts: float) -> bytes:
+    cid = msg.arbitration_id
+    if msg.is_extended_id:
+        cid |= _EFF
+    if msg.is_remote_frame:
+        cid |= _RTR
+    if msg.is_error_frame:
+        cid |= _ERR
+    data = bytes(msg.data or b"")
+    if len(data) > 8:
+        raise can.CanOperationError("inproc in socket mode carries classic CAN frames (at most 8 data bytes)")
+    return _STAMPED.pack(cid, msg.dlc if msg.is_remote_frame else len(data), data, ts)
 
 
 def channels() -> dict[Hashable, int]:

@@ -22,6 +22,9 @@ pay). Frames travel in SocketCAN's own 16-byte `struct can_frame` layout.
   sender's transmission itself never fails: on a CAN bus another node's overrun is not the
   sender's error.
 - recv(0) without filters is one syscall; a blocking recv waits in select() on the socket.
+- `raw_endpoint()`: the cyclic path without Messages (drivers.canopen402.rawframes): recv_into of
+  the 16-byte frames straight off the socket (membership datagrams handed back to the bus), and a
+  send of a packed frame that is one sendto per peer, as SocketCAN's is one send.
 - Classic CAN only (8 data bytes; no CAN FD); error frames and RTR pass as flags in the id.
 """
 
@@ -129,6 +132,10 @@ class LocalCanBus(can.BusABC):
             raise can.CanOperationError("localcan carries classic CAN frames (at most 8 data bytes)")
         buf = self._buf
         _FRAME.pack_into(buf, 0, cid, msg.dlc if msg.is_remote_frame else n, bytes(data or b""))
+        self._send_frame(buf)
+
+    def _send_frame(self, buf: bytearray) -> None:
+        """One packed 16-byte frame to every peer (the raw endpoint's send, and send's)."""
         sock = self._sock
         gone = None
         for slot, addr in self._peers.items():
@@ -179,10 +186,21 @@ class LocalCanBus(can.BusABC):
                 raise can.CanOperationError(f"localcan {self.channel_id!r}: {exc}") from exc
             if len(data) == 16:
                 return self._decode(data, True)
-            if len(data) == 5 and data[:4] == _HELLO:
-                self._peers[data[4]] = _address(self.channel_id, data[4])
-            elif len(data) == 5 and data[:4] == _BYE:
-                self._peers.pop(data[4], None)
+            self._membership(data)
+
+    def _membership(self, data: bytes | bytearray) -> bool:
+        """A HELLO or BYE datagram: a peer joins or leaves. False for anything else (not ours)."""
+        if len(data) == 5 and data[:4] == _HELLO:
+            self._peers[data[4]] = _address(self.channel_id, data[4])
+        elif len(data) == 5 and data[:4] == _BYE:
+            self._peers.pop(data[4], None)
+        else:
+            return False
+        return True
+
+    def raw_endpoint(self) -> LocalRawEndpoint:
+        """The cyclic frame path on this bus's socket (see the module docstring)."""
+        return LocalRawEndpoint(self)
 
     def recv(self, timeout: float | None = None) -> can.Message | None:
         if self._open and timeout == 0:
@@ -222,6 +240,18 @@ class LocalCanBus(can.BusABC):
     @staticmethod
     def _detect_available_configs() -> list[can.typechecking.AutoDetectedConfig]:
         return []
+
+
+class LocalRawEndpoint:
+    """recv_into / send of 16-byte frames on a LocalCanBus's own socket (drivers.canopen402.rawframes)."""
+
+    def __init__(self, bus: LocalCanBus) -> None:
+        self.bus = bus
+        self.rx = bus._sock  # the datagrams themselves: one recv_into per frame
+        self.send = bus._send_frame  # bound: one sendto per peer, no Message
+
+    def datagram(self, buf: bytearray, n: int) -> bool:
+        return self.bus._membership(bytes(buf[:n]))
 
 
 class _suppress_os_error:  # noqa: N801 - used like contextlib.suppress, without its per-call cost

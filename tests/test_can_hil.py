@@ -274,33 +274,31 @@ def test_malformed_frames_are_counted_and_ignored(rig):
     assert kinds(ev) == [(0, FaultKind.EMCY)] * 3 and {e.code for e in ev} == {cc.EMCY_PDO_LENGTH}
 
 
-class FlakyBus:
-    """Wraps a bus; sends fail like a full socketcan transmit queue while `failing`."""
+class FlakyEndpoint:
+    """Wraps a bus's raw frame endpoint; sends fail like a full socketcan transmit queue while `failing`."""
 
-    def __init__(self, bus: can.BusABC) -> None:
-        self.bus = bus
+    def __init__(self, ep) -> None:  # noqa: ANN001
+        self.ep = ep
+        self.rx = ep.rx
         self.failing = False
         self.errors = 0
 
-    def send(self, msg, timeout=None):  # noqa: ANN001, ANN201
+    def send(self, frame) -> None:  # noqa: ANN001
         if self.failing:
             self.errors += 1
             if self.errors % 2:
                 raise can.CanOperationError("Transmit buffer full")
-            raise can.CanOperationError("Failed to transmit: No buffer space available", errno.ENOBUFS)
-        self.bus.send(msg, timeout)
+            raise OSError(errno.ENOBUFS, "No buffer space available")
+        self.ep.send(frame)
 
-    def recv(self, timeout=None):  # noqa: ANN001, ANN201
-        return self.bus.recv(timeout)
-
-    def shutdown(self) -> None:
-        self.bus.shutdown()
+    def datagram(self, buf, n) -> bool:  # noqa: ANN001
+        return self.ep.datagram(buf, n)
 
 
 def test_transmit_buffer_full_is_a_counted_fault_not_a_crash(rig):
     run(rig, 2)
-    flaky = FlakyBus(rig.drives.buses[1])
-    rig.drives.buses[1] = flaky
+    flaky = FlakyEndpoint(rig.drives.endpoints[1])
+    rig.drives.endpoints[1] = flaky
     flaky.failing = True
     fb = run(rig, 5)
     assert fb.tx_errors == flaky.errors > 0

@@ -3,7 +3,12 @@
 Start-up (`start`, blocking, before the loop runs) uses canopen's NMT master and SDO client over a
 canopen.Network on each bus: pre-operational, map the PDOs, set the mode, heartbeats, walk the CiA 402
 state machine to Operation enabled, NMT start. Then canopen's notifier thread is stopped and the
-cycle reads frames with `bus.recv(0)` itself: no thread steals the GIL from the real-time loop.
+cycle reads and writes frames itself: no thread steals the GIL from the real-time loop.
+
+The cycle's frames never become python-can Messages: each bus's raw endpoint
+(drivers.canopen402.rawframes; on SocketCAN the bus's own CAN_RAW socket) reads every frame with
+one `recv_into` into a preallocated 16-byte struct can_frame and dispatches on `unpack_from`;
+SYNC, heartbeat and the RPDOs are preallocated frames, the RPDOs packed in place, each one `send`.
 
 Per cycle (the control loop's contract, libfranka style):
 
@@ -32,6 +37,7 @@ import canopen
 from canopen.sdo import SdoAbortedError, SdoCommunicationError
 
 from drivers.canopen402 import codecs as cc
+from drivers.canopen402 import rawframes as rf
 from drivers.canopen402.bus import open_buses
 from drivers.canopen402.config import CanConfig
 from drivers.canopen402.statemachine import (
@@ -58,8 +64,12 @@ _OPERATION_ENABLED = State402.OPERATION_ENABLED
 _FAULT = State402.FAULT
 _FAULT_REACTION_ACTIVE = State402.FAULT_REACTION_ACTIVE
 _ENABLED = Target.ENABLED
-_unpack_tpdo = cc.TPDO1.unpack_from
+_unpack_tpdo = cc.TPDO1.unpack_from  # at offset 8 of a raw frame
 _pack_rpdo = cc.RPDO1.pack_into
+_unpack_head = rf.HEAD.unpack_from  # can_id (with the EFF/RTR/ERR flags: never in a table), len
+_FRAME_SIZE = rf.FRAME_SIZE
+_DONTWAIT = rf.MSG_DONTWAIT
+_pc = time.perf_counter_ns
 _INT16_MAX, _INT16_MIN = cc.INT16_MAX, cc.INT16_MIN
 _TPDO_DLC, _HB_DLC, _EMCY_DLC = cc.TPDO1_DLC, cc.HEARTBEAT_DLC, cc.EMCY_DLC
 _BUS_ERRORS = (can.CanError, OSError)  # what a full transmit queue / ENOBUFS raises from bus.send
@@ -120,6 +130,7 @@ class LegFeedback:
     __slots__ = (
         "cycle", "statusword", "counts", "length_m", "velocity_m_per_s", "state", "fresh",
         "consecutive_missing", "heartbeat_lost", "all_fresh", "all_enabled", "any_fault", "tx_errors",
+        "sync_to_last_tpdo_ns",
     )  # fmt: skip
 
     def __init__(self, n: int, length0: float) -> None:
@@ -136,6 +147,8 @@ class LegFeedback:
         self.all_enabled = False
         self.any_fault = False
         self.tx_errors = 0
+        # wall time (perf_counter) from this cycle's SYNC send to the read of its last TPDO; -1 until all came
+        self.sync_to_last_tpdo_ns = -1
 
 
 @dataclass(frozen=True)
@@ -156,6 +169,7 @@ class DriveHealth:
     tx_errors: tuple[int, ...]  # per bus
     nan_commands: int
     emcy_log: tuple[EmcyRecord, ...]
+    rx_errors: tuple[int, ...] = ()  # per bus: reads that failed (interface down...); the cycle goes on
 
 
 class LegDrives:
@@ -193,16 +207,14 @@ class LegDrives:
             t[cc.COB_EMCY + d.node_id] = _EMCY << 3 | leg
             t[cc.COB_HEARTBEAT + d.node_id] = _HB << 3 | leg
             t[cc.COB_SDO_TX + d.node_id] = _SDO << 3 | leg
-        self._sync_msgs = [can.Message(arbitration_id=cc.COB_SYNC, data=b"", is_extended_id=False) for _ in buses]
-        hb_id = cc.COB_HEARTBEAT + cfg.controller_node_id
-        self._hb_msgs = [
-            can.Message(arbitration_id=hb_id, data=bytes([cc.NMT_STATE_OPERATIONAL]), is_extended_id=False)
-            for _ in buses
-        ]
-        self._rpdo_msgs = [
-            can.Message(arbitration_id=cc.COB_RPDO1 + d.node_id, data=bytearray(cc.RPDO1_DLC), is_extended_id=False)
-            for d in cfg.drives
-        ]
+        # The cycle's frames, preallocated (the kernel copies them at send: one of each serves every bus)
+        self._sync_frame = rf.frame(cc.COB_SYNC)
+        self._hb_frame = rf.frame(cc.COB_HEARTBEAT + cfg.controller_node_id, bytes([cc.NMT_STATE_OPERATIONAL]))
+        self._rpdo_frames = [rf.frame(cc.COB_RPDO1 + d.node_id, bytes(cc.RPDO1_DLC)) for d in cfg.drives]
+        self._rxbuf = bytearray(_FRAME_SIZE)
+        # each bus's raw frame path (on inproc this moves the channel onto sockets: do it before start-up)
+        self.endpoints: list[rf.RawEndpoint] = [rf.raw_endpoint(b) for b in self.buses]
+        self._sync_ns = 0
         self._zeros = [0.0] * n
         # collect() sleeps in select() on the buses' sockets until the TPDOs or the deadline, when every
         # bus has one (socketcan, localcan) and the config does not ask for spinning: a spinning CPU
@@ -248,6 +260,7 @@ class LegDrives:
         self._malformed = [0] * n
         self._unknown = [0] * len(self.buses)
         self._tx_errors = [0] * len(self.buses)
+        self._rx_errors = [0] * len(self.buses)
         self._tx_fault = [False] * len(self.buses)
         self._nan = 0
 
@@ -378,10 +391,12 @@ class LegDrives:
         self._wrote = False
         # _send inlined here and in write (same code): saves a method call on each of the ~9 frames a
         # cycle sends; only the rare error path goes through a call (_tx_failed).
-        buses, tx_fault = self.buses, self._tx_fault
-        for b, msg in enumerate(self._sync_msgs):
+        self.fb.sync_to_last_tpdo_ns = -1
+        eps, tx_fault, sync = self.endpoints, self._tx_fault, self._sync_frame
+        self._sync_ns = _pc()
+        for b in range(len(eps)):
             try:
-                buses[b].send(msg, 0.0)
+                eps[b].send(sync)
             except _BUS_ERRORS:
                 self._tx_failed(b)
             else:
@@ -393,8 +408,8 @@ class LegDrives:
         if self._hb_due or now - self._last_own_hb_ns >= self._hb_period_ns:
             self._hb_due = False
             self._last_own_hb_ns = now
-            for b in range(len(buses)):
-                self._send(b, self._hb_msgs[b])  # not every cycle: the plain method will do
+            for b in range(len(eps)):
+                self._send(b, self._hb_frame)  # not every cycle: the plain method will do
 
     def wait_for_feedback(self, timeout_s: float) -> bool:
         """Block (wall clock) until every drive's TPDO for this SYNC is in; True if they all came.
@@ -476,7 +491,7 @@ class LegDrives:
         """Send every drive's RPDO: the controlword for its target and the armature voltage (V)."""
         states = self.fb.state
         target, reset, last = self._target, self._reset_pending, self._last_cw
-        msgs, bus_of, buses, tx_fault = self._rpdo_msgs, self._bus_of, self.buses, self._tx_fault
+        frames, bus_of, eps, tx_fault = self._rpdo_frames, self._bus_of, self.endpoints, self._tx_fault
         for i in range(self.n):
             t = target[i]
             if reset[i]:
@@ -498,12 +513,12 @@ class LegDrives:
                         mv = _INT16_MAX
                     elif mv < _INT16_MIN:
                         mv = _INT16_MIN
-            msg = msgs[i]
-            _pack_rpdo(msg.data, 0, cw, mv)
+            frame = frames[i]
+            _pack_rpdo(frame, 8, cw, mv)  # in place, behind the frame's head
             last[i] = cw
             b = bus_of[i]
             try:  # _send inlined, as in send_sync
-                buses[b].send(msg, 0.0)
+                eps[b].send(frame)
             except _BUS_ERRORS:
                 self._tx_failed(b)
             else:
@@ -539,10 +554,10 @@ class LegDrives:
             self._target[i] = target
 
     # --- frames in/out --------------------------------------------------------------------------
-    def _send(self, b: int, msg: can.Message) -> None:
+    def _send(self, b: int, frame: bytearray) -> None:
         """Send without raising; send_sync and write inline this same code for their per-cycle frames."""
         try:
-            self.buses[b].send(msg, 0.0)
+            self.endpoints[b].send(frame)
         except _BUS_ERRORS:
             self._tx_failed(b)
         else:
@@ -560,26 +575,35 @@ class LegDrives:
     def _drain(self, late: bool) -> None:
         """Dispatch every queued frame; late=True: TPDOs still queued belong to the previous SYNC."""
         fb = self.fb
-        for b, bus in enumerate(self.buses):
+        buf = self._rxbuf
+        for b, ep in enumerate(self.endpoints):
             table = self._tables[b]
-            recv = bus.recv  # bound once per bus, not per frame
+            recv_into = ep.rx.recv_into  # bound once per bus, not per frame
             while True:
-                msg = recv(0.0)
-                if msg is None:
+                try:
+                    n = recv_into(buf, _FRAME_SIZE, _DONTWAIT)
+                except BlockingIOError:
                     break
-                entry = table.get(msg.arbitration_id)
-                if entry is None or msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame:
+                except OSError:  # the interface went down...: counted; the missing TPDOs become the fault
+                    self._rx_errors[b] += 1
+                    break
+                if n != _FRAME_SIZE:
+                    if not ep.datagram(buf, n):
+                        self._unknown[b] += 1
+                    continue
+                cid, dlc = _unpack_head(buf, 0)
+                entry = table.get(cid)
+                if entry is None:  # extended, remote and error frames carry flags in cid: never in a table
                     self._unknown[b] += 1
                     continue
                 kind, leg = entry >> 3, entry & 7
-                data = msg.data
                 if kind == _TPDO:
                     # The TPDO handler, inlined: six per cycle, each a method call saved. Heartbeats
                     # and EMCYs are rare and keep their methods.
-                    if len(data) != _TPDO_DLC:
+                    if dlc != _TPDO_DLC:
                         self._malformed[leg] += 1
                         continue
-                    sw, counts, vel = _unpack_tpdo(data)
+                    sw, counts, vel = _unpack_tpdo(buf, 8)
                     fb.statusword[leg] = sw
                     fb.counts[leg] = counts
                     fb.length_m[leg] = self.length_min + counts * self.mpc
@@ -595,16 +619,18 @@ class LegDrives:
                     else:
                         fb.fresh[leg] = True
                         self._pending -= 1
+                        if not self._pending:
+                            fb.sync_to_last_tpdo_ns = _pc() - self._sync_ns
                 elif kind == _HB:
-                    if len(data) != _HB_DLC:
+                    if dlc != _HB_DLC:
                         self._malformed[leg] += 1
                         continue
-                    self._on_heartbeat(leg, data[0] & 0x7F)
+                    self._on_heartbeat(leg, buf[8] & 0x7F)
                 elif kind == _EMCY:
-                    if len(data) != _EMCY_DLC:
+                    if dlc != _EMCY_DLC:
                         self._malformed[leg] += 1
                         continue
-                    self._on_emcy(leg, data)
+                    self._on_emcy(leg, bytes(buf[8:16]))
                 # _SDO: a late SDO response after start-up; nothing waits for it.
 
     def _on_state_change(self, leg: int, old: State402, new: State402, sw: int) -> None:
@@ -625,7 +651,7 @@ class LegDrives:
             if self.started and state != cc.NMT_STATE_OPERATIONAL:
                 self.events.append(DriveEvent(self.cycle, leg, DriveEventKind.NMT_NOT_OPERATIONAL, state))
 
-    def _on_emcy(self, leg: int, data: bytearray) -> None:
+    def _on_emcy(self, leg: int, data: bytes) -> None:
         e = cc.decode_emcy(data)
         self.emcy_log.append(EmcyRecord(self.cycle, leg, e.code, e.register, e.data))
         if not e.is_reset:
@@ -656,6 +682,7 @@ class LegDrives:
             tx_errors=tuple(self._tx_errors),
             nan_commands=self._nan,
             emcy_log=tuple(self.emcy_log),
+            rx_errors=tuple(self._rx_errors),
         )
 
     def close(self) -> None:

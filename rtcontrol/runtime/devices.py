@@ -56,6 +56,8 @@ class DriveFeedback(Protocol):
     def all_fresh(self) -> bool: ...
     @property
     def all_enabled(self) -> bool: ...
+    @property
+    def sync_to_last_tpdo_ns(self) -> int: ...  # wall time SYNC out -> last TPDO read, -1 if one did not come
 
 
 class DriveEvent(Protocol):
@@ -163,6 +165,7 @@ class _Nothing:
     fresh = (False,) * 6
     state: tuple[Named, ...] = ()
     all_fresh = all_enabled = False
+    sync_to_last_tpdo_ns = -1
     fz_base = 0.0
     sensor = wrench = (0.0,) * 6
     age = fault = status = 0

@@ -66,6 +66,13 @@ _ARMED = frozenset({State.ENABLING, State.HOLD, State.RUNNING, State.STOPPING})
 _ENERGISED = frozenset({State.HOLD, State.RUNNING, State.STOPPING})  # drives enabled and the law running
 _STOPPED = frozenset({State.FAULT, State.ESTOP})
 
+# Where one cycle's time went (ControlLoop.split_ns, ns, the embedded simulator's foreign time removed):
+# SYNC out, the wait for (and dispatch of) the TPDOs, the F/T read, the e-stop poll, the update (operator
+# commands, supervisor, law), the RPDO write, the telemetry record (after compute_us is taken: not in it).
+CYCLE_SPLIT: tuple[str, ...] = ("sync", "tpdo_wait", "ft", "estop", "update", "rpdo", "record")
+SPLIT_SYNC, SPLIT_TPDO, SPLIT_FT, SPLIT_ESTOP, SPLIT_UPDATE, SPLIT_RPDO, SPLIT_RECORD = range(len(CYCLE_SPLIT))
+_pc = time.perf_counter_ns
+
 
 class ControlLoop:
     """Runs cycles; operator commands arrive through `command()` (queued, applied in the next read)."""
@@ -130,6 +137,8 @@ class ControlLoop:
         self._haptic_ref = [0.0] * 6
         self.wakeup_latency_us = math.nan
         self.compute_us = 0.0
+        # this cycle's time per CYCLE_SPLIT part (ns), refilled in place; qualify reads it after each step
+        self.split_ns = [0] * len(CYCLE_SPLIT)
         self.foreign_us = 0.0  # this cycle's time in devices' foreign work (the embedded simulator), not in compute_us
         self.deadline_ns = 0
         self.finished_runs = 0
@@ -206,32 +215,51 @@ class ControlLoop:
     # --- one period ------------------------------------------------------------------------------
     def step(self) -> None:
         """One control cycle: read -> update -> write -> record (lockstep: the clock advances one period first)."""
-        t_start = time.perf_counter_ns()
+        t_start = _pc()
         if self.lockstep and self.advance_clock is not None:
             self.advance_clock(self.period_ns)
         now = self.clock_ns()
         self.cycle += 1
         m = self.read(now)
+        split = self.split_ns
+        t = _pc()
         volts = self.update(m)
+        t_update = _pc()
+        split[SPLIT_UPDATE] = t_update - t
+        foreign = self.dev.foreign
+        foreign_sync = foreign.ns  # the simulator's time in send_sync (the embedded one's step)
         self.dev.drives.write(volts)  # write: every drive's RPDO (inline: one call less per cycle)
-        foreign_ns = self.dev.foreign.ns
-        self.compute_us = (time.perf_counter_ns() - t_start - foreign_ns) / 1000.0
+        t_end = _pc()
+        foreign_ns = foreign.ns
+        split[SPLIT_RPDO] = t_end - t_update - (foreign_ns - foreign_sync)
+        self.compute_us = (t_end - t_start - foreign_ns) / 1000.0
         self.foreign_us = foreign_ns / 1000.0
         ring = self.ring
         if ring is not None:
             self._record(ring, m)
+            split[SPLIT_RECORD] = _pc() - t_end
+        else:
+            split[SPLIT_RECORD] = 0
 
     def read(self, now: int) -> MeasuredState:
         """SYNC, every device's input and the operator's commands, into the one MeasuredState."""
-        dev, m = self.dev, self.measured
+        dev, m, split = self.dev, self.measured, self.split_ns
         drives = dev.drives
+        t0 = _pc()
         drives.send_sync()
+        t1 = _pc()
+        split[SPLIT_SYNC] = t1 - t0 - dev.foreign.ns
         fb = drives.collect(None if self.lockstep else now + self._collect_wait_ns)
+        t2 = _pc()
+        split[SPLIT_TPDO] = t2 - t1
         mp = self.law.measured_pose
         ft = dev.ft.read((mp[3], mp[4], mp[5]))
+        t3 = _pc()
+        split[SPLIT_FT] = t3 - t2
         estop = dev.estop
         if estop is not None:
             estop.poll(now)
+        split[SPLIT_ESTOP] = _pc() - t3
         self._apply_commands(now)
         m.cycle = self.cycle
         m.now_ns = now
@@ -240,6 +268,12 @@ class ControlLoop:
         m.force = -ft.fz_base  # the object pushes the tool down: pressing is positive
         m.estop_bits = estop.reason_bits if estop is not None else 0  # after a reset command of this cycle
         return m
+
+    @property
+    def sync_to_last_tpdo_us(self) -> float:
+        """This cycle's SYNC -> last TPDO, as the controller saw it (us; NaN when a TPDO did not come)."""
+        ns = self.measured.drives.sync_to_last_tpdo_ns
+        return ns / 1000.0 if ns >= 0 else math.nan
 
     def update(self, m: MeasuredState) -> Sequence[float]:
         """Supervise, act on the state, run the law: this cycle's six volts (zeros unless energised)."""
