@@ -2,8 +2,9 @@
 
 One UDP socket, non-blocking, connected to the sensor (so the kernel drops other sources; with
 `kernel_filter: false` it is not, and every foreign datagram is seen and counted). Each `read()`
-drains every queued datagram with recvfrom_into into one preallocated buffer, keeps the newest valid
-record, and returns the same preallocated `FtSample` every call (copy what you keep).
+drains every queued datagram into one preallocated buffer (connected: `recv_into`, no source address
+built; unconnected: `recvfrom_into`), keeps the newest valid record, and returns the same
+preallocated `FtSample` every call (copy what you keep).
 
 Per datagram: foreign source -> dropped, `foreign`; length < 36 -> `short`; > 36 -> `long`;
 rdt_sequence duplicate -> `duplicates`; older (within rdt.REORDER_WINDOW, modulo 2^32) ->
@@ -15,8 +16,8 @@ A read with no new record ages the sample by one period; `timeout_periods` conse
 report FtFault.TIMEOUT (not latched: it clears on the next record; `counters.timeouts` counts them).
 
 Start-up (`start()`) may block: the HTTP calibration fetch (counts_per_force/torque: auto).
-The per-cycle path (`read`) never blocks, logs, formats text, or allocates beyond one tuple per
-datagram (recvfrom's address and struct.unpack_from's values).
+The per-cycle path (`read`) never blocks, logs, formats text, or allocates beyond struct.unpack_from's
+tuples: the record header (sequence, status) per datagram, the six counts of the one record used.
 """
 
 from __future__ import annotations
@@ -38,6 +39,10 @@ from .frames import Mount, SensorMount, WrenchFrames
 from .lowpass import LowPass6
 
 RECV_BUFFER = 2048  # larger than any sane datagram on the link; a full buffer is counted as long
+_HEAD_FROM = rdt.HEAD.unpack_from  # rdt_sequence, ft_sequence, status
+_RECORD_FROM = rdt.RECORD.unpack_from
+_COUNTS_FROM = rdt.COUNTS.unpack_from
+_COUNTS_AT = rdt.HEAD.size
 
 
 class FtFault(enum.IntEnum):
@@ -104,8 +109,9 @@ class NetFTSensor:
         self.sample = FtSample()
         self._sock: socket.socket | None = None
         self._peer: tuple[str, int] = ("", 0)
-        self._buf = bytearray(RECV_BUFFER)
-        self._rec: tuple[int, ...] | None = None  # newest accepted record (9 values) not yet converted
+        self._buf = bytearray(RECV_BUFFER)  # the next datagram goes here
+        self._kept = bytearray(RECV_BUFFER)  # the newest accepted record's bytes (swapped with _buf)
+        self._rec: tuple[int, ...] | None = None  # newest accepted record's header (3 values) not yet converted
         self._last_seq: int | None = None
         self._latched_status = 0
         self._timed_out = False
@@ -276,21 +282,26 @@ class NetFTSensor:
         sock = self._sock
         if sock is None:
             return 0
-        buf, peer, c = self._buf, self._peer, self.counters
-        unpack_from = rdt.RECORD.unpack_from
+        buf, c = self._buf, self.counters
+        head = _HEAD_FROM
         classify = rdt.classify_sequence
         size = rdt.RECORD_SIZE
+        connected = self.config.kernel_filter
+        recv_into = sock.recv_into
         accepted = 0
         while True:
             try:
-                n, addr = sock.recvfrom_into(buf)
+                if connected:  # the kernel has dropped every other source: no address to build
+                    n = recv_into(buf)
+                else:
+                    n, addr = sock.recvfrom_into(buf)
+                    if addr != self._peer:
+                        c.foreign += 1
+                        continue
             except BlockingIOError:
                 break
             except OSError:  # e.g. ICMP port unreachable reported on a connected socket
                 c.socket_errors += 1
-                continue
-            if addr != peer:
-                c.foreign += 1
                 continue
             if n != size:
                 if n < size:
@@ -298,7 +309,7 @@ class NetFTSensor:
                 else:
                     c.long += 1
                 continue
-            rec = unpack_from(buf)
+            rec = head(buf)  # sequence, ft_sequence, status: the counts only of the record kept
             seq = rec[0]
             last = self._last_seq
             if last is not None:
@@ -321,8 +332,11 @@ class NetFTSensor:
                 if not self._latched_status:
                     self._latched_status = rec[2]
             if self._bias_left:
-                self._accumulate_bias(rec)
+                self._accumulate_bias(_RECORD_FROM(buf))
             self._rec = rec
+            # keep the accepted record's bytes: the next datagram goes into the other buffer
+            self._kept, self._buf = buf, self._kept
+            buf = self._buf
             accepted += 1
         return accepted
 
@@ -355,12 +369,13 @@ class NetFTSensor:
         rec = self._rec
         if got and rec is not None:
             fs, ts, b = self._fs, self._ts, self._bias
-            raw[0] = rec[3] * fs - b[0]
-            raw[1] = rec[4] * fs - b[1]
-            raw[2] = rec[5] * fs - b[2]
-            raw[3] = rec[6] * ts - b[3]
-            raw[4] = rec[7] * ts - b[4]
-            raw[5] = rec[8] * ts - b[5]
+            fx, fy, fz, tx, ty, tz = _COUNTS_FROM(self._kept, _COUNTS_AT)
+            raw[0] = fx * fs - b[0]
+            raw[1] = fy * fs - b[1]
+            raw[2] = fz * fs - b[2]
+            raw[3] = tx * ts - b[3]
+            raw[4] = ty * ts - b[4]
+            raw[5] = tz * ts - b[5]
             s.rdt_sequence, s.ft_sequence, s.status = rec[0], rec[1], rec[2]
             s.fresh = True
             s.age = 0

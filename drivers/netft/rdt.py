@@ -25,6 +25,8 @@ CMD_BIAS = 0x0042
 
 REQUEST = struct.Struct(">HHI")
 RECORD = struct.Struct(">III6i")
+HEAD = struct.Struct(">III")  # a record's rdt_sequence, ft_sequence, status (what each datagram is judged by)
+COUNTS = struct.Struct(">6i")  # its six counts, at offset HEAD.size
 REQUEST_SIZE = REQUEST.size  # 8
 RECORD_SIZE = RECORD.size  # 36
 
