@@ -39,6 +39,7 @@ from rtcontrol.core.clock import MonotonicClock, SteppedClock
 from rtcontrol.core.config import load_yaml
 
 PR_SET_TIMERSLACK = 29
+RELEASE_SPIN_S = 60e-6  # wake this long before a TPDO's modelled end and wait it out (the release on time)
 
 
 def _tight_timers() -> None:
@@ -111,14 +112,18 @@ class SimulatorProcess:
         clock = time.monotonic_ns
         while self.running and (t_end is None or time.monotonic() < t_end):
             timeout = 0.005 if self.lockstep else drives.idle_s(0.005)
-            if wires and (due := next_release(wires)) is not None:
-                timeout = min(timeout, max(0.0, due - time.monotonic()))
+            due = next_release(wires) if wires else None
+            if due is not None:  # wake a little early: a timed wake-up comes late by the host's latency
+                timeout = min(timeout, max(0.0, due - time.monotonic() - RELEASE_SPIN_S))
             if spin:
                 pass  # the drives are always awake: no wake-up latency between a SYNC and its TPDOs
             elif fds:  # wall clock: no later than the drives' next timer (heartbeat, 0x1016 consumer)
                 select.select(fds, [], [], timeout)
             else:
                 time.sleep(min(timeout, 0.0005))
+            if due is not None and not select.select(fds, [], [], 0)[0]:
+                while time.monotonic() < due:  # nothing to read: wait out the frame's last bits
+                    pass
             for w in wires:
                 w.release()
             syncs, steps = drives._answered, drives.steps

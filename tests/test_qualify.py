@@ -73,6 +73,14 @@ def test_a_short_qualify_run_reports_both_distributions_and_the_contract(tmp_pat
         ours["wakeup_latency_us"]["p99"] / r["cyclictest_idle_host_wakeup_latency_us"]["p99"], rel=1e-2)
     assert ours["simulator"]["process"].startswith("hil-sim serve")
     assert 0.0 <= ours["feedback_in_time_fraction"] <= 1.0
+    # SYNC -> last TPDO as the controller saw it, beside the bus model's wire time (check-config's figure)
+    rtt = ours["sync_to_last_tpdo_us"]
+    assert rtt["modelled_wire_us"] == pytest.approx(325.0)  # 1 Mbit/s, SYNC + 2 TPDOs, worst-case stuffing
+    assert 0 <= rtt["cycles_without_every_tpdo"] <= ours["cycles"]
+    if rtt["cycles_without_every_tpdo"] < ours["cycles"]:
+        assert 0 < rtt["p50"] <= rtt["p99"] <= rtt["max"]
+    assert set(ours["cycle_split_us"]) == {"sync", "tpdo_wait", "ft", "estop", "update", "rpdo", "record"}
+    assert all(0 <= v["p50"] <= v["p99"] for v in ours["cycle_split_us"].values())
     assert r["timing_contract"]["met"] == (out.returncode == 0)
 
 

@@ -66,6 +66,12 @@ def cyclic_load(
     return BusLoad(name, drives, bits, bitrate)
 
 
+def sync_to_last_tpdo_s(drives: int, bitrate: float, *, tpdo_dlc: int = TPDO1_DLC, worst_case: bool = True) -> float:
+    """Wire time from the start of a SYNC to the end of the last of `drives` TPDOs answering it, the
+    TPDOs back to back: what a controller waits for its feedback on this bus at the least."""
+    return (frame_bits(0, worst_case=worst_case) + drives * frame_bits(tpdo_dlc, worst_case=worst_case)) / bitrate
+
+
 def check_loads(loads: list[BusLoad], file: str, limit: float = CIA_MAX_LOAD) -> None:
     """Raise ConfigError naming the first bus whose worst-case load exceeds `limit`."""
     for load in loads:

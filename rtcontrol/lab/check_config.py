@@ -6,6 +6,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
+from drivers.canopen402.busload import sync_to_last_tpdo_s
 from drivers.wiring import DeviceConfig
 from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import RtControlError
@@ -36,7 +37,10 @@ def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
     def can() -> str:
         c = validate.check_controller(Platform.from_yaml(pf), load_yaml(cf))
         loads = validate.check_devices(DeviceConfig.from_yaml(df), c)
-        return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads)
+        # the SYNC -> last TPDO wire time per bus: what `hil-sim serve` models and `qualify` measures
+        wire = ", ".join(f"{b.name} {sync_to_last_tpdo_s(b.drives, b.bitrate) * 1e6:.0f} us" for b in loads)
+        return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads) + (
+            f"; SYNC -> last TPDO on the wire {wire}")
 
     def tuning() -> str:
         t = TuningConfig.from_yaml(config_dir / "tuning.yaml")

@@ -8,6 +8,12 @@ Python and our cycle add on top of the host), the loop's compute p99 and overrun
 host meets the timing contract: p99(wake-up) + p99(compute) <= 80 % of the period and at most
 0.1 % of cycles overrun.
 
+It also reports the SYNC -> last TPDO distribution the controller saw (beside the bus model's wire
+time for it, the figure check-config prints: `hil-sim serve` releases each TPDO when it would have
+finished on the real bus at the configured bitrate) and where the cycle's time went (p50/p99 of
+each part of ControlLoop.split_ns: SYNC out, TPDO wait, F/T read, e-stop poll, update, RPDO write,
+telemetry record).
+
 The simulator runs as its own process (`hil-sim serve`, wall clock), as the hardware would be: on
 the other CPUs than the loop's, over SocketCAN vcan when the kernel has it, else over `localcan`
 (drivers.canbus_local). The control process then holds one busy thread, as in production; compute
@@ -37,6 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
+from drivers.canopen402.busload import sync_to_last_tpdo_s
 from drivers.wiring import DeviceConfig
 from rtcontrol.control.supervisor import State
 from rtcontrol.core.errors import RtControlError
@@ -45,6 +52,7 @@ from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runs.sim.process import SimulatorChild, local_config, vcan_missing
 from rtcontrol.runtime import rt
+from rtcontrol.runtime.loop import CYCLE_SPLIT
 
 
 def cyclictest(seconds: float, period_us: int, priority: int, cpu: int | None) -> dict:
@@ -116,8 +124,14 @@ def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll
         exp = cfg / "experiments" / "fig9-sponge-5N.yaml"
         s = Setup.load(exp, cfg)
         s.experiment = dataclasses.replace(s.experiment, duration_s=seconds + 5.0)
-        with SimulatorChild(cfg, exp, lockstep=False, busy_poll=busy_poll) as sim:
+        # The simulator stands in for the drives' own hardware, which answers a SYNC whatever else the PC
+        # runs: SCHED_FIFO just below the loop when permitted (it sleeps on its sockets, so it takes a CPU
+        # only for the frames; a busy-polling one stays SCHED_OTHER, or it would starve its CPU).
+        fifo = 0 if busy_poll else max(1, (s.timing.priority or 80) - 1)
+        with SimulatorChild(cfg, exp, lockstep=False, busy_poll=busy_poll, fifo_priority=fifo) as sim:
             placed = _place_simulator(sim.proc.pid, s.timing, busy_poll)  # type: ignore[union-attr]
+            if sim.fifo:
+                placed.append(f"simulator SCHED_FIFO {fifo}")
             print(f"qualify: cyclictest for {seconds:g} s beside the simulator process ...", file=sys.stderr)
             ct = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
             print(f"qualify: the control loop for {seconds:g} s against the simulator ...", file=sys.stderr)
@@ -143,6 +157,8 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
         cycles = int(seconds / s.law.dt)
         late = np.zeros(cycles)
         compute = np.zeros(cycles)
+        rtt = np.zeros(cycles)
+        split = np.zeros((cycles, len(CYCLE_SPLIT)))
         fresh = 0
         k = 0
 
@@ -150,6 +166,8 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
             nonlocal k, fresh
             late[k] = loop.wakeup_latency_us
             compute[k] = loop.compute_us
+            rtt[k] = loop.sync_to_last_tpdo_us  # NaN: a TPDO did not come in time
+            split[k] = loop.split_ns
             fresh += loop.measured.drives.all_fresh
             k += 1
             return k >= cycles
@@ -161,10 +179,18 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
     finally:
         host.release()
         session.close()
-    late, compute = late[:k], compute[:k]
+    late, compute, rtt, split = late[:k], compute[:k], rtt[:k], split[:k] / 1000.0
+    got = rtt[~np.isnan(rtt)]
+    can = s.devices.can
+    model = max(sync_to_last_tpdo_s(sum(1 for d in can.drives if d.bus == b.name), b.bitrate) for b in can.buses)
     return {
         "wakeup_latency_us": _pct(late),
         "compute_us": _pct(compute),
+        "sync_to_last_tpdo_us": {**(_pct(got) if len(got) else {}), "cycles_without_every_tpdo": int(k - len(got)),
+                                 "modelled_wire_us": round(model * 1e6, 1)},
+        "cycle_split_us": {name: {"p50": round(float(np.percentile(split[:, i], 50)), 1),
+                                  "p99": round(float(np.percentile(split[:, i], 99)), 1)}
+                           for i, name in enumerate(CYCLE_SPLIT)} if k else {},
         "overruns": int(loop.missed_total - missed0),
         "cycles": k,
         "feedback_in_time_fraction": round(fresh / max(1, k), 4),
@@ -222,6 +248,15 @@ def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR, busy_poll
               "  (beside the simulator)")
         print(f"rtcontrol    wake-up latency p50 {w['p50']:8.1f}  p99 {w['p99']:8.1f}  max {w['max']:8.1f} us")
         print(f"rtcontrol    compute         p50 {c['p50']:8.1f}  p99 {c['p99']:8.1f}  max {c['max']:8.1f} us")
+        t = ours["sync_to_last_tpdo_us"]
+        if "p50" in t:
+            print(f"SYNC -> last TPDO    p50 {t['p50']:8.1f}  p99 {t['p99']:8.1f}  max {t['max']:8.1f} us"
+                  f"  (bus model {t['modelled_wire_us']:.0f} us: p50 {t['p50'] / t['modelled_wire_us'] - 1:+.1%}; "
+                  f"{t['cycles_without_every_tpdo']} cycles without every TPDO)")
+        parts = ours["cycle_split_us"]
+        if parts:
+            print("cycle split p50/p99 us: "
+                  + ", ".join(f"{n} {v['p50']:.0f}/{v['p99']:.0f}" for n, v in parts.items()))
         print(f"p99 ratio (rtcontrol / cyclictest beside the simulator): {ratio:.2f}"
               f"  (to the idle host's: {ratio_idle:.2f})")
         print(f"overruns: {ours['overruns']} of {ours['cycles']} cycles; all TPDOs in time in "
