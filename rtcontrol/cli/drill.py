@@ -27,10 +27,11 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     if args.wallclock and rate is None:
         rate = suite.WALLCLOCK_RATE_HZ
     progress = None if args.json else (lambda m: print(f"  {m}", file=sys.stderr))
+    sigkill_rate = args.sigkill_rate_hz or rate or suite.WALLCLOCK_RATE_HZ
     try:
         result = suite.run_drills(lockstep=not args.wallclock, rate_hz=rate, only=args.only or None,
                                   out=Path(args.out) if args.out else None, config_dir=Path(args.config),
-                                  progress=progress, realtime=args.realtime, process_rate_hz=args.sigkill_rate_hz,
+                                  progress=progress, realtime=args.realtime, process_rate_hz=sigkill_rate,
                                   can_interface=args.can)
     except ValueError as exc:
         print(f"rtcontrol drill estop: {exc}", file=sys.stderr)
@@ -61,8 +62,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
                    help="wall clock: apply controller.yaml's timing section (SCHED_FIFO, CPU pin, mlockall, ...)")
     e.add_argument("--can", choices=("auto", "socketcan", "udp_multicast"), default="auto",
                    help="daemon_sigkill's cross-process CAN (auto: vcan0..2 if present, else udp_multicast)")
-    e.add_argument("--sigkill-rate-hz", type=float, default=250.0,
-                   help="daemon_sigkill: the daemon's control rate (wall clock, two processes; default 250)")
+    e.add_argument("--sigkill-rate-hz", type=float, default=None,
+                   help="daemon_sigkill: the daemon's control rate (wall clock, two processes; default: the "
+                        "wall-clock drills' rate, 1000)")
     e.add_argument("--only", action="append", metavar="NAME", help="run only this drill (repeatable)")
     e.add_argument("--out", default=None, help="keep each drill's run folder here (default: a temporary folder)")
     e.add_argument("--config", default=str(CONFIG_DIR), help="config folder")

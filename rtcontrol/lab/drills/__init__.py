@@ -38,7 +38,7 @@ still apply; the drives' 0x1016 consumer must fault them (EMCY 0x8130, amplifier
 drive_consumer_timeout_ms.
 
 Lockstep runs at the configured rate on a simulated clock; wall-clock runs use a copy of the
-config folder at a reduced control rate (default 500 Hz, suite.WALLCLOCK_RATE_HZ; the drives' heartbeat
+config folder at the rate given (default 1000 Hz, suite.WALLCLOCK_RATE_HZ, the platform's; the drives' heartbeat
 timing unchanged).
 
 The modules, each with one job:

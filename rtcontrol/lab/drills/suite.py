@@ -1,7 +1,7 @@
 """Running the drills: each in a fresh session (or, the real SIGKILL drill, in two processes).
 
 Lockstep runs at the configured rate on a simulated clock; wall-clock runs use a copy of the
-config folder at a reduced control rate (default WALLCLOCK_RATE_HZ; the drives' heartbeat timing
+config folder at the given rate (default WALLCLOCK_RATE_HZ, 1 kHz; the drives' heartbeat timing
 unchanged).
 """
 
@@ -26,7 +26,9 @@ from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import rt
 
-WALLCLOCK_RATE_HZ = 500.0  # 250 Hz is held more easily, but the 1 kHz force-law gains then fault on fig9's impact
+# The platform's own rate (issue 19): the e-stop -> all drives disabled bound (5 ms) is 2 periods + the host's
+# late wake-ups, which 500 Hz (4 ms) barely leaves room for. Lower with --rate-hz on a host that cannot hold it.
+WALLCLOCK_RATE_HZ = 1000.0
 
 
 def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True,
