@@ -92,6 +92,9 @@ def _cycles(buses: list[can.BusABC], nodes: list[list[int]], seconds: float, per
             if left > 0.0003:
                 time.sleep(left - 0.0002)
         t_next += period_s
+        for bus in buses:  # what came after the last cycle's deadline is not this cycle's (the driver drains too)
+            while bus.recv(0.0) is not None:
+                pass
         t0 = time.monotonic()
         for bus in buses:
             bus.send(sync)
