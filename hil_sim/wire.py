@@ -8,8 +8,10 @@ the real bus at the configured bitrate. So SYNC -> last TPDO on the controller i
 time (SYNC + the TPDOs one after the other) plus what the host adds, not the simulator's speed:
 a run shows whether SYNC + TPDOs + compute + RPDOs fit the period on the real bus.
 
-Frames from the controller are handed on at once (a drive latches an RPDO at the next SYNC, and
-the wire is first-come first-served, so an RPDO always ends before the SYNC sent after it).
+A controller frame occupies the wire from its send when the bus stamps it (SocketCAN's kernel
+receive stamp), else from when the simulator reads it. Frames from the controller are handed on at
+once (a drive latches an RPDO at the next SYNC, and the wire is first-come first-served, so an RPDO
+always ends before the SYNC sent after it).
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ import can
 
 from hil_sim.frame_time import WireClock, exact_frame_bits, frame_bits
 
+STAMP_TRUST_S = 0.005  # a receive stamp older than this (or in the future) is not the send: the read time is used
 _WORST = {ext: [frame_bits(n, extended=ext) for n in range(9)] for ext in (False, True)}
 
 
@@ -56,8 +59,16 @@ class TimedBus:
             self.cursor = None  # what follows (heartbeats, timers) is sent at the time it is sent
             return None
         if not msg.is_error_frame:
-            self.cursor = self.wire.transmit(self.clock(), self._bits(msg))
+            self.cursor = self.wire.transmit(self._offered(msg), self._bits(msg))
         return msg
+
+    def _offered(self, msg: can.Message) -> float:
+        """When the frame was sent, on `clock`: SocketCAN stamps it in the kernel as it is queued (on vcan
+        that is the send), so the simulator's own wake-up is not counted as bus time; a bus without
+        such a stamp (localcan stamps at the read) gives the time it is read."""
+        now = self.clock()
+        stamp = msg.timestamp - (time.time() - now)  # the wall-clock stamp on the monotonic clock
+        return stamp if now - STAMP_TRUST_S <= stamp <= now else now
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         offered = self.cursor if self.cursor is not None else self.clock()

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import random
 
+import can
 import pytest
 
 from drivers.canopen402.busload import cyclic_load
 from hil_sim.frame_time import WireClock, exact_frame_bits, frame_bits, frame_s
+from hil_sim.wire import TimedBus
 
 
 def test_all_zero_frame_is_stuffed_every_five_bits():
@@ -63,3 +65,36 @@ def test_cycle_time_matches_the_bus_load_budget():
     for _ in range(2):
         end = w.transmit(end, frame_bits(4))
     assert end * 1000.0 == pytest.approx(load.fraction)
+
+
+class _FakeBus:
+    def __init__(self) -> None:
+        self.inbox: list[can.Message] = []
+        self.sent: list[tuple[float, int]] = []
+        self.now = 0.0
+
+    def recv(self, timeout: float | None = None) -> can.Message | None:
+        return self.inbox.pop(0) if self.inbox else None
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.sent.append((self.now, msg.arbitration_id))
+
+
+def test_timed_bus_releases_the_answers_at_their_end_on_the_wire() -> None:
+    fake = _FakeBus()
+    bus = TimedBus(fake, 1_000_000, clock=lambda: fake.now)  # type: ignore[arg-type]
+    fake.inbox.append(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False, timestamp=0.0))
+    assert bus.recv(0.0).arbitration_id == 0x80  # handed on at once
+    for node in (1, 2):  # the drives answer while the SYNC is "on the wire" (read at t = 0)
+        bus.send(can.Message(arbitration_id=0x180 + node, data=bytes(8), is_extended_id=False))
+    assert bus.recv(0.0) is None and bus.cursor is None
+    fake.now = 189e-6
+    assert bus.release() == 0 and fake.sent == []  # SYNC 55 + TPDO 135 bits at 1 Mbit/s: not yet
+    fake.now = 190e-6 + 1e-9
+    assert bus.release() == 1 and fake.sent == [(fake.now, 0x181)]
+    assert bus.next_release() == pytest.approx(325e-6)
+    fake.now = 1e-3
+    assert bus.release() == 1 and fake.sent[-1][1] == 0x182
+    # a frame sent by itself (a heartbeat: no frame being answered) starts when sent
+    bus.send(can.Message(arbitration_id=0x701, data=b"\x05", is_extended_id=False))
+    assert bus.next_release() == pytest.approx(1e-3 + frame_bits(1) * 1e-6)
