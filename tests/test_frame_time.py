@@ -7,7 +7,7 @@ import random
 import can
 import pytest
 
-from drivers.canopen402.busload import cyclic_load
+from drivers.canopen402.busload import cyclic_load, sync_to_last_tpdo_s
 from hil_sim.frame_time import WireClock, exact_frame_bits, frame_bits, frame_s
 from hil_sim.wire import TimedBus
 
@@ -65,6 +65,10 @@ def test_cycle_time_matches_the_bus_load_budget():
     for _ in range(2):
         end = w.transmit(end, frame_bits(4))
     assert end * 1000.0 == pytest.approx(load.fraction)
+    # and check-config's SYNC -> last TPDO figure is the wire's end of the second TPDO
+    w = WireClock(1_000_000)
+    last = w.transmit(w.transmit(w.transmit(0.0, frame_bits(0)), frame_bits(8)), frame_bits(8))
+    assert sync_to_last_tpdo_s(2, 1_000_000) == pytest.approx(last) == pytest.approx(325e-6)
 
 
 class _FakeBus:
