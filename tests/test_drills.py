@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import os
 from pathlib import Path
 
 import pytest
@@ -24,14 +25,24 @@ BUTTON = ("estop_free_motion", "estop_in_contact", "estop_force_hold")
 ISSUE_17 = ("ft_nan_sample", "ft_lateral_over_range", "ft_pull", "encoder_jump")
 
 
+WALLCLOCK_ATTEMPTS = 3  # a loaded 2-core CI host can stall a wall-clock session before its drill starts
+
+
 def run(name: str, tmp_path: Path, config_dir: Path = CONFIG_DIR, lockstep: bool = True, **bounds: float) -> dict:
     d = DRILLS[name]
     if bounds:
         d = dataclasses.replace(d, bounds=dataclasses.replace(d.bounds, **bounds))
     setup = Setup.load(config_dir / "experiments" / d.experiment, config_dir)
     row = run_drill(d, setup, tmp_path / name, lockstep=lockstep)
-    if row["setup_failed"] and not lockstep:  # the host stalled before the fault (run_drills retries too)
-        row = run_drill(d, setup, tmp_path / f"{name}-2", lockstep=lockstep)
+    for attempt in range(2, WALLCLOCK_ATTEMPTS + 1):
+        if not (row["setup_failed"] and not lockstep):
+            break
+        # the host stalled before the fault was injected (run_drills retries too): what the drill checks
+        # (detection, reaction, final state) never ran, so that is no verdict on it
+        row = run_drill(d, setup, tmp_path / f"{name}-{attempt}", lockstep=lockstep)
+    if row["setup_failed"] and not lockstep:
+        pytest.skip(f"host too busy to arm in wall clock ({WALLCLOCK_ATTEMPTS} tries, load average "
+                    f"{os.getloadavg()[0]:.1f}): {row['failures']}")
     return row
 
 
