@@ -66,6 +66,7 @@ servo:
   kd_V_s_per_mm: 0.0256
   ku: 1.0128
   ki_per_s: 2.0
+  integrate_below_mm_per_s: 0.5
 
 fuzzy:
   # Mamdani max-min, centroid (rtcontrol/control/fuzzy.py). Each set is a trapezoid [a, b, c, d] (a triangle when

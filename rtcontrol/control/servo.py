@@ -11,6 +11,7 @@ into saturation, so leaving saturation is immediate.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 from rtcontrol.core.config import Section
@@ -29,24 +30,32 @@ class LegServo:
         ki: float = 0.0255,
         u_max: float = 24.0,
         legs: int = 6,
+        integrate_below: float = math.inf,
     ) -> None:
         if u_max <= 0:
             raise ValueError("u_max must be > 0")
+        if not integrate_below > 0:
+            raise ValueError("integrate_below must be > 0")
         self.kp, self.kd, self.ku, self.ki, self.u_max = kp, kd, ku, ki, u_max
+        self.integrate_below = integrate_below  # m/s of leg reference speed
         self.integral = [0.0] * legs  # integral of (K_p e - K_d ldot), V s (per unit K_i)
         self.output = [0.0] * legs
         self.saturated = [False] * legs
+        self.holding = [False] * legs  # the integrator held this period: the leg reference was moving
+        self._previous: list[float] | None = None  # last period's leg references (None: just reset)
 
     @classmethod
     def from_section(cls, s: Section, u_max: float) -> LegServo:
         """`servo: {kp_V_per_mm, kd_V_s_per_mm, ku, ki_per_s, u_max_V?}` (u_max defaults to the supply)."""
-        s.reject_unknown({"kp_V_per_mm", "kd_V_s_per_mm", "ku", "ki_per_s", "u_max_V"})
+        s.reject_unknown({"kp_V_per_mm", "kd_V_s_per_mm", "ku", "ki_per_s", "u_max_V", "integrate_below_mm_per_s"})
         return cls(
             kp=s.number("kp_V_per_mm", ge=0),
             kd=s.number("kd_V_s_per_mm", ge=0),
             ku=s.number("ku", ge=0),
             ki=s.number("ki_per_s", ge=0),
             u_max=s.number("u_max_V", u_max, gt=0, le=u_max),
+            integrate_below=s.number("integrate_below_mm_per_s", gt=0) / M_TO_MM
+            if "integrate_below_mm_per_s" in s else math.inf,
         )
 
     def reset(self) -> None:
@@ -54,30 +63,40 @@ class LegServo:
             self.integral[i] = 0.0
             self.output[i] = 0.0
             self.saturated[i] = False
+            self.holding[i] = False
+        self._previous = None
 
     def step(
         self, reference: Sequence[float], lengths: Sequence[float], rates: Sequence[float], dt: float
     ) -> list[float]:
         """One period: references and lengths in m, rates in m/s; returns volts (the same list each call)."""
         kp, kd, ku, ki, umax = self.kp, self.kd, self.ku, self.ki, self.u_max
-        integral, out, sat = self.integral, self.output, self.saturated
+        integral, out, sat, holding = self.integral, self.output, self.saturated, self.holding
+        prev = self._previous
+        if prev is None:
+            prev = self._previous = [float(r) for r in reference]
+        step_max = self.integrate_below * dt
         for i in range(len(out)):
-            v = kp * (reference[i] - lengths[i]) * M_TO_MM - kd * rates[i] * M_TO_MM
+            r = reference[i]
+            v = kp * (r - lengths[i]) * M_TO_MM - kd * rates[i] * M_TO_MM
             acc = integral[i]
             u = ku * v + ki * acc
+            held = holding[i] = abs(r - prev[i]) > step_max
+            prev[i] = r
             if u > umax:
                 sat[i] = True
-                if v < 0.0:  # integrating pulls the output back out of saturation: allowed
+                if v < 0.0 and not held:  # integrating pulls the output back out of saturation: allowed
                     acc += v * dt
                 u = umax
             elif u < -umax:
                 sat[i] = True
-                if v > 0.0:
+                if v > 0.0 and not held:
                     acc += v * dt
                 u = -umax
             else:
                 sat[i] = False
-                acc += v * dt
+                if not held:  # a moving reference: the integrator keeps the load it holds
+                    acc += v * dt
             integral[i] = acc
             out[i] = u
         return out
