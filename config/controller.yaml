@@ -31,6 +31,8 @@ shaping:
   # Every move starts from the measured pose; references are rate-limited per axis.
   max_speed_mm_per_s: 40.0     # also the approach speed onto an object
   max_rate_deg_per_s: 10.0
+  max_accel_mm_per_s2: 400.0
+  max_angular_accel_deg_per_s2: 100.0
 
 limits:
   # The safety supervisor's limits (leg length and speed come from platform.yaml legs).
@@ -65,8 +67,9 @@ servo:
   kp_V_per_mm: 17.993
   kd_V_s_per_mm: 0.0256
   ku: 1.0128
-  ki_per_s: 2.0
+  ki_per_s: 10.0
   integrate_below_mm_per_s: 0.5
+  integral_deadband_um: 0.25
 
 fuzzy:
   # Mamdani max-min, centroid (rtcontrol/control/fuzzy.py). Each set is a trapezoid [a, b, c, d] (a triangle when

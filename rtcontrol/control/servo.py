@@ -31,11 +31,15 @@ class LegServo:
         u_max: float = 24.0,
         legs: int = 6,
         integrate_below: float = math.inf,
+        deadband: float = 0.0,
     ) -> None:
         if u_max <= 0:
             raise ValueError("u_max must be > 0")
         if not integrate_below > 0:
             raise ValueError("integrate_below must be > 0")
+        if not deadband >= 0:
+            raise ValueError("deadband must be >= 0")
+        self.deadband = deadband  # m of leg error inside which the integrator rests
         self.kp, self.kd, self.ku, self.ki, self.u_max = kp, kd, ku, ki, u_max
         self.integrate_below = integrate_below  # m/s of leg reference speed
         self.integral = [0.0] * legs  # integral of (K_p e - K_d ldot), V s (per unit K_i)
@@ -47,7 +51,8 @@ class LegServo:
     @classmethod
     def from_section(cls, s: Section, u_max: float) -> LegServo:
         """`servo: {kp_V_per_mm, kd_V_s_per_mm, ku, ki_per_s, u_max_V?}` (u_max defaults to the supply)."""
-        s.reject_unknown({"kp_V_per_mm", "kd_V_s_per_mm", "ku", "ki_per_s", "u_max_V", "integrate_below_mm_per_s"})
+        s.reject_unknown({"kp_V_per_mm", "kd_V_s_per_mm", "ku", "ki_per_s", "u_max_V", "integrate_below_mm_per_s",
+                          "integral_deadband_um"})
         return cls(
             kp=s.number("kp_V_per_mm", ge=0),
             kd=s.number("kd_V_s_per_mm", ge=0),
@@ -56,6 +61,7 @@ class LegServo:
             u_max=s.number("u_max_V", u_max, gt=0, le=u_max),
             integrate_below=s.number("integrate_below_mm_per_s", gt=0) / M_TO_MM
             if "integrate_below_mm_per_s" in s else math.inf,
+            deadband=s.number("integral_deadband_um", 0.0, ge=0, le=1000) / 1e6,
         )
 
     def reset(self) -> None:
@@ -75,13 +81,14 @@ class LegServo:
         prev = self._previous
         if prev is None:
             prev = self._previous = [float(r) for r in reference]
-        step_max = self.integrate_below * dt
+        step_max, band = self.integrate_below * dt, self.deadband
         for i in range(len(out)):
             r = reference[i]
-            v = kp * (r - lengths[i]) * M_TO_MM - kd * rates[i] * M_TO_MM
+            e = r - lengths[i]
+            v = kp * e * M_TO_MM - kd * rates[i] * M_TO_MM
             acc = integral[i]
             u = ku * v + ki * acc
-            held = holding[i] = abs(r - prev[i]) > step_max
+            held = holding[i] = abs(r - prev[i]) > step_max or -band <= e <= band
             prev[i] = r
             if u > umax:
                 sat[i] = True
