@@ -57,10 +57,12 @@ class RateLimiter:
             if a == math.inf:
                 move = s if d > s else (-s if d < -s else d)
             else:
-                # the largest step from which braking by `a` per period still stops within |d|:
-                # n steps of a, 2a, ..., n a cover a n (n + 1) / 2
-                n = math.sqrt(0.25 + 2.0 * abs(d) / a) - 0.5
-                want = min(s, a * n)
+                # the largest step w = a (n + f) (n whole, 0 <= f < 1) from which braking by `a` per
+                # period covers exactly |d|: w + (w - a) + ... + a f = a ((n + 1) f + n (n + 1) / 2)
+                r = abs(d) / a
+                n = math.floor(math.sqrt(0.25 + 2.0 * r) - 0.5)
+                f = min(1.0, max(0.0, (r - 0.5 * n * (n + 1)) / (n + 1)))
+                want = min(s, a * (n + f))
                 want = want if d >= 0.0 else -want
                 prev = vel[k]
                 move = prev + a if want > prev + a else (prev - a if want < prev - a else want)
