@@ -28,10 +28,13 @@ force_law:
     margin_N: 3.0              # the law stops pressing at the run's force limit minus this; the trip is at the limit
 
 shaping:
-  # Every move starts from the measured pose; references are rate-limited per axis.
+  # Every move starts from the measured pose; references are rate-limited per axis and, with the two
+  # acceleration keys (optional; absent: the velocity may jump), follow a trapezoidal velocity profile
+  # that ends at the target with zero velocity (docs/control-law.md, free space). A bare rate limit
+  # makes the servos overshoot the end of a 40 mm/s ramp by the lag they carry (11-36 um).
   max_speed_mm_per_s: 40.0     # also the approach speed onto an object
   max_rate_deg_per_s: 10.0
-  max_accel_mm_per_s2: 400.0
+  max_accel_mm_per_s2: 400.0   # full speed in 0.1 s, 2 mm of braking from 40 mm/s
   max_angular_accel_deg_per_s2: 100.0
 
 limits:
@@ -60,15 +63,20 @@ timing:
 
 servo:
   # eq 21; units: e in mm, ldot in mm/s, u in V at the amplifier. K_p, K_d, K_u are the paper's PSO
-  # gains. Its K_i = 0.0255 would take ~40 s (K_u/K_i) to remove the ~1 um leg error that holding
-  # the plate's weight costs on this platform; K_i = 2 /s does it in ~0.5 s with no visible change
-  # to the step response (PI zero at 2 rad/s against a ~190 rad/s position loop). `rtcontrol tune`
-  # retunes all four on the simulator.
+  # gains. Its K_i = 0.0255 would take ~40 s (K_u/K_i) to remove the ~1.7 um leg error that holding
+  # the plate's weight costs on this platform. K_i = 10 /s does it in ~0.1 s (PI zero at 10 rad/s
+  # against a ~190 rad/s position loop: ~3 deg of phase). `rtcontrol tune` retunes the four gains.
   kp_V_per_mm: 17.993
   kd_V_s_per_mm: 0.0256
   ku: 1.0128
   ki_per_s: 10.0
+  # The integrator rests (keeps the load it holds) while this leg's reference moves faster than this
+  # (optional; absent: it always integrates). A 40 mm/s ramp otherwise charges it with the ramp's
+  # ~0.2 mm lag, and the charge took seconds to discharge after the move (issue 18's 3.5 um at 2 s).
   integrate_below_mm_per_s: 0.5
+  # ... and while |e| is within this (optional, default 0): just over half an encoder count (2 mm /
+  # 4096 / 2 = 0.244 um), so each leg rests at the count nearest its reference instead of hunting
+  # between two counts.
   integral_deadband_um: 0.25
 
 fuzzy:
