@@ -7,6 +7,13 @@ volts at the amplifier (K_p = 17.993 V/mm, K_d = 0.0256 V s/mm, K_u = 1.0128, K_
 The output saturates at +-u_max (the supply voltage). Anti-windup is conditional integration: the
 integrator does not move while the output is saturated and the integrand would drive it further
 into saturation, so leaving saturation is immediate.
+
+Two more conditions (issue 18, docs/control-law.md "Free space"), both off by default:
+* the integrator rests while the leg's reference moves faster than `integrate_below` (m/s): a ramp
+  would otherwise charge it with the ramp's lag, a charge that then takes K_u/K_i to discharge after
+  the move; resting, it keeps the load it held and integrates once the reference has stopped;
+* it rests while |e| <= `deadband` (m): set just over half an encoder count, each leg settles on the
+  count nearest its reference instead of hunting between two counts.
 """
 
 from __future__ import annotations
