@@ -75,6 +75,21 @@ _TPDO_DLC, _HB_DLC, _EMCY_DLC = cc.TPDO1_DLC, cc.HEARTBEAT_DLC, cc.EMCY_DLC
 _BUS_ERRORS = (can.CanError, OSError)  # what a full transmit queue / ENOBUFS raises from bus.send
 
 
+MAX_FRAMES_PER_DRAIN = 256  # per _drain call: a flooded bus leaves the rest queued, the cycle goes on
+
+
+def _rx_fileno(ep: rf.RawEndpoint) -> int | None:
+    """The endpoint's receiving socket, if it is one (MessageEndpoint is not)."""
+    fileno = getattr(ep.rx, "fileno", None)
+    if fileno is None:
+        return None
+    try:
+        fd = fileno()
+    except OSError:
+        return None
+    return fd if isinstance(fd, int) and fd >= 0 else None
+
+
 def _fileno(bus: can.BusABC) -> int | None:
     """The bus's socket to wait on, or None (python-can's BusABC.fileno raises when there is none)."""
     try:
@@ -214,6 +229,16 @@ class LegDrives:
         self._rxbuf = bytearray(_FRAME_SIZE)
         # each bus's raw frame path (on inproc this moves the channel onto sockets: do it before start-up)
         self.endpoints: list[rf.RawEndpoint] = [rf.raw_endpoint(b) for b in self.buses]
+        self._rx = [ep.rx.recv_into for ep in self.endpoints]
+        # one poll(0) over every bus's socket tells _drain which to read (None: some bus has no fd)
+        rx_fds = [_rx_fileno(ep) for ep in self.endpoints]
+        self._fd_bus = {fd: b for b, fd in enumerate(rx_fds) if fd is not None}
+        self._poll = None
+        if None not in rx_fds and len(self._fd_bus) == len(rx_fds):
+            poller = select.poll()
+            for fd in self._fd_bus:
+                poller.register(fd, select.POLLIN)
+            self._poll = poller.poll
         self._sync_ns = 0
         self._zeros = [0.0] * n
         # collect() sleeps in select() on the buses' sockets until the TPDOs or the deadline, when every
@@ -573,65 +598,94 @@ class LegDrives:
             self.events.append(DriveEvent(self.cycle, -1, DriveEventKind.TX_ERROR, b))
 
     def _drain(self, late: bool) -> None:
-        """Dispatch every queued frame; late=True: TPDOs still queued belong to the previous SYNC."""
-        fb = self.fb
-        buf = self._rxbuf
+        """Dispatch every queued frame; late=True: TPDOs still queued belong to the previous SYNC.
+
+        With a poll object over every bus's socket (socketcan, localcan, inproc in socket mode) one
+        poll(0) says which buses have a frame and each of those gets one recv_into per round, until a
+        poll finds nothing: an empty bus costs no failed recv (on this VM a recv that raises EAGAIN
+        costs ~3x a poll). At most MAX_FRAMES_PER_DRAIN frames: a babbling node cannot hold the cycle.
+        """
+        buf, dispatch = self._rxbuf, self._dispatch
+        poll = self._poll
+        if poll is not None:
+            fd_bus, rx = self._fd_bus, self._rx
+            left = MAX_FRAMES_PER_DRAIN
+            while left > 0:
+                events = poll(0)
+                if not events:
+                    return
+                for fd, _ in events:
+                    b = fd_bus[fd]
+                    try:
+                        n = rx[b](buf, _FRAME_SIZE, _DONTWAIT)
+                    except BlockingIOError:
+                        continue
+                    except OSError:  # the interface went down...: counted; the missing TPDOs become the fault
+                        self._rx_errors[b] += 1
+                        left -= 1
+                        continue
+                    dispatch(b, n, late)
+                    left -= 1
+            return
         for b, ep in enumerate(self.endpoints):
-            table = self._tables[b]
             recv_into = ep.rx.recv_into  # bound once per bus, not per frame
-            while True:
+            for _ in range(MAX_FRAMES_PER_DRAIN):
                 try:
                     n = recv_into(buf, _FRAME_SIZE, _DONTWAIT)
                 except BlockingIOError:
                     break
-                except OSError:  # the interface went down...: counted; the missing TPDOs become the fault
+                except OSError:
                     self._rx_errors[b] += 1
                     break
-                if n != _FRAME_SIZE:
-                    if not ep.datagram(buf, n):
-                        self._unknown[b] += 1
-                    continue
-                cid, dlc = _unpack_head(buf, 0)
-                entry = table.get(cid)
-                if entry is None:  # extended, remote and error frames carry flags in cid: never in a table
-                    self._unknown[b] += 1
-                    continue
-                kind, leg = entry >> 3, entry & 7
-                if kind == _TPDO:
-                    # The TPDO handler, inlined: six per cycle, each a method call saved. Heartbeats
-                    # and EMCYs are rare and keep their methods.
-                    if dlc != _TPDO_DLC:
-                        self._malformed[leg] += 1
-                        continue
-                    sw, counts, vel = _unpack_tpdo(buf, 8)
-                    fb.statusword[leg] = sw
-                    fb.counts[leg] = counts
-                    fb.length_m[leg] = self.length_min + counts * self.mpc
-                    fb.velocity_m_per_s[leg] = vel * self._vscale
-                    st = _STATES[sw & 0x7F]
-                    if st is not fb.state[leg]:
-                        self._on_state_change(leg, fb.state[leg], st, sw)
-                    self._received[leg] += 1
-                    if late:
-                        self._late[leg] += 1
-                    elif fb.fresh[leg]:
-                        self._dup[leg] += 1
-                    else:
-                        fb.fresh[leg] = True
-                        self._pending -= 1
-                        if not self._pending:
-                            fb.sync_to_last_tpdo_ns = _pc() - self._sync_ns
-                elif kind == _HB:
-                    if dlc != _HB_DLC:
-                        self._malformed[leg] += 1
-                        continue
-                    self._on_heartbeat(leg, buf[8] & 0x7F)
-                elif kind == _EMCY:
-                    if dlc != _EMCY_DLC:
-                        self._malformed[leg] += 1
-                        continue
-                    self._on_emcy(leg, bytes(buf[8:16]))
-                # _SDO: a late SDO response after start-up; nothing waits for it.
+                dispatch(b, n, late)
+
+    def _dispatch(self, b: int, n: int, late: bool) -> None:
+        """One datagram of bus b, in self._rxbuf (n bytes): a frame for a leg, or counted junk."""
+        buf = self._rxbuf
+        if n != _FRAME_SIZE:
+            if not self.endpoints[b].datagram(buf, n):
+                self._unknown[b] += 1
+            return
+        cid, dlc = _unpack_head(buf, 0)
+        entry = self._tables[b].get(cid)
+        if entry is None:  # extended, remote and error frames carry flags in cid: never in a table
+            self._unknown[b] += 1
+            return
+        kind, leg = entry >> 3, entry & 7
+        if kind == _TPDO:
+            if dlc != _TPDO_DLC:
+                self._malformed[leg] += 1
+                return
+            fb = self.fb
+            sw, counts, vel = _unpack_tpdo(buf, 8)
+            fb.statusword[leg] = sw
+            fb.counts[leg] = counts
+            fb.length_m[leg] = self.length_min + counts * self.mpc
+            fb.velocity_m_per_s[leg] = vel * self._vscale
+            st = _STATES[sw & 0x7F]
+            if st is not fb.state[leg]:
+                self._on_state_change(leg, fb.state[leg], st, sw)
+            self._received[leg] += 1
+            if late:
+                self._late[leg] += 1
+            elif fb.fresh[leg]:
+                self._dup[leg] += 1
+            else:
+                fb.fresh[leg] = True
+                self._pending -= 1
+                if not self._pending:
+                    fb.sync_to_last_tpdo_ns = _pc() - self._sync_ns
+        elif kind == _HB:
+            if dlc != _HB_DLC:
+                self._malformed[leg] += 1
+                return
+            self._on_heartbeat(leg, buf[8] & 0x7F)
+        elif kind == _EMCY:
+            if dlc != _EMCY_DLC:
+                self._malformed[leg] += 1
+                return
+            self._on_emcy(leg, bytes(buf[8:16]))
+        # _SDO: a late SDO response after start-up; nothing waits for it.
 
     def _on_state_change(self, leg: int, old: State402, new: State402, sw: int) -> None:
         self.fb.state[leg] = new
