@@ -7,6 +7,14 @@ cause except the relay latches until `reset()`; a reset is accepted only when no
 present and then asks the board to re-close its relay (the board refuses while its button is
 pressed). A reset never moves anything: the supervisor decides what happens next.
 
+Writes off the cycle (`writes_off_cycle(True)`, wall clock only: the loop's run_wallclock turns it
+on against the real clock): the CONTROL frames (the ack per STATUS, a reset request) are handed to
+a writer thread instead of written in poll(); a pty/tty write stalls in the kernel now and then
+(measured in the cycle, loaded VM: 15 us p50, 36 us p99, 70 us max per write, one cycle in ten; the
+notes saw 2.5 ms), and that thread waits it out with the GIL released. Reads stay in the cycle: the
+button must be seen in the cycle it arrives in (docs/drills.md), and a read costs 3 us p50. Lockstep
+keeps every write in poll(): the emulated board must see the ack of this step in this step.
+
 Protocol (docs/serial-protocols.md), framing from drivers.serialframe:
   board -> controller  STATUS  0x01  <BBHI  flags, reserved, ack_seq, uptime_ms   at heartbeat_hz + on change
   controller -> board  CONTROL 0x81  <BBH   command, reserved, ack_seq            per STATUS received + on reset
@@ -15,6 +23,8 @@ Protocol (docs/serial-protocols.md), framing from drivers.serialframe:
 from __future__ import annotations
 
 import struct
+import threading
+from collections import deque
 from dataclasses import dataclass
 from enum import IntFlag
 from pathlib import Path
@@ -120,6 +130,16 @@ class EStopBoard:
         self.tx_frames = 0
         self.resets_accepted = 0
         self.resets_refused = 0
+        self._writer: _Writer | None = None
+
+    # -- writes off the cycle -------------------------------------------------------------------
+    def writes_off_cycle(self, enabled: bool) -> None:
+        """Hand CONTROL frames to a writer thread (True) or write them in poll() again (False, the default)."""
+        if enabled and self._writer is None:
+            self._writer = _Writer(self)
+        elif not enabled and self._writer is not None:
+            writer, self._writer = self._writer, None
+            writer.stop()
 
     # -- cycle ------------------------------------------------------------------------------
     def poll(self, now_ns: int) -> bool:
@@ -174,6 +194,7 @@ class EStopBoard:
         return True
 
     def close(self) -> None:
+        self.writes_off_cycle(False)
         self.port.close()
 
     # -- state ------------------------------------------------------------------------------
@@ -219,6 +240,13 @@ class EStopBoard:
         if not self.port.is_open:
             return
         frame = self._control.encode(command, 0, self.parser.seq)
+        writer = self._writer
+        if writer is not None:
+            writer.put(bytes(frame))  # the encoder's buffer is reused by the next call
+            return
+        self._write(frame)
+
+    def _write(self, frame: bytes | bytearray) -> None:
         try:
             if self.port.write(frame):
                 self.tx_frames += 1
@@ -233,3 +261,38 @@ class EStopBoard:
             self.port_errors += 1
             return
         self.parser.reset_sequence()
+
+
+class _Writer:
+    """Writes the board's CONTROL frames on a thread of its own (EStopBoard.writes_off_cycle)."""
+
+    MAX_QUEUED = 64  # frames; a board that takes none for this long is lost anyway (heartbeat timeout)
+
+    def __init__(self, board: EStopBoard) -> None:
+        self._board = board
+        self._queue: deque[bytes] = deque(maxlen=self.MAX_QUEUED)
+        self._wake = threading.Event()
+        self._running = True
+        self._thread = threading.Thread(target=self._run, name="estop-writer", daemon=True)
+        self._thread.start()
+
+    def put(self, frame: bytes) -> None:
+        self._queue.append(frame)  # atomic under the GIL; the oldest is dropped when full
+        self._wake.set()
+
+    def stop(self) -> None:
+        self._running = False
+        self._wake.set()
+        self._thread.join(1.0)
+
+    def _run(self) -> None:
+        q, wake, board = self._queue, self._wake, self._board
+        while True:
+            wake.wait()
+            wake.clear()
+            while q:
+                frame = q.popleft()
+                if board.port.is_open:
+                    board._write(frame)
+            if not self._running:
+                return

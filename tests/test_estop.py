@@ -298,3 +298,35 @@ def test_missing_port_is_pressed_and_retried_at_the_reconnect_interval(tmp_path:
     assert drv.port_errors == 1  # no re-open attempt inside the interval (opening is not cycle work)
     drv.poll(100 * MS)
     assert drv.port_errors == 2 and not drv.reset(100 * MS)
+
+
+def test_writes_off_cycle_go_out_on_the_writer_thread_and_reach_the_board() -> None:
+    import threading
+
+    rig = Rig()
+    writers: list[str] = []
+    write = rig.drv.port.write
+
+    def recording_write(data):  # noqa: ANN001, ANN202
+        writers.append(threading.current_thread().name)
+        return write(data)
+
+    rig.drv.port.write = recording_write  # type: ignore[method-assign]
+    try:
+        rig.drv.writes_off_cycle(True)
+        rig.tick(20)
+        assert rig.drv.reset(rig.t)  # the reset request: queued for the writer, not written here
+        deadline = time.monotonic() + 10.0
+        while not (rig.drv.relay_closed and rig.emu.ack_seq == rig.drv._control.seq - 1):
+            assert time.monotonic() < deadline, "the writer thread's frames did not reach the board"
+            time.sleep(0.001)
+            rig.tick()
+        assert not rig.drv.pressed and rig.emu.amplifier_power
+        assert writers and set(writers) == {"estop-writer"}  # nothing written on the cycle's thread
+        rig.drv.writes_off_cycle(False)
+        assert not any(t.name == "estop-writer" for t in threading.enumerate())
+        writers.clear()
+        rig.tick(12)  # heartbeats acked in poll() again
+        assert writers and set(writers) == {threading.current_thread().name}
+    finally:
+        rig.close()

@@ -67,9 +67,16 @@ def _running_loop(cycles: int, config_dir: Path, applied: list[str] | None = Non
             report = host.apply()
             if applied is not None:
                 applied[:] = report.applied or ["none (not permitted: " + "; ".join(report.warnings) + ")"]
+            # as run_wallclock does against the real clock: the e-stop board's writes on their thread
+            estop = loop.dev.estop
+            off_cycle = getattr(estop, "writes_off_cycle", None)
+            if off_cycle is not None:
+                off_cycle(True)
             try:
                 yield loop
             finally:
+                if off_cycle is not None:
+                    off_cycle(False)
                 host.release()
             if loop.sup.state is not State.RUNNING:
                 raise RuntimeError(f"bench: the run left RUNNING ({loop.sup.state.name})")

@@ -569,7 +569,21 @@ class ControlLoop:
         `clock`: what the deadlines are slept on (CLOCK_MONOTONIC by default; a drill passes its
         simulated clock, on which sleeping sets the time).
         """
-        timer = PeriodicTimer(self.period_ns, clock or self.wall_clock)
+        timer_clock = clock or self.wall_clock
+        timer = PeriodicTimer(self.period_ns, timer_clock)
+        # against the real clock, a board that can write off the cycle does (a tty write stalls now
+        # and then); a drill's simulated clock keeps every write in the cycle, deterministic
+        off_cycle = getattr(self.dev.estop, "writes_off_cycle", None) if isinstance(timer_clock, MonotonicClock) \
+            else None
+        if off_cycle is not None:
+            off_cycle(True)
+        try:
+            return self._run_wallclock(timer, cycles, until)
+        finally:
+            if off_cycle is not None:
+                off_cycle(False)
+
+    def _run_wallclock(self, timer: PeriodicTimer, cycles: int, until: Callable[[], bool] | None) -> int:
         limit = self.sup.limits.overruns_in_a_row
         done = 0
         while done < cycles:
