@@ -119,8 +119,9 @@ class InprocBus(can.BusABC):
         self._open = True
         self._rx_r: socket.socket | None = None  # socket mode: this bus's receive end
         self._rx_w: socket.socket | None = None  # and the end senders write to
-        self._txbuf = bytearray(_STAMPED.size)
-        self._rxbuf = bytearray(_STAMPED.size)
+        self._txbuf = bytearray(_STAMPED.size + 1)  # + the echo marker (receive_own_messages)
+        self._tx_stamped = memoryview(self._txbuf)[: _STAMPED.size]
+        self._rxbuf = bytearray(_STAMPED.size + 1)
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         with _channels_lock:
             chan = _channels.get(channel)
@@ -143,7 +144,7 @@ class InprocBus(can.BusABC):
             w.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)  # capped by net.core.wmem_max
         while self._queue:
             m = self._queue.popleft()
-            w.send(_pack_stamped(m, m.timestamp))
+            w.send(_pack_stamped(m, m.timestamp) + (b"" if m.is_rx else b"\x01"))
         self._rx_r, self._rx_w = r, w
 
     def raw_endpoint(self) -> InprocRawEndpoint:
@@ -165,17 +166,19 @@ class InprocBus(can.BusABC):
         tx = self._txbuf
         tx[:16] = frame
         _TS.pack_into(tx, 16, self._clock())
+        tx[_STAMPED.size] = 1
         full = False
         for rx in self._chan.receivers:
-            if rx is self and not self.receive_own_messages:
+            own = rx is self
+            if own and not self.receive_own_messages:
                 continue
             w = rx._rx_w
             if w is None:  # a bounded deque receiver (or one that left the channel in between)
-                if rx._open and not rx._offer(tx, rx is self):
+                if rx._open and not rx._offer(tx, own):
                     full = True
                 continue
             try:
-                w.send(tx)
+                w.send(tx if own else self._tx_stamped)  # the echo carries its marker byte
             except BlockingIOError:
                 full = True
             except OSError:
@@ -209,7 +212,7 @@ class InprocBus(can.BusABC):
 
     def _decode(self, buf: bytearray, n: int) -> can.Message:
         cid, dlc, payload = _FRAME.unpack_from(buf, 0)
-        ts = _TS.unpack_from(buf, 16)[0] if n == _STAMPED.size else self._clock()
+        ts = _TS.unpack_from(buf, 16)[0] if n >= _STAMPED.size else self._clock()
         m = _new_message(_Message)
         m.timestamp = ts
         m.arbitration_id = cid & 0x1FFFFFFF
@@ -220,7 +223,7 @@ class InprocBus(can.BusABC):
         m.dlc = dlc
         m.data = bytearray(payload[: 0 if m.is_remote_frame else min(dlc, 8)])
         m.is_fd = False
-        m.is_rx = True
+        m.is_rx = n <= _STAMPED.size  # a longer datagram is an echo of this bus's own frame
         m.bitrate_switch = False
         m.error_state_indicator = False
         return m
@@ -262,7 +265,7 @@ class InprocBus(can.BusABC):
                 if not packed:
                     packed = _pack_stamped(msg, ts)  # bytes of its own: sends from several threads stay apart
                 try:
-                    w.send(packed)
+                    w.send(packed + b"\x01" if own else packed)  # an echo carries its marker byte
                 except BlockingIOError:
                     full = True
                 except OSError:
