@@ -29,6 +29,7 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import DriveEventKind as FaultKind
 from drivers.canopen402.driver import LegDrives
+from drivers.canopen402.rawframes import SocketcanEndpoint
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import FirstOrderLegs
 from rtcontrol.core.clock import SteppedClock
@@ -162,6 +163,9 @@ def ctl(sim, cfg, platform):
 
 
 def test_500_lockstep_cycles_across_processes_without_a_missing_frame(ctl, platform):
+    # the cycle's frames go over each python-can bus's own CAN_RAW socket, not as Messages
+    for ep, bus in zip(ctl.drives.endpoints, ctl.drives.buses, strict=True):
+        assert isinstance(ep, SocketcanEndpoint) and ep.rx is bus.socket
     mpc = platform.actuator.metres_per_count
     for k in range(300):  # at rest (after whatever ran before), with zeros written the last 2 cycles
         fb = ctl.step()
@@ -188,6 +192,7 @@ def test_500_lockstep_cycles_across_processes_without_a_missing_frame(ctl, platf
         fb = ctl.step(u)
         sent.append(u)
         assert fb.all_fresh, f"cycle {k}: TPDOs missing from legs {[i + 1 for i in range(6) if not fb.fresh[i]]}"
+        assert fb.sync_to_last_tpdo_ns > 0
         expected = model.leg_lengths()
         worst = max(worst, *(abs(fb.length_m[i] - expected[i]) for i in range(6)))
         if k == n // 2 - 1:
