@@ -18,6 +18,13 @@ def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
     for part in (*PARTS, "other"):  # every part of the cycle timed (the e-stop board is configured)
         assert 0 < f[f"cycle_part_{part}_us_p50"] <= f[f"cycle_part_{part}_us_p99"], part
     assert 0 < f["cycle_io_floor_us_p50"] <= f["cycle_io_floor_us_p99"]
+    from rtcontrol.runtime.loop import CYCLE_SPLIT
+
+    for part in CYCLE_SPLIT:  # the loop's own split of the whole-cycle run
+        assert 0 < f[f"cycle_split_{part}_us_p50"] <= f[f"cycle_split_{part}_us_p99"], part
+    # the parts inside compute_us add up to no more than it (record is outside)
+    inside = sum(f[f"cycle_split_{p}_us_p50"] for p in CYCLE_SPLIT if p != "record")
+    assert inside <= f["cycle_compute_us_p99"]
     # measured as the real-time process runs: what controller.yaml's timing applied here is stated
     import os
 

@@ -24,7 +24,7 @@ from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runtime import rt
-from rtcontrol.runtime.loop import ControlLoop
+from rtcontrol.runtime.loop import CYCLE_SPLIT, ControlLoop
 
 # The cycle's parts, timed one by one in a second run (a wrapper per call adds ~0.3 us to each):
 # label -> (attribute path from the loop, method). The rest of the cycle is reported as "other".
@@ -114,10 +114,14 @@ def _whole_cycle(cycles: int, config_dir: Path, applied: list[str] | None = None
             loop.step()
         warm = sorted(_cycle_us(loop) for _ in range(300))[150]
         reps = _reference_reps(warm)
+        split = loop.split_ns
+        parts = [[0] * cycles for _ in CYCLE_SPLIT]  # the loop's own split of each measured cycle (no wrappers)
         with _collector_off():
             for i in range(cycles):
                 loop.step()
                 samples[i] = loop.compute_us
+                for j, ns in enumerate(split):
+                    parts[j][i] = ns
                 ref[i] = _reference_us(reps)
     samples.sort()
     ref.sort()
@@ -132,7 +136,19 @@ def _whole_cycle(cycles: int, config_dir: Path, applied: list[str] | None = None
         "host_reference_us_p99": ref[p99],
         "host_reference_p99_over_p50": ref[p99] / statistics.median(ref),
         "cycle_p99_over_p50": samples[p99] / statistics.median(samples),
+        **_split_figures(parts),
     }
+
+
+def _split_figures(parts: list[list[int]]) -> dict[str, float]:
+    """`cycle_split_<part>_us_p50/_p99`: ControlLoop.split_ns of the whole-cycle run (record: outside compute_us)."""
+    out: dict[str, float] = {}
+    for name, v in zip(CYCLE_SPLIT, parts, strict=True):
+        v.sort()
+        n = len(v)
+        out[f"cycle_split_{name}_us_p50"] = v[n // 2] / 1000.0
+        out[f"cycle_split_{name}_us_p99"] = v[min(n - 1, int(0.99 * n))] / 1000.0
+    return out
 
 
 def _per_part(cycles: int, config_dir: Path) -> dict[str, float]:
