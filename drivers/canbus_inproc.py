@@ -39,7 +39,11 @@ order). A frame is then one datagram per receiver: SocketCAN's 16-byte struct ca
 the sender's timestamp (8 bytes, float64; a raw reader's recv_into(buf, 16) truncates it away), so
 the controller's frame path makes the system calls a PC's does on SocketCAN (one recv_into per
 frame in, one send per frame and receiver out) and the bench measures them; Messages are decoded
-on the receiving side (the simulator's). In socket mode a receiver's queue is bounded by the
+on the receiving side (the simulator's). With one receiver on the channel (the rig: controller and
+simulator) a raw endpoint's `send` is that receiver's socket's own bound `send`: the frame goes out
+as 16 bytes with no Python in between, as SocketCAN's does, and the receiver stamps it when it
+reads it; with several (a drill's observer) it is a Python loop that stamps each frame at send.
+In socket mode a receiver's queue is bounded by the
 socket's buffer (~1000 frames): a send that finds it full delivers to the others and raises as a
 full `rx_queue_size` does; `pending()` says only whether a frame waits (0 or 1); the blocking recv
 waits in select() on the socket. The channel stays in socket mode until its last bus leaves.
@@ -122,6 +126,7 @@ class InprocBus(can.BusABC):
         self._txbuf = bytearray(_STAMPED.size + 1)  # + the echo marker (receive_own_messages)
         self._tx_stamped = memoryview(self._txbuf)[: _STAMPED.size]
         self._rxbuf = bytearray(_STAMPED.size + 1)
+        self._endpoints: list[InprocRawEndpoint] = []
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         with _channels_lock:
             chan = _channels.get(channel)
@@ -130,7 +135,8 @@ class InprocBus(can.BusABC):
             if chan.sockets:
                 self._to_sockets()
             chan.receivers = (*chan.receivers, self)
-        self._chan = chan
+            self._chan = chan
+            _rebind(chan)
 
     # --- socket mode ----------------------------------------------------------------------------
     def _to_sockets(self) -> None:
@@ -155,7 +161,10 @@ class InprocBus(can.BusABC):
             self._chan.sockets = True
             for rx in self._chan.receivers:
                 rx._to_sockets()
-        return InprocRawEndpoint(self)
+            ep = InprocRawEndpoint(self)
+            self._endpoints.append(ep)
+            _rebind(self._chan)
+        return ep
 
     def _send_raw(self, frame: bytearray) -> None:
         """A packed 16-byte frame to every receiver's socket (socket mode; the raw endpoint's send)."""
@@ -373,6 +382,8 @@ class InprocBus(can.BusABC):
     @state.setter
     def state(self, new_state: BusState) -> None:
         self._state = BusState(new_state)
+        with _channels_lock:
+            _rebind(self._chan)
 
     def shutdown(self) -> None:
         """Leave the channel (its last bus removes it) and wake any thread blocked in recv."""
@@ -383,6 +394,9 @@ class InprocBus(can.BusABC):
                 chan.receivers = tuple(b for b in chan.receivers if b is not self)
                 if not chan.receivers and _channels.get(chan.name) is chan:
                     del _channels[chan.name]
+                _rebind(chan)
+                for ep in self._endpoints:
+                    ep.send = self._send_raw  # which raises: the bus is closed
             with self._cond:
                 self._cond.notify_all()
             self._queue.clear()
@@ -406,10 +420,25 @@ class InprocRawEndpoint:
         assert bus._rx_r is not None
         self.bus = bus
         self.rx = bus._rx_r  # the datagrams themselves: one recv_into per frame
-        self.send = bus._send_raw  # one send per receiver
+        # one send per receiver: _send_raw, or the one receiver's socket's send (_rebind keeps it right)
+        self.send: Callable[[bytearray], object] = bus._send_raw
 
     def datagram(self, buf: bytearray, n: int) -> bool:
         return False  # only frames travel on an inproc socket (n == 16 after truncation)
+
+
+def _rebind(chan: _Channel) -> None:
+    """Point the channel's raw endpoints at the fastest correct send (under _channels_lock).
+
+    Exactly one receiver, on a socket, and the sender open and ACTIVE: that socket's bound send (the
+    frame as 16 bytes, stamped by the receiver when read). Anything else: the sender's _send_raw.
+    """
+    for bus in chan.receivers:
+        for ep in bus._endpoints:
+            others = [rx for rx in chan.receivers if rx is not bus or bus.receive_own_messages]
+            w = others[0]._rx_w if len(others) == 1 else None
+            fast = w is not None and bus._open and bus._state is BusState.ACTIVE
+            ep.send = w.send if fast else bus._send_raw  # type: ignore[union-attr]
 
 
 def _pack_stamped(msg: can.Message, ts: float) -> bytes:

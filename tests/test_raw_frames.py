@@ -237,3 +237,22 @@ def test_driver_cycle_on_raw_frames(cfg, platform, interface):
         assert h.malformed[0] == 1 and sum(h.unknown_frames) == 2
     finally:
         rig.close()
+
+
+def test_inproc_endpoint_with_one_receiver_sends_on_its_socket_directly(chan):
+    with InprocBus(chan) as ctl, InprocBus(chan, clock=lambda: 99.0) as sim:
+        ep = ctl.raw_endpoint()
+        assert ep.send == sim._rx_w.send  # no Python between the driver and the system call
+        ep.send(rf.frame(0x080))
+        m = sim.recv(0.0)
+        assert m.arbitration_id == 0x080 and m.timestamp == 99.0  # stamped by the receiver, as it read it
+        with InprocBus(chan) as observer:  # a second receiver: the stamping loop, both get the frame
+            assert ep.send == ctl._send_raw
+            ep.send(rf.frame(0x081))
+            assert sim.recv(0.0).arbitration_id == observer.recv(0.0).arbitration_id == 0x081
+        assert ep.send == sim._rx_w.send
+        ctl.state = BusState.PASSIVE
+        with pytest.raises(OSError):
+            ep.send(rf.frame(0x082))
+        ctl.state = BusState.ACTIVE
+        assert ep.send == sim._rx_w.send
