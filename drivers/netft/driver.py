@@ -45,6 +45,10 @@ _COUNTS_FROM = rdt.COUNTS.unpack_from
 _COUNTS_AT = rdt.HEAD.size
 
 
+def _never_ready(timeout: int = 0) -> list[tuple[int, int]]:
+    return []
+
+
 class FtFault(enum.IntEnum):
     """What the supervisor reads; an IntEnum so it fits fixed-size telemetry records."""
 
@@ -108,6 +112,7 @@ class NetFTSensor:
         self.counters = FtCounters()
         self.sample = FtSample()
         self._sock: socket.socket | None = None
+        self._poll = _never_ready  # the socket's poll(0) once started
         self._peer: tuple[str, int] = ("", 0)
         self._buf = bytearray(RECV_BUFFER)  # the next datagram goes here
         self._kept = bytearray(RECV_BUFFER)  # the newest accepted record's bytes (swapped with _buf)
@@ -169,6 +174,9 @@ class NetFTSensor:
             sock.setblocking(False)
             self._sock = sock
             self._peer = (ip, cfg.port)
+            poller = select.poll()
+            poller.register(sock, select.POLLIN)
+            self._poll = poller.poll
         self.counters = FtCounters()
         self._last_seq = None
         self._rec = None
@@ -194,6 +202,7 @@ class NetFTSensor:
                 self.stop()
             self._sock.close()
             self._sock = None
+            self._poll = _never_ready
 
     def __enter__(self) -> NetFTSensor:
         return self
@@ -288,8 +297,12 @@ class NetFTSensor:
         size = rdt.RECORD_SIZE
         connected = self.config.kernel_filter
         recv_into = sock.recv_into
+        poll = self._poll
         accepted = 0
         while True:
+            # ask first: a recv that finds nothing raises EAGAIN, ~3x the cost of this poll on this VM
+            if not poll(0):
+                break
             try:
                 if connected:  # the kernel has dropped every other source: no address to build
                     n = recv_into(buf)
