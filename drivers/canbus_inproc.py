@@ -43,10 +43,11 @@ on the receiving side (the simulator's). With one receiver on the channel (the r
 simulator) a raw endpoint's `send` is that receiver's socket's own bound `send`: the frame goes out
 as 16 bytes with no Python in between, as SocketCAN's does, and the receiver stamps it when it
 reads it; with several (a drill's observer) it is a Python loop that stamps each frame at send.
-In socket mode a receiver's queue is bounded by the
-socket's buffer (~1000 frames): a send that finds it full delivers to the others and raises as a
-full `rx_queue_size` does; `pending()` says only whether a frame waits (0 or 1); the blocking recv
-waits in select() on the socket. The channel stays in socket mode until its last bus leaves.
+In socket mode a receiver's queue is bounded by the socket's buffer (hundreds of frames): a send
+that finds it full delivers to the others and raises as a full `rx_queue_size` does; `pending()`
+says only whether a frame waits (0 or 1); recv(0) asks poll(0) before reading (an empty recv's
+EAGAIN costs several polls); the blocking recv waits in select() on the socket. The channel stays
+in socket mode until its last bus leaves.
 
 `register()` adds "inproc" to python-can's backend table (no entry point needed for
 `can.Bus(interface="inproc", ..., ignore_config=True)`; without ignore_config python-can checks its
@@ -127,6 +128,7 @@ class InprocBus(can.BusABC):
         self._tx_stamped = memoryview(self._txbuf)[: _STAMPED.size]
         self._rxbuf = bytearray(_STAMPED.size + 1)
         self._endpoints: list[InprocRawEndpoint] = []
+        self._rx_poll: Callable[[int], list[tuple[int, int]]] = _nothing
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         with _channels_lock:
             chan = _channels.get(channel)
@@ -151,6 +153,9 @@ class InprocBus(can.BusABC):
         while self._queue:
             m = self._queue.popleft()
             w.send(_pack_stamped(m, m.timestamp) + (b"" if m.is_rx else b"\x01"))
+        poller = select.poll()
+        poller.register(r, select.POLLIN)
+        self._rx_poll = poller.poll
         self._rx_r, self._rx_w = r, w
 
     def raw_endpoint(self) -> InprocRawEndpoint:
@@ -211,6 +216,8 @@ class InprocBus(can.BusABC):
     def _take_socket(self, r: socket.socket) -> can.Message | None:
         """One frame from this bus's socket as a Message, or None if none waits."""
         buf = self._rxbuf
+        if not self._rx_poll(0):  # an empty recv raises EAGAIN: ~3-5x a poll (a simulator thread polls often)
+            return None
         try:
             n = r.recv_into(buf)
         except BlockingIOError:
@@ -425,6 +432,10 @@ class InprocRawEndpoint:
 
     def datagram(self, buf: bytearray, n: int) -> bool:
         return False  # only frames travel on an inproc socket (n == 16 after truncation)
+
+
+def _nothing(timeout: int = 0) -> list[tuple[int, int]]:
+    return []
 
 
 def _rebind(chan: _Channel) -> None:
