@@ -570,18 +570,15 @@ class ControlLoop:
         simulated clock, on which sleeping sets the time).
         """
         timer_clock = clock or self.wall_clock
-        timer = PeriodicTimer(self.period_ns, timer_clock)
         # against the real clock, a board that can write off the cycle does (a tty write stalls now
-        # and then); a drill's simulated clock keeps every write in the cycle, deterministic
-        off_cycle = getattr(self.dev.estop, "writes_off_cycle", None) if isinstance(timer_clock, MonotonicClock) \
-            else None
-        if off_cycle is not None:
-            off_cycle(True)
-        try:
-            return self._run_wallclock(timer, cycles, until)
-        finally:
+        # and then); on from the first wall-clock run until the board is closed (starting it is not a
+        # cycle's business: before the timer's first deadline). A drill's simulated clock keeps every
+        # write in the cycle, deterministic.
+        if isinstance(timer_clock, MonotonicClock):
+            off_cycle = getattr(self.dev.estop, "writes_off_cycle", None)
             if off_cycle is not None:
-                off_cycle(False)
+                off_cycle(True)
+        return self._run_wallclock(PeriodicTimer(self.period_ns, timer_clock), cycles, until)
 
     def _run_wallclock(self, timer: PeriodicTimer, cycles: int, until: Callable[[], bool] | None) -> int:
         limit = self.sup.limits.overruns_in_a_row
