@@ -39,10 +39,15 @@ order). A frame is then one datagram per receiver: SocketCAN's 16-byte struct ca
 the sender's timestamp (8 bytes, float64; a raw reader's recv_into(buf, 16) truncates it away), so
 the controller's frame path makes the system calls a PC's does on SocketCAN (one recv_into per
 frame in, one send per frame and receiver out) and the bench measures them; Messages are decoded
-on the receiving side (the simulator's). In socket mode a receiver's queue is bounded by the
-socket's buffer (~1000 frames): a send that finds it full delivers to the others and raises as a
-full `rx_queue_size` does; `pending()` says only whether a frame waits (0 or 1); the blocking recv
-waits in select() on the socket. The channel stays in socket mode until its last bus leaves.
+on the receiving side (the simulator's). With one receiver on the channel (the rig: controller and
+simulator) a raw endpoint's `send` is that receiver's socket's own bound `send`: the frame goes out
+as 16 bytes with no Python in between, as SocketCAN's does, and the receiver stamps it when it
+reads it; with several (a drill's observer) it is a Python loop that stamps each frame at send.
+In socket mode a receiver's queue is bounded by the socket's buffer (hundreds of frames): a send
+that finds it full delivers to the others and raises as a full `rx_queue_size` does; `pending()`
+says only whether a frame waits (0 or 1); recv(0) asks poll(0) before reading (an empty recv's
+EAGAIN costs several polls); the blocking recv waits in select() on the socket. The channel stays
+in socket mode until its last bus leaves.
 
 `register()` adds "inproc" to python-can's backend table (no entry point needed for
 `can.Bus(interface="inproc", ..., ignore_config=True)`; without ignore_config python-can checks its
@@ -119,8 +124,11 @@ class InprocBus(can.BusABC):
         self._open = True
         self._rx_r: socket.socket | None = None  # socket mode: this bus's receive end
         self._rx_w: socket.socket | None = None  # and the end senders write to
-        self._txbuf = bytearray(_STAMPED.size)
-        self._rxbuf = bytearray(_STAMPED.size)
+        self._txbuf = bytearray(_STAMPED.size + 1)  # + the echo marker (receive_own_messages)
+        self._tx_stamped = memoryview(self._txbuf)[: _STAMPED.size]
+        self._rxbuf = bytearray(_STAMPED.size + 1)
+        self._endpoints: list[InprocRawEndpoint] = []
+        self._rx_poll: Callable[[int], list[tuple[int, int]]] = _nothing
         super().__init__(channel=channel, can_filters=can_filters, **kwargs)
         with _channels_lock:
             chan = _channels.get(channel)
@@ -129,7 +137,8 @@ class InprocBus(can.BusABC):
             if chan.sockets:
                 self._to_sockets()
             chan.receivers = (*chan.receivers, self)
-        self._chan = chan
+            self._chan = chan
+            _rebind(chan)
 
     # --- socket mode ----------------------------------------------------------------------------
     def _to_sockets(self) -> None:
@@ -143,7 +152,10 @@ class InprocBus(can.BusABC):
             w.setsockopt(socket.SOL_SOCKET, socket.SO_SNDBUF, 1 << 20)  # capped by net.core.wmem_max
         while self._queue:
             m = self._queue.popleft()
-            w.send(_pack_stamped(m, m.timestamp))
+            w.send(_pack_stamped(m, m.timestamp) + (b"" if m.is_rx else b"\x01"))
+        poller = select.poll()
+        poller.register(r, select.POLLIN)
+        self._rx_poll = poller.poll
         self._rx_r, self._rx_w = r, w
 
     def raw_endpoint(self) -> InprocRawEndpoint:
@@ -154,7 +166,10 @@ class InprocBus(can.BusABC):
             self._chan.sockets = True
             for rx in self._chan.receivers:
                 rx._to_sockets()
-        return InprocRawEndpoint(self)
+            ep = InprocRawEndpoint(self)
+            self._endpoints.append(ep)
+            _rebind(self._chan)
+        return ep
 
     def _send_raw(self, frame: bytearray) -> None:
         """A packed 16-byte frame to every receiver's socket (socket mode; the raw endpoint's send)."""
@@ -165,17 +180,19 @@ class InprocBus(can.BusABC):
         tx = self._txbuf
         tx[:16] = frame
         _TS.pack_into(tx, 16, self._clock())
+        tx[_STAMPED.size] = 1
         full = False
         for rx in self._chan.receivers:
-            if rx is self and not self.receive_own_messages:
+            own = rx is self
+            if own and not self.receive_own_messages:
                 continue
             w = rx._rx_w
             if w is None:  # a bounded deque receiver (or one that left the channel in between)
-                if rx._open and not rx._offer(tx, rx is self):
+                if rx._open and not rx._offer(tx, own):
                     full = True
                 continue
             try:
-                w.send(tx)
+                w.send(tx if own else self._tx_stamped)  # the echo carries its marker byte
             except BlockingIOError:
                 full = True
             except OSError:
@@ -199,6 +216,8 @@ class InprocBus(can.BusABC):
     def _take_socket(self, r: socket.socket) -> can.Message | None:
         """One frame from this bus's socket as a Message, or None if none waits."""
         buf = self._rxbuf
+        if not self._rx_poll(0):  # an empty recv raises EAGAIN: ~3-5x a poll (a simulator thread polls often)
+            return None
         try:
             n = r.recv_into(buf)
         except BlockingIOError:
@@ -209,7 +228,7 @@ class InprocBus(can.BusABC):
 
     def _decode(self, buf: bytearray, n: int) -> can.Message:
         cid, dlc, payload = _FRAME.unpack_from(buf, 0)
-        ts = _TS.unpack_from(buf, 16)[0] if n == _STAMPED.size else self._clock()
+        ts = _TS.unpack_from(buf, 16)[0] if n >= _STAMPED.size else self._clock()
         m = _new_message(_Message)
         m.timestamp = ts
         m.arbitration_id = cid & 0x1FFFFFFF
@@ -220,7 +239,7 @@ class InprocBus(can.BusABC):
         m.dlc = dlc
         m.data = bytearray(payload[: 0 if m.is_remote_frame else min(dlc, 8)])
         m.is_fd = False
-        m.is_rx = True
+        m.is_rx = n <= _STAMPED.size  # a longer datagram is an echo of this bus's own frame
         m.bitrate_switch = False
         m.error_state_indicator = False
         return m
@@ -262,7 +281,7 @@ class InprocBus(can.BusABC):
                 if not packed:
                     packed = _pack_stamped(msg, ts)  # bytes of its own: sends from several threads stay apart
                 try:
-                    w.send(packed)
+                    w.send(packed + b"\x01" if own else packed)  # an echo carries its marker byte
                 except BlockingIOError:
                     full = True
                 except OSError:
@@ -370,6 +389,8 @@ class InprocBus(can.BusABC):
     @state.setter
     def state(self, new_state: BusState) -> None:
         self._state = BusState(new_state)
+        with _channels_lock:
+            _rebind(self._chan)
 
     def shutdown(self) -> None:
         """Leave the channel (its last bus removes it) and wake any thread blocked in recv."""
@@ -380,6 +401,9 @@ class InprocBus(can.BusABC):
                 chan.receivers = tuple(b for b in chan.receivers if b is not self)
                 if not chan.receivers and _channels.get(chan.name) is chan:
                     del _channels[chan.name]
+                _rebind(chan)
+                for ep in self._endpoints:
+                    ep.send = self._send_raw  # which raises: the bus is closed
             with self._cond:
                 self._cond.notify_all()
             self._queue.clear()
@@ -403,10 +427,29 @@ class InprocRawEndpoint:
         assert bus._rx_r is not None
         self.bus = bus
         self.rx = bus._rx_r  # the datagrams themselves: one recv_into per frame
-        self.send = bus._send_raw  # one send per receiver
+        # one send per receiver: _send_raw, or the one receiver's socket's send (_rebind keeps it right)
+        self.send: Callable[[bytearray], object] = bus._send_raw
 
     def datagram(self, buf: bytearray, n: int) -> bool:
         return False  # only frames travel on an inproc socket (n == 16 after truncation)
+
+
+def _nothing(timeout: int = 0) -> list[tuple[int, int]]:
+    return []
+
+
+def _rebind(chan: _Channel) -> None:
+    """Point the channel's raw endpoints at the fastest correct send (under _channels_lock).
+
+    Exactly one receiver, on a socket, and the sender open and ACTIVE: that socket's bound send (the
+    frame as 16 bytes, stamped by the receiver when read). Anything else: the sender's _send_raw.
+    """
+    for bus in chan.receivers:
+        for ep in bus._endpoints:
+            others = [rx for rx in chan.receivers if rx is not bus or bus.receive_own_messages]
+            w = others[0]._rx_w if len(others) == 1 else None
+            fast = w is not None and bus._open and bus._state is BusState.ACTIVE
+            ep.send = w.send if fast else bus._send_raw  # type: ignore[union-attr]
 
 
 def _pack_stamped(msg: can.Message, ts: float) -> bytes:

@@ -569,7 +569,18 @@ class ControlLoop:
         `clock`: what the deadlines are slept on (CLOCK_MONOTONIC by default; a drill passes its
         simulated clock, on which sleeping sets the time).
         """
-        timer = PeriodicTimer(self.period_ns, clock or self.wall_clock)
+        timer_clock = clock or self.wall_clock
+        # against the real clock, a board that can write off the cycle does (a tty write stalls now
+        # and then); on from the first wall-clock run until the board is closed (starting it is not a
+        # cycle's business: before the timer's first deadline). A drill's simulated clock keeps every
+        # write in the cycle, deterministic.
+        if isinstance(timer_clock, MonotonicClock):
+            off_cycle = getattr(self.dev.estop, "writes_off_cycle", None)
+            if off_cycle is not None:
+                off_cycle(True)
+        return self._run_wallclock(PeriodicTimer(self.period_ns, timer_clock), cycles, until)
+
+    def _run_wallclock(self, timer: PeriodicTimer, cycles: int, until: Callable[[], bool] | None) -> int:
         limit = self.sup.limits.overruns_in_a_row
         done = 0
         while done < cycles:
