@@ -22,6 +22,21 @@ force_law:
   force_rate_filter_hz: 400.0  # first-order low-pass on df/dt (the fuzzy controller's 2nd input)
   force_band_N: 0.5            # |f_r - f| within this counts as the FORCE phase in the record
   approach_speed_mm_per_s: 40.0 # the commanded z (reference + correction) advances into the object no faster
+  kind: scheduled
+  scheduled:
+    bandwidth_per_s: 45.0
+    withdraw_speed_mm_per_s: 40.0
+    stiffness_estimate:
+      initial_N_per_m: 50000
+      min_N_per_m: 200
+      max_N_per_m: 100000
+      forgetting: 0.9
+    approach:
+      design_stiffness_N_per_m: 50000
+      reaction_ms: 8.0
+      overshoot_floor_N: 0.5
+      overshoot_fraction: 0.1
+      min_speed_mm_per_s: 1.0
   force_guard:                 # predicted force = f + df/dt x (latency_periods x period + drive_stop_ms)
     latency_periods: 2         # the decision reaches the drives a period later, on a period-old F/T sample
     drive_stop_ms: 8.0         # the plate's stop once commanded (simulator: 3-7 ms backing off, 8 ms 0 V braking)

@@ -45,6 +45,8 @@ from rtcontrol.control.force_guard import ForceGuard
 from rtcontrol.control.force_law import ForceLaw
 from rtcontrol.control.fuzzy import FuzzyController
 from rtcontrol.control.impedance import ImpedanceFilter
+from rtcontrol.control.scheduled_force_law import ScheduledForceLaw
+from rtcontrol.control.stiffness_estimate import StiffnessEstimate
 from rtcontrol.control.servo import LegServo
 from rtcontrol.core.config import Section, load_yaml
 from rtcontrol.model.platform import ForwardTracker, Platform
@@ -74,6 +76,9 @@ class ControlLaw:
         force_band: float = 0.5,
         approach_speed: float = math.inf,
         guard: ForceGuard | None = None,
+        scheduled: ScheduledForceLaw | None = None,
+        approach: ApproachSpeed | None = None,
+        z_bounds: tuple[float, float] = (-math.inf, math.inf),
     ) -> None:
         self.platform = platform
         self.fuzzy = fuzzy
@@ -98,6 +103,10 @@ class ControlLaw:
         self.phase = Phase.FREE_SPACE
         self._last_force = 0.0
         self.guard_z = math.inf  # z the reference may not exceed while in contact (inf: no contact)
+        # force_law.kind: scheduled -> this law replaces eq 20 in contact (None: the paper's law)
+        self.scheduled = scheduled
+        self.approach = approach
+        self.z_bounds = z_bounds  # absolute z the commanded pose stays inside (the workspace)
 
     @classmethod
     def from_yaml(cls, platform: Platform, path: str | Path) -> ControlLaw:
@@ -111,10 +120,21 @@ class ControlLaw:
         fl = s.section("force_law")
         law_keys = {"k_f", "k_int_per_s", "contact_threshold_N", "integral_limit_mm", "release_speed_mm_per_s"}
         extra = {"gain_rate_limit_per_s", "force_rate_filter_hz", "force_band_N", "approach_speed_mm_per_s",
-                 "force_guard"}
+                 "force_guard", "kind", "scheduled"}
         law = ForceLaw.from_section(Section({k: v for k, v in fl.data.items() if k in law_keys}, fl.file, fl.prefix))
         fl.reject_unknown(law_keys | extra)
         supply = platform.actuator.supply_V if platform.actuator else 24.0
+        approach_speed = fl.number("approach_speed_mm_per_s", 40.0, gt=0, le=1000) / 1000.0
+        home_z = float(platform.home[2])
+        z_lo, z_hi = -math.inf, math.inf
+        if "limits" in s and "workspace" in s.section("limits"):
+            ws = s.section("limits").section("workspace")
+            if "z_mm" in ws:
+                lo_mm, hi_mm = ws.vector("z_mm", 2)
+                z_lo, z_hi = home_z + lo_mm / 1000.0, home_z + hi_mm / 1000.0
+        scheduled, approach = None, None
+        if fl.string("kind", "paper", choices=("paper", "scheduled")) == "scheduled":
+            scheduled, approach = _scheduled_from_section(fl, law, approach_speed, (z_lo, z_hi))
         return cls(
             platform,
             FuzzyController.from_section(s.section("fuzzy")),
@@ -125,8 +145,11 @@ class ControlLaw:
             gain_rate_limit=fl.number("gain_rate_limit_per_s", gt=0) if "gain_rate_limit_per_s" in fl else math.inf,
             force_rate_cutoff_hz=fl.number("force_rate_filter_hz", 0.0, ge=0),
             force_band=fl.number("force_band_N", 0.5, gt=0),
-            approach_speed=fl.number("approach_speed_mm_per_s", 40.0, gt=0, le=1000) / 1000.0,
+            approach_speed=approach_speed,
             guard=ForceGuard.from_section(fl.section("force_guard", {}), dt),
+            scheduled=scheduled,
+            approach=approach,
+            z_bounds=(z_lo, z_hi),
         )
 
     @property
@@ -141,6 +164,8 @@ class ControlLaw:
     @property
     def force_integral_m(self) -> float:
         """The force law's integral term (m), as recorded every cycle."""
+        if self.scheduled is not None:
+            return self.scheduled.offset
         fl = self.force_law
         return fl.k_int * fl.integral
 
@@ -148,6 +173,8 @@ class ControlLaw:
         """Re-seed every state from the measured pose: the next command starts where the platform is."""
         self.impedance.reset()
         self.force_law.reset()
+        if self.scheduled is not None:
+            self.scheduled.reset()
         self.servo.reset()
         self.measured_pose = [float(v) for v in measured_pose]
         self.fk.reset(self.measured_pose)
@@ -172,6 +199,39 @@ class ControlLaw:
         if z > z_meas:
             z = min(z, z_meas + press * (z_max - z_meas))
         return z
+
+    def _contact_guard(self, z_ref: float, force: float) -> tuple[float, bool]:
+        """The guarded approach: in contact the reference z may not advance past where it was at contact.
+        Returns the guarded z and whether the reference is withdrawing (the integrator is then held)."""
+        withdrawing = False
+        if force > self.force_law.contact_threshold:
+            if z_ref < self.guard_z:
+                withdrawing = self.guard_z != math.inf  # the reference moves out of the object
+                self.guard_z = z_ref
+            z_ref = self.guard_z
+        else:
+            self.guard_z = math.inf
+        return z_ref, withdrawing
+
+    def _scheduled_z(self, law: ScheduledForceLaw, z_ref: float, force_reference: float, force: float,
+                     press: float, previous_z: float) -> float:
+        """force_law.kind scheduled: the commanded z (approach speed from the force reference, the
+        stiffness-scheduled integrator in contact, the force guard, the workspace)."""
+        assert self.approach is not None
+        speed = self.approach.speed(force_reference)
+        z_ref, withdrawing = self._contact_guard(z_ref, force)
+        x = law.step(z_ref, force_reference, force, self.measured_pose[2], self.dt, speed,
+                     x_start=previous_z, hold=withdrawing)
+        z_max = previous_z + speed * self.dt
+        if press < 1.0:
+            z_max = self._guarded_z(press, previous_z, z_max)
+        lo, hi = self.z_bounds
+        z_max = min(z_max, hi)
+        if x > z_max:  # capped: the offset keeps only what the cap lets through (no wind-up behind it)
+            x = z_max
+            if law.in_contact:
+                law.offset = x - z_ref
+        return max(x, lo)
 
     def estimate_pose(self, lengths: Sequence[float]) -> list[float]:
         """FK of the measured legs, warm-started from the last estimate (raises KinematicsError)."""
@@ -207,21 +267,18 @@ class ControlLaw:
         if force_reference is None:
             target = 0.0
             self.force_law.reset()
+            if self.scheduled is not None:
+                self.scheduled.reset()
             if press < 1.0:  # position control: the reference is shaped, only the guard applies
                 cmd[2] = min(cmd[2], self._guarded_z(press, previous_z, cmd[2]))
+        elif self.scheduled is not None:
+            target = 0.0
+            cmd[2] = self._scheduled_z(self.scheduled, reference_pose[2], force_reference, force, press, previous_z)
         else:
             target = self.fuzzy.evaluate(force_reference - force, self.force_rate)
             step = self.gain_step
             target = min(self.u_fz + step, max(self.u_fz - step, target))
-            z_ref = reference_pose[2]
-            withdrawing = False
-            if force > self.force_law.contact_threshold:
-                if z_ref < self.guard_z:
-                    withdrawing = self.guard_z != math.inf  # the reference moves out of the object
-                    self.guard_z = z_ref
-                z_ref = self.guard_z
-            else:
-                self.guard_z = math.inf
+            z_ref, withdrawing = self._contact_guard(reference_pose[2], force)
             z_max = previous_z + self.approach_step
             if press < 1.0:
                 z_max = self._guarded_z(press, previous_z, z_max)
@@ -235,3 +292,66 @@ class ControlLaw:
             self.phase = Phase.IMPACT
         self.leg_reference = self.platform.inverse_list(cmd)
         return self.servo.step(self.leg_reference, lengths, rates, dt)
+
+
+class ApproachSpeed:
+    """How fast the commanded z may advance into an object under force control, from the force reference.
+
+    The controller does not know where the surface is or how stiff it is. Touching it at speed v,
+    the force keeps rising for the reaction time T (F/T filter, a period of latency, the plate's
+    stop) by about K_e v T, so with the stiffest object the envelope admits (design_stiffness) the
+    impact peak stays inside the overshoot bound max(floor, fraction x f_r) above the reference when
+
+        v <= (f_r + max(floor, fraction x f_r) - f_contact) / (design_stiffness x T)
+
+    clipped to [min_speed, max_speed]: slow for a small force (0.5 N: ~2 mm/s), the full approach
+    speed for a large one (docs/control-law.md, "contact transition").
+    """
+
+    def __init__(self, design_stiffness: float, reaction_s: float, overshoot_floor: float,
+                 overshoot_fraction: float, contact_threshold: float, min_speed: float, max_speed: float) -> None:
+        if design_stiffness <= 0 or reaction_s <= 0 or overshoot_floor < 0 or overshoot_fraction < 0:
+            raise ValueError("design_stiffness, reaction_s > 0; overshoot floor and fraction >= 0")
+        if not 0 < min_speed <= max_speed:
+            raise ValueError("0 < min_speed <= max_speed")
+        self.design_stiffness, self.reaction_s = design_stiffness, reaction_s
+        self.overshoot_floor, self.overshoot_fraction = overshoot_floor, overshoot_fraction
+        self.contact_threshold = contact_threshold
+        self.min_speed, self.max_speed = min_speed, max_speed
+
+    def speed(self, force_reference: float) -> float:
+        """m/s: the approach speed for this force reference (N)."""
+        f = abs(force_reference)
+        budget = f + max(self.overshoot_floor, self.overshoot_fraction * f) - self.contact_threshold
+        v = budget / (self.design_stiffness * self.reaction_s)
+        return self.min_speed if v < self.min_speed else (self.max_speed if v > self.max_speed else v)
+
+
+def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
+                            z_bounds: tuple[float, float]) -> tuple[ScheduledForceLaw, ApproachSpeed]:
+    """`force_law.scheduled: {bandwidth_per_s, withdraw_speed_mm_per_s, stiffness_estimate: {...},
+    approach: {design_stiffness_N_per_m, reaction_ms, overshoot_floor_N, overshoot_fraction, min_speed_mm_per_s}}`.
+
+    The offset limit is the workspace's z span (a correction can never usefully exceed it; the
+    command is also clamped inside the workspace), not a fixed number of millimetres."""
+    sc = fl.section("scheduled")
+    sc.reject_unknown({"bandwidth_per_s", "withdraw_speed_mm_per_s", "stiffness_estimate", "approach"})
+    ap = sc.section("approach")
+    ap.reject_unknown({"design_stiffness_N_per_m", "reaction_ms", "overshoot_floor_N", "overshoot_fraction",
+                       "min_speed_mm_per_s"})
+    min_speed = ap.number("min_speed_mm_per_s", gt=0) / 1000.0
+    if min_speed > max_speed:
+        raise ap.error("min_speed_mm_per_s", f"must be <= force_law.approach_speed_mm_per_s ({max_speed * 1000:g})",
+                       min_speed * 1000)
+    approach = ApproachSpeed(
+        ap.number("design_stiffness_N_per_m", gt=0), ap.number("reaction_ms", gt=0, le=1000) / 1000.0,
+        ap.number("overshoot_floor_N", ge=0), ap.number("overshoot_fraction", ge=0, le=1),
+        law.contact_threshold, min_speed, max_speed)
+    lo, hi = z_bounds
+    span = hi - lo if math.isfinite(hi - lo) else law.integral_limit
+    scheduled = ScheduledForceLaw(
+        sc.number("bandwidth_per_s", gt=0, le=1000),
+        StiffnessEstimate.from_section(sc.section("stiffness_estimate")),
+        law.contact_threshold, span, law.release_speed if math.isfinite(law.release_speed) else 0.04,
+        sc.number("withdraw_speed_mm_per_s", gt=0, le=1000) / 1000.0)
+    return scheduled, approach
