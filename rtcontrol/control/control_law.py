@@ -46,8 +46,8 @@ from rtcontrol.control.force_law import ForceLaw
 from rtcontrol.control.fuzzy import FuzzyController
 from rtcontrol.control.impedance import ImpedanceFilter
 from rtcontrol.control.scheduled_force_law import ScheduledForceLaw
-from rtcontrol.control.stiffness_estimate import StiffnessEstimate
 from rtcontrol.control.servo import LegServo
+from rtcontrol.control.stiffness_estimate import StiffnessEstimate
 from rtcontrol.core.config import Section, load_yaml
 from rtcontrol.model.platform import ForwardTracker, Platform
 
