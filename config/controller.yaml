@@ -26,14 +26,16 @@ force_law:
   scheduled:
     bandwidth_per_s: 45.0
     withdraw_speed_mm_per_s: 40.0
+    lead_ms: 10.0
+    lead_stiffness_N_per_m: 20000
     stiffness_estimate:
-      initial_N_per_m: 50000
+      initial_N_per_m: 20000
       min_N_per_m: 200
       max_N_per_m: 100000
       forgetting: 0.9
     approach:
       design_stiffness_N_per_m: 50000
-      reaction_ms: 8.0
+      reaction_ms: 10.0
       overshoot_floor_N: 0.5
       overshoot_fraction: 0.1
       min_speed_mm_per_s: 1.0

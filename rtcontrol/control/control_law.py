@@ -200,11 +200,12 @@ class ControlLaw:
             z = min(z, z_meas + press * (z_max - z_meas))
         return z
 
-    def _contact_guard(self, z_ref: float, force: float) -> tuple[float, bool]:
+    def _contact_guard(self, z_ref: float, force: float, in_contact: bool | None = None) -> tuple[float, bool]:
         """The guarded approach: in contact the reference z may not advance past where it was at contact.
-        Returns the guarded z and whether the reference is withdrawing (the integrator is then held)."""
+        Returns the guarded z and whether the reference is withdrawing (the integrator is then held).
+        `in_contact`: the law's own contact state (default: the force above the contact threshold)."""
         withdrawing = False
-        if force > self.force_law.contact_threshold:
+        if in_contact if in_contact is not None else force > self.force_law.contact_threshold:
             if z_ref < self.guard_z:
                 withdrawing = self.guard_z != math.inf  # the reference moves out of the object
                 self.guard_z = z_ref
@@ -219,10 +220,12 @@ class ControlLaw:
         stiffness-scheduled integrator in contact, the force guard, the workspace)."""
         assert self.approach is not None
         speed = self.approach.speed(force_reference)
-        z_ref, withdrawing = self._contact_guard(z_ref, force)
-        x = law.step(z_ref, force_reference, force, self.measured_pose[2], self.dt, speed,
-                     x_start=previous_z, hold=withdrawing)
-        z_max = previous_z + speed * self.dt
+        thr = law.contact_threshold
+        z_ref, withdrawing = self._contact_guard(z_ref, force, force > thr or (law.in_contact and force > 0.5 * thr))
+        x = law.step(z_ref, force_reference, force, self.force_rate, self.measured_pose[2], self.dt,
+                     self.approach.in_contact, x_start=previous_z, hold=withdrawing)
+        # before contact the approach speed; in contact the law bounds its own rate (the braking bound)
+        z_max = previous_z + (self.approach.max_speed if law.in_contact else speed) * self.dt
         if press < 1.0:
             z_max = self._guarded_z(press, previous_z, z_max)
         lo, hi = self.z_bounds
@@ -320,10 +323,15 @@ class ApproachSpeed:
         self.min_speed, self.max_speed = min_speed, max_speed
 
     def speed(self, force_reference: float) -> float:
-        """m/s: the approach speed for this force reference (N)."""
+        """m/s: the approach speed for this force reference (N), before contact."""
+        return self.in_contact(force_reference, self.contact_threshold, self.design_stiffness)
+
+    def in_contact(self, force_reference: float, force: float, stiffness: float | None) -> float:
+        """m/s: the braking bound at this force on this (estimated) stiffness, None = the design
+        stiffness: a stop from it ends inside the overshoot budget above the reference."""
         f = abs(force_reference)
-        budget = f + max(self.overshoot_floor, self.overshoot_fraction * f) - self.contact_threshold
-        v = budget / (self.design_stiffness * self.reaction_s)
+        budget = f + max(self.overshoot_floor, self.overshoot_fraction * f) - force
+        v = budget / ((stiffness or self.design_stiffness) * self.reaction_s)
         return self.min_speed if v < self.min_speed else (self.max_speed if v > self.max_speed else v)
 
 
@@ -335,7 +343,8 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
     The offset limit is the workspace's z span (a correction can never usefully exceed it; the
     command is also clamped inside the workspace), not a fixed number of millimetres."""
     sc = fl.section("scheduled")
-    sc.reject_unknown({"bandwidth_per_s", "withdraw_speed_mm_per_s", "stiffness_estimate", "approach"})
+    sc.reject_unknown({"bandwidth_per_s", "withdraw_speed_mm_per_s", "lead_ms", "lead_stiffness_N_per_m",
+                       "stiffness_estimate", "approach"})
     ap = sc.section("approach")
     ap.reject_unknown({"design_stiffness_N_per_m", "reaction_ms", "overshoot_floor_N", "overshoot_fraction",
                        "min_speed_mm_per_s"})
@@ -353,5 +362,7 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
         sc.number("bandwidth_per_s", gt=0, le=1000),
         StiffnessEstimate.from_section(sc.section("stiffness_estimate")),
         law.contact_threshold, span, law.release_speed if math.isfinite(law.release_speed) else 0.04,
-        sc.number("withdraw_speed_mm_per_s", gt=0, le=1000) / 1000.0)
+        sc.number("withdraw_speed_mm_per_s", gt=0, le=1000) / 1000.0,
+        lead=sc.number("lead_ms", 0.0, ge=0, le=100) / 1000.0,
+        lead_stiffness=sc.number("lead_stiffness_N_per_m", 1.0, gt=0))
     return scheduled, approach
