@@ -26,7 +26,7 @@ class StiffnessEstimate:
     """Scalar RLS on (dz, df) pairs between anchors; `value` is the current K_e estimate (N/m)."""
 
     def __init__(self, initial: float, k_min: float, k_max: float, forgetting: float = 0.9,
-                 min_step: float = 5e-6, min_force_step: float = 0.05, long_step: float = 2e-4,
+                 min_step: float = 5e-6, min_force_step: float = 0.02, long_step: float = 1e-4,
                  p_initial: float = 1e12) -> None:
         if not 0 < k_min <= initial <= k_max:
             raise ValueError("stiffness bounds need 0 < k_min <= initial <= k_max")
@@ -55,11 +55,11 @@ class StiffnessEstimate:
             raise s.error("max_N_per_m", f"must be >= min_N_per_m ({k_min:g})", k_max)
         initial = s.number("initial_N_per_m", ge=k_min, le=k_max)
         min_step = s.number("min_step_um", 5.0, gt=0) * 1e-6
-        long_step = s.number("long_step_um", 200.0, gt=0) * 1e-6
+        long_step = s.number("long_step_um", 100.0, gt=0) * 1e-6
         if long_step < min_step:
             raise s.error("long_step_um", "must be >= min_step_um", long_step * 1e6)
         return cls(initial, k_min, k_max, forgetting=s.number("forgetting", 0.9, gt=0, le=1),
-                   min_step=min_step, min_force_step=s.number("min_force_step_N", 0.05, ge=0), long_step=long_step)
+                   min_step=min_step, min_force_step=s.number("min_force_step_N", 0.02, ge=0), long_step=long_step)
 
     def reset(self) -> None:
         """Back to the prior (contact lost: the next object may be another)."""
