@@ -46,7 +46,8 @@ def test_holds_still_without_excitation_and_stays_in_bounds() -> None:
 def test_config_errors_name_the_key() -> None:
     good = {"initial_N_per_m": 20000, "min_N_per_m": 200, "max_N_per_m": 100000}
     StiffnessEstimate.from_section(Section(good, "controller.yaml", "force_law.scheduled.stiffness_estimate"))
-    for bad, key in (({**good, "initial_N_per_m": 1e6}, "initial_N_per_m"), ({**good, "max_N_per_m": 100}, "max_N_per_m"),
+    for bad, key in (({**good, "initial_N_per_m": 1e6}, "initial_N_per_m"),
+                     ({**good, "max_N_per_m": 100}, "max_N_per_m"),
                      ({**good, "forgetting": 1.5}, "forgetting"), ({**good, "bogus": 1}, "bogus")):
         with pytest.raises(ConfigError, match=key):
             StiffnessEstimate.from_section(Section(bad, "controller.yaml", "force_law.scheduled.stiffness_estimate"))
@@ -75,7 +76,8 @@ def _loop(k_true: float, f_ref: float, bandwidth: float = 45.0) -> list[float]:
 def test_loop_time_constant_is_the_same_for_every_object_and_force(k_true: float, f_ref: float) -> None:
     forces = _loop(k_true, f_ref)
     # first order at 45 /s once K_e is estimated: within 2 % of the reference well inside 0.3 s, no overshoot
-    settled = next(i for i, f in enumerate(forces) if all(abs(g - f_ref) <= max(0.02 * f_ref, 0.01) for g in forces[i:]))
+    band = max(0.02 * f_ref, 0.01)
+    settled = next(i for i, f in enumerate(forces) if all(abs(g - f_ref) <= band for g in forces[i:]))
     assert settled * 0.001 < 0.3
     assert max(forces) <= f_ref * 1.02 + 0.01
     assert math.isclose(forces[-1], f_ref, rel_tol=1e-3)

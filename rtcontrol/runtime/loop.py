@@ -65,6 +65,13 @@ _BUTTON = ESTOP_BUTTON
 _ARMED = frozenset({State.ENABLING, State.HOLD, State.RUNNING, State.STOPPING})
 _ENERGISED = frozenset({State.HOLD, State.RUNNING, State.STOPPING})  # drives enabled and the law running
 _STOPPED = frozenset({State.FAULT, State.ESTOP})
+# Faults that leave the drives, the encoders and the F/T usable: tripped in contact, the loop backs off
+# the object as after CONTACT_FORCE instead of braking where it is (the brakes would hold whatever the
+# stop ended at, above the reference: issue 18). Drive, CAN, F/T and non-finite faults still quick-stop
+# (nothing to back off with, or no force to see the release by); so do leg-length and workspace
+# faults (the back-off's own motion could be what they guard).
+_BACK_OFF_IN_CONTACT = frozenset({FaultKind.TRACKING_ERROR, FaultKind.LEG_VELOCITY, FaultKind.DEADLINE_OVERRUNS,
+                                  FaultKind.HAPTIC_LOST, FaultKind.LATERAL_FORCE, FaultKind.TORQUE_LIMIT})
 
 
 class ControlLoop:
@@ -286,8 +293,9 @@ class ControlLoop:
         force_ref: float | None = None
         self.reference = self.hold_pose
         if state is State.ESTOP or state is State.FAULT:
-            if entered and state is State.FAULT and was_energised and sup.active is not None \
-                    and sup.active.kind is FaultKind.CONTACT_FORCE and fk_ok:
+            if entered and state is State.FAULT and was_energised and sup.active is not None and fk_ok \
+                    and (sup.active.kind is FaultKind.CONTACT_FORCE
+                         or (sup.active.kind in _BACK_OFF_IN_CONTACT and force > self.RETREAT_RELEASED_N)):
                 self._begin_retreat(k)
                 self._notify(f"FAULT: {sup.active.describe()}; backing off the object")
                 volts = self._retreat(m)
@@ -400,7 +408,7 @@ class ControlLoop:
         self.dev.drives.quick_stop()
         return self.zeros
 
-    # --- after a contact-force trip: back off along -z, then stop --------------------------------
+    # --- after a contact-force trip (or another fault in contact): back off along -z, then stop ----
     RETREAT_RELEASED_N = 0.3  # contact released below this force (the force law's contact threshold)
     RETREAT_MAX_M = 0.010  # at most this far back: a force that does not fall by then is not the contact's
     RETREAT_TIMEOUT_S = 1.0
