@@ -16,29 +16,34 @@ force_law:
   k_f: 16.0                    # fuzzy output gain (dimensionless: z_out is already in m)
   k_int_per_s: 200.0           # integrator gain
   contact_threshold_N: 0.3     # integrator enabled above, reset below (contact lost)
-  integral_limit_mm: 8.0       # clamp on K_int * integral (position modification)
+  integral_limit_mm: 8.0       # clamp on K_int * integral (kind paper; scheduled: the workspace z span)
   release_speed_mm_per_s: 40.0 # contact lost: the integrator's offset ramps out at this speed (no step)
   gain_rate_limit_per_s: 1000.0 # the fuzzy gain may change by at most this per second
   force_rate_filter_hz: 400.0  # first-order low-pass on df/dt (the fuzzy controller's 2nd input)
   force_band_N: 0.5            # |f_r - f| within this counts as the FORCE phase in the record
   approach_speed_mm_per_s: 40.0 # the commanded z (reference + correction) advances into the object no faster
+                               # (kind scheduled: the ceiling of its approach speed and braking bound)
+  # Which law acts in contact (docs/control-law.md, "Force control over the envelope"): paper = eq 20 with
+  # the keys above (k_f, k_int_per_s, integral_limit_mm: tuned on the paper's four scenarios only);
+  # scheduled = a force-error integrator scaled by an online estimate of the contact stiffness, one gain
+  # set for 0.5-50 N on 500-50 000 N/m. contact_threshold_N and release_speed_mm_per_s serve both.
   kind: scheduled
   scheduled:
-    bandwidth_per_s: 45.0
-    withdraw_speed_mm_per_s: 40.0
-    lead_ms: 10.0
-    lead_stiffness_N_per_m: 20000
-    stiffness_estimate:
-      initial_N_per_m: 20000
+    bandwidth_per_s: 45.0        # the force loop's first-order bandwidth once the stiffness is estimated
+    withdraw_speed_mm_per_s: 40.0 # the correction's slew limit out of the object
+    lead_ms: 10.0                # force-rate lead (the plate overtravels ~10 ms after its command stops) ...
+    lead_stiffness_N_per_m: 20000 # ... reached at this estimated stiffness, proportionally less below it
+    stiffness_estimate:          # RLS on force vs penetration increments (rtcontrol/control/stiffness_estimate.py)
+      initial_N_per_m: 20000     # prior until the first pairs; reset when contact is lost
       min_N_per_m: 200
       max_N_per_m: 100000
-      forgetting: 0.9
-    approach:
-      design_stiffness_N_per_m: 50000
-      reaction_ms: 10.0
-      overshoot_floor_N: 0.5
+      forgetting: 0.9            # per pair
+    approach:                    # v = (f_r + max(floor, fraction f_r) - threshold) / (design stiffness x reaction)
+      design_stiffness_N_per_m: 50000 # the stiffest object the envelope admits (the controller is not told)
+      reaction_ms: 10.0          # F/T filter + latency + the plate's stop (measured overtravel ~9-11 ms)
+      overshoot_floor_N: 0.5     # the envelope's overshoot bound max(0.5 N, 10 % f_r)
       overshoot_fraction: 0.1
-      min_speed_mm_per_s: 1.0
+      min_speed_mm_per_s: 1.0    # capped above by approach_speed_mm_per_s
   force_guard:                 # predicted force = f + df/dt x (latency_periods x period + drive_stop_ms)
     latency_periods: 2         # the decision reaches the drives a period later, on a period-old F/T sample
     drive_stop_ms: 8.0         # the plate's stop once commanded (simulator: 3-7 ms backing off, 8 ms 0 V braking)

@@ -46,3 +46,46 @@ def test_cell_meets_the_envelope_bounds(stiffness: float, force: float, surface_
     assert f["steady_state_error_N"] <= max(0.05, 0.01 * force), f
     assert f["settling_time_s"] is not None
     assert f["settling_time_s"] <= 0.3 + (force / stiffness) / 0.05, f
+
+
+def _controller_with(**force_law: Any) -> Any:
+    import copy
+
+    from rtcontrol.control.control_law import ControlLaw
+    from rtcontrol.core.config import Section
+    from rtcontrol.model.platform import Platform
+
+    data = copy.deepcopy(load_controller(CONTROLLER))
+    for key, value in force_law.items():
+        node, *path = key.split(".")
+        target = data["force_law"]
+        for p in [node, *path][:-1]:
+            target = target[p]
+        target[[node, *path][-1]] = value
+    return ControlLaw.from_section(Platform.from_yaml(CONFIG_DIR / "platform.yaml"),
+                                   Section(data, str(CONTROLLER), ""))
+
+
+def test_the_shipped_law_and_its_derived_limits() -> None:
+    law = _controller_with()
+    assert law.scheduled is not None and law.approach is not None
+    assert abs(law.scheduled.offset_limit - 0.060) < 1e-9  # the workspace's z span, not 8 mm
+    # the approach speed grows with the force reference up to the cap
+    speeds = [law.approach.speed(f) for f in (0.5, 1.0, 5.0, 50.0)]
+    assert speeds == sorted(speeds) and speeds[-1] == 0.040 and speeds[0] < 0.002
+    assert _controller_with(kind="paper").scheduled is None
+
+
+@pytest.mark.parametrize("key, value, named", [
+    ("kind", "fuzzy", "force_law.kind"),
+    ("scheduled.bandwidth_per_s", -1.0, "force_law.scheduled.bandwidth_per_s"),
+    ("scheduled.approach.min_speed_mm_per_s", 50.0, "force_law.scheduled.approach.min_speed_mm_per_s"),
+    ("scheduled.stiffness_estimate.initial_N_per_m", 1e7, "initial_N_per_m"),
+    ("scheduled.typo", 1.0, "typo"),
+])
+def test_bad_scheduled_config_names_file_and_key(key: str, value: Any, named: str) -> None:
+    from rtcontrol.core.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=named.replace(".", r"\.")) as err:
+        _controller_with(**{key: value})
+    assert "controller.yaml" in str(err.value)

@@ -166,8 +166,10 @@ def _tripped_in_contact(session) -> None:  # noqa: ANN001
     """5 N on the Fig 9 sponge, then the limit drops under it: a contact-force trip in contact."""
     loop = session.loop
     loop.command("start", session.setup.experiment)
-    for _ in range(700):
+    for _ in range(3000):  # the approach speed depends on the force reference (issue 18): run until in contact
         loop.step()
+        if loop.force > 4.5:
+            break
     assert loop.sup.state is State.RUNNING and loop.force > 4.5
     loop.sup.max_force = 4.0
     loop.step()
