@@ -69,7 +69,11 @@ def test_small_sweep_on_the_simulator(tmp_path):
     k = 2000.0
     reachable, unreachable = 0.25 * reach_mm * k / 1000.0, 1.5 * reach_mm * k / 1000.0  # N
     shortfall = unreachable - reach_mm * k / 1000.0  # N the spring cannot give at the clamp
-    paths = tuning.Paths(str(CONFIG / "controller.yaml"), str(CONFIG))
+    # the paper's law (eq 20), whose reach is that clamp; the shipped scheduled law reaches to the workspace
+    controller = load_yaml(CONFIG / "controller.yaml").data
+    controller["force_law"]["kind"] = "paper"
+    (tmp_path / "controller.yaml").write_text(yaml.safe_dump(controller))
+    paths = tuning.Paths(str(tmp_path / "controller.yaml"), str(CONFIG))
     result = sweep.run_sweep(path, [k], [reachable, unreachable], paths, CFG, progress=False)
     ok, far = result.rows
     assert ok["completed"] and ok["contact_time_s"] is not None
