@@ -17,9 +17,10 @@ from rtcontrol.core.paths import CONFIG_DIR
 @pytest.mark.timeout(300)
 def test_fig9_across_processes_equals_the_in_process_run(tmp_path: Path) -> None:
     config = local_config(CONFIG_DIR, tmp_path / "config")
-    local, remote, diff = compare_runs(config, tmp_path, 0.6)
+    local, remote, diff = compare_runs(config, tmp_path, 1.1)
     assert local["safety"]["completed"] and remote["safety"]["completed"]
-    assert local["contact"]["time_s"] is not None  # contact and force control happened within the 0.6 s
+    # contact (at ~0.88 s: the 5 N approach is ~10 mm/s) and force control happened within the 1.1 s
+    assert local["contact"]["time_s"] is not None
     assert remote["timing"]["cycles"] == local["timing"]["cycles"]
     for section in ("force", "contact", "position", "orientation", "safety"):
         assert remote[section] == local[section], section
