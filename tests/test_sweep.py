@@ -150,9 +150,22 @@ def test_envelope_cell_overlays_the_object_the_force_and_the_pose():
     assert base.experiment["environment"]["object"]["stiffness_N_per_m"] == 4700  # untouched
     assert "plant" not in base.experiment["environment"]
     assert envelope.approach_speed({"shaping": {"max_speed_mm_per_s": 40.0},
-                                    "force_law": {"approach_speed_mm_per_s": 10.0}}) == 10.0
+                                    "force_law": {"approach_speed_mm_per_s": 10.0}})(5.0) == 10.0
     with pytest.raises(ConfigError, match="exactly one"):
         envelope.cell(tuning.Scenario("x", "force", {"environment": {"objects": []}}), c)
+
+
+def test_an_envelope_cell_waits_for_the_scheduled_laws_slow_approach_of_a_small_force():
+    """The shipped law approaches slowly for a small force (its impact budget is 0.5 N): the cell's run
+    must last until it has touched, settled and been watched, or it would end in "no contact"."""
+    controller = tuning.load_controller(CONFIG / "controller.yaml")
+    assert controller["force_law"]["kind"] == "scheduled"
+    speed = envelope.approach_speed(controller)
+    assert speed(0.5) < speed(5.0) < speed(50.0) == 40.0
+    base = tuning.experiment_scenario(CONFIG / "experiments" / "fig9-sponge-5N.yaml", "force", {})
+    small = envelope.Cell(stiffness_N_per_m=5000.0, force_N=0.5, surface_mm=14.0, ref_above_mm=4.0)
+    exp = envelope.cell(base, small, approach_speed_mm_per_s=speed).experiment
+    assert exp["duration_s"] >= 14.0 / speed(0.5) + 0.3 + envelope.STEADY_WINDOW_S
 
 
 # --- the envelope sweep: the grid, the table, the heat map, the command ------------------------------

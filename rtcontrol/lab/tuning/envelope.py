@@ -19,10 +19,11 @@ simulator reads: the controller is never told where the object is or how stiff i
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
+from rtcontrol.control.control_law import ApproachSpeed
 from rtcontrol.core import overlay
 from rtcontrol.core.errors import ConfigError
 from rtcontrol.lab.tuning.config import Scenario
@@ -127,18 +128,31 @@ def duration_s(c: Cell, approach_speed_mm_per_s: float) -> float:
     return round(math.ceil((approach + settle + STEADY_WINDOW_S + DURATION_MARGIN_S) * 20.0) / 20.0, 3)
 
 
-def approach_speed(controller: Mapping[str, Any]) -> float:
-    """How fast the platform reaches an object (mm/s): the slower of the reference shaping and the force
-    law's approach speed, when the controller has them (40 mm/s, the shipped value, otherwise)."""
-    speeds = []
-    for section, key in (("shaping", "max_speed_mm_per_s"), ("force_law", "approach_speed_mm_per_s")):
+def approach_speed(controller: Mapping[str, Any]) -> Callable[[float], float]:
+    """How fast the platform reaches an object (mm/s) for a force reference (N): the slower of the
+    reference shaping and the force law's approach speed. The scheduled law slows its approach for a
+    small force (control.control_law.ApproachSpeed, built from the same keys the law reads, so the
+    formula lives in one place); the paper's law approaches at `force_law.approach_speed_mm_per_s`."""
+    def positive(section: str, key: str) -> float | None:
         v = (controller.get(section) or {}).get(key)
-        if isinstance(v, int | float) and not isinstance(v, bool) and v > 0:
-            speeds.append(float(v))
-    return min(speeds) if speeds else 40.0
+        ok = isinstance(v, int | float) and not isinstance(v, bool) and v > 0
+        return float(v) if ok else None
+
+    caps = [v for v in (positive("shaping", "max_speed_mm_per_s"),
+                        positive("force_law", "approach_speed_mm_per_s")) if v is not None]
+    cap = min(caps) if caps else 40.0
+    fl = controller.get("force_law") or {}
+    ap = (fl.get("scheduled") or {}).get("approach") if fl.get("kind", "paper") == "scheduled" else None
+    if not isinstance(ap, Mapping):
+        return lambda force_N: cap
+    law_speed = ApproachSpeed(
+        float(ap["design_stiffness_N_per_m"]), float(ap["reaction_ms"]) / 1000.0,
+        float(ap["overshoot_floor_N"]), float(ap["overshoot_fraction"]),
+        float(fl.get("contact_threshold_N", 0.3)), float(ap["min_speed_mm_per_s"]) / 1000.0, cap / 1000.0)
+    return lambda force_N: min(cap, law_speed.speed(force_N) * 1000.0)
 
 
-def cell(base: Scenario, c: Cell, *, approach_speed_mm_per_s: float = 40.0,
+def cell(base: Scenario, c: Cell, *, approach_speed_mm_per_s: float | Callable[[float], float] = 40.0,
          hard_limit_N: float | None = None) -> Scenario:
     """The base experiment overlaid with one cell: object stiffness and surface height, the force
     reference, the reference pose's z (its x, y and angles kept), a run long enough to judge it, and
@@ -154,7 +168,8 @@ def cell(base: Scenario, c: Cell, *, approach_speed_mm_per_s: float = 40.0,
         limit = min(limit, hard_limit_N)
     changes: dict[str, Any] = {
         "name": f"{base.name}-{c.label}",
-        "duration_s": duration_s(c, approach_speed_mm_per_s),
+        "duration_s": duration_s(c, approach_speed_mm_per_s(c.force_N) if callable(approach_speed_mm_per_s)
+                                 else approach_speed_mm_per_s),
         "environment.object.stiffness_N_per_m": float(c.stiffness_N_per_m),
         "environment.object.z_mm": float(c.surface_mm),
         "reference.force_N": float(c.force_N),
