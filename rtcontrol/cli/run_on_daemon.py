@@ -23,7 +23,8 @@ from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.service import client
 
 WAIT_MARGIN_S = 60.0  # beyond the experiment's duration: arming the stop, the tail, the summary and plot
-INTERRUPT_WAIT_S = 15.0  # after Ctrl-C: the controlled stop and the summary
+INTERRUPT_WAIT_S = 60.0  # after Ctrl-C: the controlled stop and the summary (a loaded host took > 15 s;
+# a second Ctrl-C leaves at once)
 
 
 def _duration_s(path: Path) -> float | None:
@@ -81,7 +82,12 @@ def run_on_daemon(experiment: Path, socket_path: str | None, as_json: bool, time
                   file=sys.stderr)
         if folder is None:
             return client.EXIT_REFUSED
-        done = _wait_for(folder / "summary.json", time.monotonic() + INTERRUPT_WAIT_S, poll_s)
+        wait_s = INTERRUPT_WAIT_S
+        try:
+            done = _wait_for(folder / "summary.json", time.monotonic() + wait_s, poll_s)
+        except KeyboardInterrupt:  # a second Ctrl-C: do not wait for the summary (the stop is asked)
+            print(f"  not waiting for the summary: it will be in {folder}", file=sys.stderr)
+            return client.EXIT_REFUSED
     summary_file = folder / "summary.json"
     if not done:
         print(f"rtcontrol run: no summary in {folder} after {wait_s:g} s (the run goes on; "
