@@ -89,3 +89,22 @@ def test_bad_scheduled_config_names_file_and_key(key: str, value: Any, named: st
     with pytest.raises(ConfigError, match=named.replace(".", r"\.")) as err:
         _controller_with(**{key: value})
     assert "controller.yaml" in str(err.value)
+
+
+def test_the_correction_stops_pressing_once_the_legs_saturate() -> None:
+    """A plate that cannot follow (here: one that does not move at all, 1 N of 5 N on the object): the
+    law's rate alone would run the command ahead at ~9 mm/s into TRACKING_ERROR (a heavily damped
+    plant did so across processes); once a servo is at its supply voltage the command stops advancing."""
+    law = _controller_with()
+    home = list(law.platform.home)
+    law.reset(home)
+    lengths = law.platform.inverse_list(home)
+    rates = [0.0] * 6
+    worst = 0.0
+    for _ in range(250):  # 1 s at 250 Hz
+        law.estimate_pose(lengths)
+        law.step(home, 5.0, lengths, rates, 1.0)
+        worst = max(worst, max(r - m for r, m in zip(law.leg_reference, lengths, strict=True)))
+    assert True in law.servo.saturated  # the legs were asked for all they have ...
+    u_max, gain = law.servo.u_max, law.servo.kp * law.servo.ku * 1000.0  # V per m of leg error
+    assert worst < 1.2 * u_max / gain, worst  # ... and not more: the lead stopped near saturation (~1.3 mm)

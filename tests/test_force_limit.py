@@ -98,19 +98,36 @@ def test_commanded_approach_stays_within_the_cap(runs, name: str) -> None:  # no
     assert np.max(v) <= 1.1 * APPROACH_M_PER_S
 
 
-def test_the_trip_backs_off_instead_of_braking_in_contact(runs) -> None:  # noqa: ANN001
+# Holding 25 N on the stiff object, a disturbance pushes the tool 10 N further for 0.1 s (the simulator's
+# force_spike: an external wrench on the plate, which the F/T reads): the force genuinely exceeds the
+# 30 N limit, whatever the law does (the shipped law alone settles at 25 N without a trip)
+PUSHED = CASES["stiff-25N"].replace("name: stiff-25N", "name: pushed-25N") + """faults:
+  - {t_s: 0.9, kind: force_spike, fz_N: -10.0, duration_s: 0.1}
+"""
+PUSH_S = 0.1
+
+
+def test_the_trip_backs_off_instead_of_braking_in_contact(tmp_path: Path) -> None:
     """After the trip the commanded z only withdraws, and the force falls to zero while the drives
     are still enabled (before this change the quick stop's braking added 18 N and held it)."""
-    summary, cols = runs("stiff-25N")
+    path = tmp_path / "pushed-25N.yaml"
+    path.write_text(PUSHED)
+    result = run_experiment(path, tmp_path / "runs", plot=False)
+    summary = json.loads((result.folder / "summary.json").read_text())
+    cols = load_csv(result.folder / "telemetry.csv")
+    kinds = [e["kind"] for e in summary["safety"]["events"] if e["kind"] != "ESTOP_LINK"]
+    assert kinds == [FaultKind.CONTACT_FORCE.name], summary["safety"]
+    assert summary["safety"]["final_state"] == State.FAULT.name
     fault = cols["state"] == int(State.FAULT)
-    if not fault.any():
-        pytest.skip("no trip in this configuration")
     k = int(np.argmax(fault))
+    assert np.max(cols["force_N"][:k]) > 25.0 - 0.5  # it tripped in contact, holding its reference
     cmd = cols["cmd_z"][k:]
-    assert np.all(np.diff(cmd) <= 1e-12)
+    assert np.all(np.diff(cmd) <= 1e-12)  # never pressing again
     released = int(np.argmax(cols["force_N"][k:] < 0.3))
     assert released > 0 and np.any(cols["volt_1"][k:k + released] != 0.0)  # driven back, not braked
-    assert np.max(cols["force_N"][k:]) < LIMIT_N
+    after_push = cols["t_s"] >= cols["t_s"][k] + PUSH_S + 0.01
+    assert np.max(cols["force_N"][after_push]) < 0.3  # once the push is over the object is released ...
+    assert np.all(cols["volt_1"][-5:] == 0.0)  # ... and the drives are off
 
 
 def test_shipped_experiments_stay_far_from_the_guard() -> None:

@@ -226,6 +226,12 @@ class ControlLaw:
                      self.approach.in_contact, x_start=previous_z, hold=withdrawing)
         # before contact the approach speed; in contact the law bounds its own rate (the braking bound)
         z_max = previous_z + (self.approach.max_speed if law.in_contact else speed) * self.dt
+        if law.in_contact and True in self.servo.saturated and previous_z > self.measured_pose[2]:
+            # a leg's servo was at its supply voltage last period: the legs already move as fast as
+            # they can, so the correction may not press further ahead of the plate (conditional
+            # integration, as the servo's own anti-windup; a slow, heavily damped plant otherwise
+            # lets the lead grow at the law's rate until TRACKING_ERROR)
+            z_max = min(z_max, previous_z)
         if press < 1.0:
             z_max = self._guarded_z(press, previous_z, z_max)
         lo, hi = self.z_bounds
