@@ -267,3 +267,19 @@ def test_tune_cli_names_the_checkpoint_on_ctrl_c_and_passes_resume(tmp_path, mon
     assert f"--resume {ck}" in capsys.readouterr().err
     assert main([*argv, "--resume", str(ck)]) == 130
     assert calls[1]["resume"] == str(ck) and calls[1]["checkpoint"] == ck
+
+
+def test_force_gains_are_refused_under_the_scheduled_law(tmp_path, capsys):
+    """k_f and k_int_per_s only act under kind: paper: tuning them for the shipped (scheduled) law is refused
+    before any run, by the library and by the command line (exit 2, the file and key named)."""
+    cfg = tuning.TuningConfig.from_yaml(TFILE)
+    paths = tuning.Paths(str(CONTROLLER), str(CONFIG))
+    assert load_yaml(CONTROLLER).data["force_law"]["kind"] == "scheduled"
+    with pytest.raises(tuning.TuningError, match=r"force_law\.kind is 'scheduled'.*only kind: paper"):
+        tuning.tune(paths, cfg, force_gains=True, swarm=2, iterations=1, executor=tuning.Executor("process", 1))
+    from rtcontrol.cli.main import main
+
+    out = tmp_path / "g.yaml"
+    assert main(["tune", "--config", str(CONFIG), "--force-gains", "--out", str(out), "--workers", "1", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "controller.yaml" in err and "force_law.kind" in err and not out.exists()

@@ -286,6 +286,18 @@ def test_a_reachable_force_near_the_workspace_edge_passes(tmp_path: Path) -> Non
     _one_line(err.value, "edge.yaml", "reference.force_N", "25", "environment.object", "30 mm")
 
 
+def test_a_force_beyond_the_paper_laws_8_mm_loads_under_the_scheduled_law(tmp_path: Path) -> None:
+    """6 N on 500 N/m: 12 mm into the object, past the 1 mm overreach plus eq 20's 8 mm integral clamp, inside
+    the workspace: check_reachable accepts it, and the shipped (scheduled) law's correction reaches that far."""
+    exp = _config(tmp_path) / "experiments" / "deep.yaml"
+    exp.write_text(BASE + "reference: {pose: {z_mm: 6}, force_N: 6}\nlimits: {max_force_N: 30}\n"
+                   "environment: {object: {z_mm: 5, stiffness_N_per_m: 500}}\n")
+    setup = Setup.load(exp, exp.parent.parent)
+    law = setup.law.scheduled
+    assert law is not None and law.offset_limit >= 0.012 - 0.001  # correction needed: 12 mm - 1 mm overreach
+    assert setup.law.force_law.integral_limit == pytest.approx(0.008)  # the paper law's clamp, unused here
+
+
 def test_plant_deviations_reach_the_simulator_only() -> None:
     """environment.plant scales the simulated plant; the controller's Setup keeps platform.yaml's numbers."""
     from hil_sim.plant_overrides import PlantOverrides

@@ -151,7 +151,9 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--swarm", type=int, help="particles (default: tuning.yaml pso.swarm, 10)")
     p.add_argument("--iterations", type=int, help="swarm evaluations incl. the first (default: tuning.yaml)")
     p.add_argument("--seed", type=int, default=0, help="PSO random seed (same seed, same result)")
-    p.add_argument("--force-gains", action="store_true", help="also tune force_law.k_f and k_int_per_s")
+    p.add_argument("--force-gains", action="store_true",
+                   help="also tune force_law.k_f and k_int_per_s (eq 20's gains: refused unless force_law.kind "
+                        "is paper; with --score: add the force scenarios to the cost, any kind)")
     p.add_argument("--out", help="output controller YAML with the tuned gains")
     p.add_argument("--score", action="store_true", help="only print the cost of the controller's own gains")
     p.add_argument("--resume", metavar="CHECKPOINT",

@@ -53,13 +53,15 @@ def tune(
     seed, swarm, ranges and scenarios the result is the one an uninterrupted run gives (checked);
     `iterations` may be larger than the checkpointed run's, which extends it.
     """
+    base = load_controller(paths.controller)
+    if force_gains:
+        _require_paper_law(base, paths.controller)
     params = cfg.params(force_gains)
     scenarios = cfg.scenarios + (cfg.force_scenarios if force_gains else ())
     if force_gains and not cfg.force_scenarios:
         raise TuningError(f"{cfg.file}: force.scenarios is empty: nothing scores the force gains")
     swarm = swarm or cfg.swarm
     iterations = iterations or cfg.iterations
-    base = load_controller(paths.controller)
     start = np.array([float(base[p.key.split(".")[0]][p.key.split(".")[1]]) for p in params])
     lo = np.array([p.lo for p in params])
     hi = np.array([p.hi for p in params])
@@ -158,6 +160,17 @@ def _read_checkpoint(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict) or data.get("format") != CHECKPOINT_FORMAT:
         raise TuningError(f"{path}: not a tune checkpoint (format {CHECKPOINT_FORMAT!r})")
     return data
+
+
+def _require_paper_law(controller: dict[str, Any], file: str) -> None:
+    """--force-gains tunes force_law.k_f and k_int_per_s, which only eq 20 (`kind: paper`) uses: under the
+    scheduled law a tuned set would differ from the start only in gains the controller ignores."""
+    fl = controller.get("force_law")
+    kind = fl.get("kind", "paper") if isinstance(fl, dict) else "paper"
+    if kind != "paper":
+        raise TuningError(f"{file}: force_law.kind is {kind!r}: --force-gains tunes force_law.k_f and "
+                          "k_int_per_s, which only kind: paper uses (the scheduled law is set by "
+                          "force_law.scheduled, docs/control-law.md); tune the servo alone, or set kind: paper")
 
 
 def score(paths: Paths, cfg: TuningConfig, *, force_gains: bool = False, executor: Executor | None = None
