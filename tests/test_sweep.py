@@ -151,6 +151,14 @@ def test_envelope_cell_overlays_the_object_the_force_and_the_pose():
     assert "plant" not in base.experiment["environment"]
     assert envelope.approach_speed({"shaping": {"max_speed_mm_per_s": 40.0},
                                     "force_law": {"approach_speed_mm_per_s": 10.0}}) == 10.0
+    # the shipped scheduled law approaches slowly for a small force: the run is sized for that speed
+    from rtcontrol.lab.tuning.controller import load_controller
+
+    shipped = load_controller(CONFIG / "controller.yaml")
+    slow, fast = envelope.approach_speed(shipped, 0.5), envelope.approach_speed(shipped, 50.0)
+    assert 0.5 < slow < 2.5 and fast == 40.0 and envelope.approach_speed(shipped) == 40.0
+    small = envelope.cell(base, envelope.Cell(20000.0, 0.5, 12.0, 1.5), approach_speed_mm_per_s=slow)
+    assert small.experiment["duration_s"] >= 12.0 / slow
     with pytest.raises(ConfigError, match="exactly one"):
         envelope.cell(tuning.Scenario("x", "force", {"environment": {"objects": []}}), c)
 

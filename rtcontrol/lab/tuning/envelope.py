@@ -127,15 +127,38 @@ def duration_s(c: Cell, approach_speed_mm_per_s: float) -> float:
     return round(math.ceil((approach + settle + STEADY_WINDOW_S + DURATION_MARGIN_S) * 20.0) / 20.0, 3)
 
 
-def approach_speed(controller: Mapping[str, Any]) -> float:
+def approach_speed(controller: Mapping[str, Any], force_N: float | None = None) -> float:
     """How fast the platform reaches an object (mm/s): the slower of the reference shaping and the force
-    law's approach speed, when the controller has them (40 mm/s, the shipped value, otherwise)."""
+    law's approach speed, when the controller has them (40 mm/s, the shipped value, otherwise). Under
+    `force_law.kind: scheduled` the approach speed depends on the force reference (`force_N`; ~2 mm/s
+    at 0.5 N): a run sized for 40 mm/s would end before a small force's contact."""
     speeds = []
     for section, key in (("shaping", "max_speed_mm_per_s"), ("force_law", "approach_speed_mm_per_s")):
         v = (controller.get(section) or {}).get(key)
         if isinstance(v, int | float) and not isinstance(v, bool) and v > 0:
             speeds.append(float(v))
+    fl = controller.get("force_law") or {}
+    if force_N is not None and isinstance(fl, Mapping) and fl.get("kind") == "scheduled":
+        v = _scheduled_approach_mm_per_s(fl, force_N)
+        if v is not None:
+            speeds.append(v)
     return min(speeds) if speeds else 40.0
+
+
+def _scheduled_approach_mm_per_s(fl: Mapping[str, Any], force_N: float) -> float | None:
+    """The scheduled law's approach speed for this force (control_law.ApproachSpeed), None if the section
+    is incomplete (the controller's own validation reports that when the cell runs)."""
+    from rtcontrol.control.control_law import ApproachSpeed
+
+    try:
+        ap = fl["scheduled"]["approach"]
+        law = ApproachSpeed(float(ap["design_stiffness_N_per_m"]), float(ap["reaction_ms"]) / 1000.0,
+                            float(ap["overshoot_floor_N"]), float(ap["overshoot_fraction"]),
+                            float(fl["contact_threshold_N"]), float(ap["min_speed_mm_per_s"]) / 1000.0,
+                            float(fl.get("approach_speed_mm_per_s", 40.0)) / 1000.0)
+    except (KeyError, TypeError, ValueError):
+        return None
+    return 1000.0 * law.speed(force_N)
 
 
 def cell(base: Scenario, c: Cell, *, approach_speed_mm_per_s: float = 40.0,

@@ -151,9 +151,8 @@ def run_envelope(experiment_file: str | Path, grid: Grid, paths: Paths, cfg: Tun
     base = experiment_scenario(experiment_file, "force", cfg.bounds)
     controller = load_controller(paths.controller)
     hard = (controller.get("limits") or {}).get("max_force_N")
-    speed = envelope.approach_speed(controller)
     todo = cells(grid, robust=robust)
-    scenarios = [envelope.cell(base, c, approach_speed_mm_per_s=speed,
+    scenarios = [envelope.cell(base, c, approach_speed_mm_per_s=envelope.approach_speed(controller, c.force_N),
                                hard_limit_N=float(hard) if isinstance(hard, int | float) else None) for c in todo]
     t0 = time.perf_counter()
     results = run_scenarios(scenarios, controller, paths, executor=executor, progress=progress, label="envelope")
