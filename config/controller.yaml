@@ -84,12 +84,17 @@ timing:
   dma_latency: true
 
 servo:
-  # eq 21; units: e in mm, ldot in mm/s, u in V at the amplifier. K_p, K_d, K_u are the paper's PSO
-  # gains. Its K_i = 0.0255 would take ~40 s (K_u/K_i) to remove the ~1.7 um leg error that holding
+  # eq 21; units: e in mm, ldot in mm/s, u in V at the amplifier. K_p, K_u are the paper's PSO
+  # gains (K_d below). Its K_i = 0.0255 would take ~40 s (K_u/K_i) to remove the ~1.7 um leg error that holding
   # the plate's weight costs on this platform. K_i = 10 /s does it in ~0.1 s (PI zero at 10 rad/s
   # against a ~190 rad/s position loop: ~3 deg of phase). `rtcontrol tune` retunes the four gains.
+  # K_d is raised from the paper's 0.0256 to 0.05 (issue 18, robustness): the leg is a ~188 kg reflected
+  # inertia damped mostly by back-EMF (Kt Kb / R (2 pi / pitch)^2 ~ 30 000 N s/m), so a plant with
+  # motor constants 0.7x keeps half that damping and the eq-21 loop drops from zeta ~0.6 to ~0.38
+  # (a 22 Hz resonance): the force loop around it limit-cycled +-0.08 N at ~20 Hz and the robustness
+  # grid passed 11/20. K_d 0.05 gives zeta ~0.48 at 0.7x, ~0.72 nominal, ~0.98 at 1.3x.
   kp_V_per_mm: 17.993
-  kd_V_s_per_mm: 0.0256
+  kd_V_s_per_mm: 0.05
   ku: 1.0128
   ki_per_s: 10.0
   # The integrator rests (keeps the load it holds) while this leg's reference moves faster than this

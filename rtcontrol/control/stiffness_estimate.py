@@ -27,7 +27,7 @@ class StiffnessEstimate:
 
     def __init__(self, initial: float, k_min: float, k_max: float, forgetting: float = 0.9,
                  min_step: float = 5e-6, min_force_step: float = 0.02, long_step: float = 1e-4,
-                 p_initial: float = 1e12) -> None:
+                 p_initial: float = 1e12, sign_check_after: int = 2) -> None:
         if not 0 < k_min <= initial <= k_max:
             raise ValueError("stiffness bounds need 0 < k_min <= initial <= k_max")
         if not 0 < forgetting <= 1 or min_step <= 0 or long_step < min_step or min_force_step < 0 or p_initial <= 0:
@@ -36,6 +36,7 @@ class StiffnessEstimate:
         self.forgetting = forgetting
         self.min_step, self.min_force_step, self.long_step = min_step, min_force_step, long_step
         self.p_max = p_initial
+        self.sign_check_after = sign_check_after  # pairs before a short opposite-sign pair is rejected
         self.value = initial
         self.p = p_initial
         self.updates = 0
@@ -77,6 +78,15 @@ class StiffnessEstimate:
         df = force - self._f0
         adz = abs(dz)
         if adz < self.min_step or (adz < self.long_step and abs(df) < self.min_force_step):
+            return self.value
+        if df * dz <= 0.0 and adz < self.long_step and self.updates >= self.sign_check_after:
+            # a passive object's force rises with penetration: once the estimate has data, a short
+            # pair of the other sign is the sensor's noise (x3 noise: ~0.03 N after the F/T filter
+            # against 0.025 N per 5 um on 5000 N/m), and fitted it drags the estimate down and the
+            # loop gain up (issue 18's robustness grid: estimates wandering to 1/5 of the object's
+            # stiffness, bursts of oscillation). The anchor stays; a longer step will decide. The
+            # first pairs are taken whatever their sign: from the 20 000 N/m prior a soft object's
+            # first short pairs are mostly noise, and pulling the estimate down is what it needs.
             return self.value
         self._z0, self._f0 = z, force
         lam = self.forgetting
