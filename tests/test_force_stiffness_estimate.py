@@ -36,8 +36,11 @@ def test_holds_still_without_excitation_and_stays_in_bounds() -> None:
     for _ in range(5000):  # at rest on the anchor: noise only, no pair is taken
         est.update(0.3 + 50 * 2e-5, 4.7 + rng.gauss(0.0, 0.01))
     assert est.value == k
-    for i in range(200):  # a force that falls as the plate advances: clamped at the lower bound
-        est.update(0.31 + i * 1e-5, 10.0 - i * 0.1)
+    z0 = 0.3 + 50 * 2e-5
+    est.update(z0 + 1e-5, 4.6)  # 10 um on and 0.1 N less: a short pair against the estimate's sign is noise
+    assert est.value == k
+    for i in range(1, 40):  # a force that falls as the plate advances by long steps: clamped at the lower bound
+        est.update(z0 + i * 1e-4, 4.7 - i * 0.5)
     assert est.value == 200.0
     est.reset()
     assert est.value == 20000.0 and est.updates == 0
