@@ -33,7 +33,8 @@ force_law:
     withdraw_speed_mm_per_s: 40.0 # the correction's slew limit out of the object
     lead_ms: 10.0                # force-rate lead (the plate overtravels ~10 ms after its command stops) ...
     lead_stiffness_N_per_m: 20000 # ... reached at this estimated stiffness, proportionally less below it
-    stiffness_estimate:          # RLS on force vs penetration increments (rtcontrol/control/stiffness_estimate.py)
+    stiffness_estimate:          # RLS on force vs penetration increments (rtcontrol/control/stiffness_estimate.py);
+                                 # after two pairs a short pair of the wrong sign is noise and not taken
       initial_N_per_m: 20000     # prior until the first pairs; reset when contact is lost
       min_N_per_m: 200
       max_N_per_m: 100000
@@ -92,7 +93,10 @@ servo:
   # inertia damped mostly by back-EMF (Kt Kb / R (2 pi / pitch)^2 ~ 30 000 N s/m), so a plant with
   # motor constants 0.7x keeps half that damping and the eq-21 loop drops from zeta ~0.6 to ~0.38
   # (a 22 Hz resonance): the force loop around it limit-cycled +-0.08 N at ~20 Hz and the robustness
-  # grid passed 11/20. K_d 0.05 gives zeta ~0.48 at 0.7x, ~0.72 nominal, ~0.98 at 1.3x.
+  # grid passed 11/20. K_d 0.05 gives zeta ~0.48 at 0.7x, ~0.72 nominal, ~0.98 at 1.3x: with the
+  # stiffness estimate's sign rule, `rtcontrol sweep config/experiments/fig9-sponge-5N.yaml --robust`
+  # 18/20, `--envelope fine --robust` 100/123, nominal `--envelope` 20/20 (docs/control-law.md,
+  # "Robustness"; 0.07 loses a stiff impact at 1.3x motor constants).
   kp_V_per_mm: 17.993
   kd_V_s_per_mm: 0.05
   ku: 1.0128
