@@ -13,12 +13,18 @@ from rtcontrol.runs.run import run_experiment
 TIMING_COLUMNS = {"wakeup_latency_us", "compute_us"}
 
 
-def short_fig9(config: Path, folder: Path, duration_s: float) -> Path:
+def short_fig9(config: Path, folder: Path, duration_s: float, surface_mm: float | None = None) -> Path:
+    """Fig 9 cut to `duration_s`; `surface_mm`: the sponge that high (the reference pose 2 mm past it), so a
+    short run touches early (the shipped law approaches a 5 N contact at ~10 mm/s: Fig 9's 9 mm at ~0.9 s)."""
     text = (config / "experiments" / "fig9-sponge-5N.yaml").read_text()
     assert "duration_s: 1.5" in text
+    text = text.replace("duration_s: 1.5", f"duration_s: {duration_s}")
+    if surface_mm is not None:
+        assert "pose: {z_mm: 11.0}" in text and "object: {z_mm: 9.0," in text
+        text = text.replace("pose: {z_mm: 11.0}", f"pose: {{z_mm: {surface_mm + 2.0}}}")
+        text = text.replace("object: {z_mm: 9.0,", f"object: {{z_mm: {surface_mm},")
     path = folder / "fig9-short.yaml"
-    path.write_text(text.replace("duration_s: 1.5", f"duration_s: {duration_s}")
-                    + f"\nplatform: {config / 'platform.yaml'}\ncontroller: {config / 'controller.yaml'}\n")
+    path.write_text(text + f"\nplatform: {config / 'platform.yaml'}\ncontroller: {config / 'controller.yaml'}\n")
     return path
 
 
@@ -42,9 +48,10 @@ def first_difference(a: list[dict[str, str]], b: list[dict[str, str]]) -> str | 
     return None
 
 
-def compare_runs(config: Path, tmp: Path, duration_s: float) -> tuple[dict, dict, str | None]:
+def compare_runs(config: Path, tmp: Path, duration_s: float,
+                 surface_mm: float | None = None) -> tuple[dict, dict, str | None]:
     """Both runs; the first differing telemetry record of the whole run (None: every record equal)."""
-    exp = short_fig9(config, tmp, duration_s)
+    exp = short_fig9(config, tmp, duration_s, surface_mm)
     local = run_experiment(exp, tmp / "local", plot=False, config_dir=config)
     with SimulatorChild(config, exp, lockstep=True) as sim:
         remote = run_experiment(exp, tmp / "remote", plot=False, config_dir=config, sim_info=sim.info)

@@ -4,7 +4,7 @@
 controller against it. Both sides are deterministic in lockstep, so the run's metrics and its
 telemetry, every record of the whole run (start-up and stop included), must equal the in-process
 run's, as over localcan on the host (tests/test_two_processes.py). A shortened Fig 9 (same scenario,
-0.6 s: contact at ~0.23 s and force control after it) keeps the emulated VM's run time bounded.
+0.6 s with the sponge at 3 mm: contact at ~0.3 s and force control after it) keeps the emulated VM's run time bounded.
 """
 
 from __future__ import annotations
@@ -33,7 +33,7 @@ def slow_sdo():
 
 @pytest.mark.timeout(900)
 def test_fig9_across_processes_equals_the_in_process_run(tmp_path: Path, slow_sdo) -> None:  # noqa: ANN001
-    local, remote, diff = compare_runs(CONFIG_DIR, tmp_path, 0.6)  # the shipped config: socketcan vcan0..2
+    local, remote, diff = compare_runs(CONFIG_DIR, tmp_path, 0.6, surface_mm=3.0)  # shipped config: socketcan vcan0..2
     assert local["safety"]["completed"] and remote["safety"]["completed"]
     assert local["contact"]["time_s"] is not None
     assert remote["timing"]["cycles"] == local["timing"]["cycles"]
