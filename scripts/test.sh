@@ -12,4 +12,8 @@ fi
 .venv/bin/ruff check .
 .venv/bin/lint-imports   # the layer contracts of docs/architecture.md ([tool.importlinter] in pyproject.toml)
 .venv/bin/mypy           # core, model, control, runtime ([tool.mypy] in pyproject.toml)
+# Compile the simulator's plant once before the tests (numba caches it in hil_sim/__pycache__; ~10 s):
+# otherwise, on a fresh clone, the first tests that start a simulator process pay the compile inside
+# their wall-clock timeouts (a daemon that arms 10-20 s late).
+.venv/bin/python -c "from hil_sim.plant_bench import bench; bench(periods=10)"
 .venv/bin/python -m pytest -q "$@"
