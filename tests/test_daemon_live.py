@@ -67,6 +67,9 @@ def test_status_watch_redraws_until_ctrl_c(tmp_path: Path) -> None:
         pid, fd = pty.fork()
         if pid == 0:  # the child: `rtcontrol status --watch` on the pty (a terminal: ANSI redraws)
             os.chdir(ROOT)
+            # a suite started as a background job inherits SIGINT ignored, and exec keeps it so: Ctrl-C
+            # must reach the child as it does from a terminal
+            signal.signal(signal.SIGINT, signal.SIG_DFL)
             os.execv(sys.executable, [sys.executable, "-m", "rtcontrol.cli", "status", "--watch", "--rate", "20",
                                       "--socket", d.sock])
         out = b""

@@ -19,9 +19,16 @@ base = test_daemon.base  # the fixture: a temporary folder the unprivileged clie
 pytestmark = pytest.mark.skipif(os.geteuid() != 0, reason="the daemon tests switch uids (run as root)")
 
 
+def _default_sigint() -> None:
+    # a suite started as a background job inherits SIGINT ignored, and exec keeps it so: the Ctrl-C this
+    # test sends must reach the client as it does from a terminal
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _run(exp: Path, sock: str, *extra: str) -> subprocess.Popen:
     return subprocess.Popen([sys.executable, "-m", "rtcontrol.cli", "run", str(exp), "--socket", sock, "--json",
-                             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+                             *extra], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT,
+                            preexec_fn=_default_sigint)
 
 
 def test_run_goes_to_the_daemon_waits_and_prints_the_summary_and_ctrl_c_stops_it(base: Path) -> None:
