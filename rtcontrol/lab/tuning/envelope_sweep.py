@@ -13,7 +13,6 @@ Cells run through rtcontrol.lab.tuning.sweep.run_scenarios (simulate in lockstep
 
 from __future__ import annotations
 
-import csv
 import itertools
 import math
 from collections.abc import Sequence
@@ -28,7 +27,7 @@ from rtcontrol.lab.tuning.config import Paths, TuningConfig, experiment_scenario
 from rtcontrol.lab.tuning.controller import load_controller
 from rtcontrol.lab.tuning.envelope import Cell
 from rtcontrol.lab.tuning.executors import Executor
-from rtcontrol.lab.tuning.sweep import run_scenarios
+from rtcontrol.lab.tuning.sweep import run_scenarios, write_rows
 
 
 @dataclass(frozen=True)
@@ -162,13 +161,7 @@ def run_envelope(experiment_file: str | Path, grid: Grid, paths: Paths, cfg: Tun
 
 
 def write_csv(result: EnvelopeResult, path: str | Path) -> Path:
-    path = Path(path)
-    with path.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS)
-        w.writeheader()
-        for r in result.rows:
-            w.writerow({k: "" if r[k] is None else r[k] for k in COLUMNS})
-    return path
+    return write_rows(result.rows, COLUMNS, path)
 
 
 def summary_grid(result: EnvelopeResult) -> tuple[np.ndarray, np.ndarray, list[list[str]]]:

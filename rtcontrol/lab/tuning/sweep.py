@@ -154,14 +154,19 @@ def run_scenarios(scenarios: Sequence[Scenario], controller: dict[str, Any], pat
             ex.close()
 
 
-def write_csv(result: SweepResult, path: str | Path) -> Path:
+def write_rows(rows: Sequence[dict[str, Any]], columns: Sequence[str], path: str | Path) -> Path:
+    """A sweep's table as CSV (None as an empty field); shared by the stiffness x force and envelope sweeps."""
     path = Path(path)
     with path.open("w", newline="") as fh:
-        w = csv.DictWriter(fh, fieldnames=COLUMNS)
+        w = csv.DictWriter(fh, fieldnames=list(columns))
         w.writeheader()
-        for r in result.rows:
-            w.writerow({k: "" if r[k] is None else r[k] for k in COLUMNS})
+        for r in rows:
+            w.writerow({k: "" if r[k] is None else r[k] for k in columns})
     return path
+
+
+def write_csv(result: SweepResult, path: str | Path) -> Path:
+    return write_rows(result.rows, COLUMNS, path)
 
 
 def plot_heatmaps(result: SweepResult, folder: str | Path, title: str, cfg: TuningConfig) -> list[Path]:
