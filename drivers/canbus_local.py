@@ -22,6 +22,12 @@ pay). Frames travel in SocketCAN's own 16-byte `struct can_frame` layout.
   sender's transmission itself never fails: on a CAN bus another node's overrun is not the
   sender's error.
 - recv(0) without filters is one syscall; a blocking recv waits in select() on the socket.
+- Send stamps, as SocketCAN's: every socket asks the kernel to stamp each datagram as it is queued
+  (SO_TIMESTAMPNS: on a Unix socket that is in the sender's sendto, so the stamp is the send, not
+  the read), and a received Message's `timestamp` is that stamp (time.time's clock). A reader that
+  wakes late, or handles other buses first, still sees when each frame was sent: hil_sim.wire
+  starts a frame on its modelled wire there, as on a real bus (`send_stamp` reads the stamp of a
+  raw recvmsg_into on the socket).
 - `raw_endpoint()`: the cyclic path without Messages (drivers.canopen402.rawframes): recv_into of
   the 16-byte frames straight off the socket (membership datagrams handed back to the bus), and a
   send of a packed frame that is one sendto per peer, as SocketCAN's is one send.
@@ -50,6 +56,9 @@ _BYE = b"BYE!"
 _new_message = can.Message.__new__
 _Message = can.Message
 _GONE = (ConnectionRefusedError, FileNotFoundError)
+SO_TIMESTAMPNS = getattr(socket, "SO_TIMESTAMPNS", 35)  # Linux's value (Python 3.11's socket module has no name for it)
+_TIMESPEC = struct.Struct("@qq")  # struct timespec on a 64-bit Linux: tv_sec, tv_nsec
+_ANC_SIZE = socket.CMSG_SPACE(_TIMESPEC.size)
 
 
 def _address(channel: Hashable, slot: int) -> bytes:
@@ -74,6 +83,11 @@ class LocalCanBus(can.BusABC):
         sock.setblocking(False)
         with _suppress_os_error():
             sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 1 << 20)
+        self.send_stamps = True  # frames carry the kernel's stamp of their send (see the module doc)
+        try:
+            sock.setsockopt(socket.SOL_SOCKET, SO_TIMESTAMPNS, 1)
+        except OSError:
+            self.send_stamps = False  # not Linux: stamped at the read
         self.slot = -1
         for slot in range(SLOTS):
             try:
@@ -155,10 +169,10 @@ class LocalCanBus(can.BusABC):
         """Nothing to flush: frames are handed to the kernel at once."""
 
     # --- receive --------------------------------------------------------------------------------
-    def _decode(self, data: bytes, is_rx: bool) -> can.Message:
+    def _decode(self, data: bytes, is_rx: bool, stamp: float | None = None) -> can.Message:
         cid, n, payload = _FRAME.unpack(data)
         m = _new_message(_Message)
-        m.timestamp = time.time()
+        m.timestamp = time.time() if stamp is None else stamp
         m.arbitration_id = cid & 0x1FFFFFFF
         m.is_extended_id = bool(cid & _EFF)
         m.is_remote_frame = bool(cid & _RTR)
@@ -179,13 +193,13 @@ class LocalCanBus(can.BusABC):
         sock = self._sock
         while True:
             try:
-                data = sock.recv(64)
+                data, anc, _, _ = sock.recvmsg(64, _ANC_SIZE)
             except BlockingIOError:
                 return None
             except OSError as exc:
                 raise can.CanOperationError(f"localcan {self.channel_id!r}: {exc}") from exc
             if len(data) == 16:
-                return self._decode(data, True)
+                return self._decode(data, True, send_stamp(anc))
             self._membership(data)
 
     def _membership(self, data: bytes | bytearray) -> bool:
@@ -252,6 +266,15 @@ class LocalRawEndpoint:
 
     def datagram(self, buf: bytearray, n: int) -> bool:
         return self.bus._membership(bytes(buf[:n]))
+
+
+def send_stamp(ancdata: list[tuple[int, int, bytes]]) -> float | None:
+    """The SCM_TIMESTAMPNS stamp of a recvmsg's ancillary data, in seconds on time.time's clock (None if absent)."""
+    for level, kind, data in ancdata:
+        if level == socket.SOL_SOCKET and kind == SO_TIMESTAMPNS and len(data) >= _TIMESPEC.size:
+            sec, nsec = _TIMESPEC.unpack_from(data)
+            return sec + nsec * 1e-9
+    return None
 
 
 class _suppress_os_error:  # noqa: N801 - used like contextlib.suppress, without its per-call cost

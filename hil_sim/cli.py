@@ -57,7 +57,20 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--exact-stuffing", action="store_true",
                    help="wire time from each frame's real stuff bits (default: the worst case, as check-config)")
     p.add_argument("--stats", help="on exit write where each SYNC's round trip went in the simulator (JSON) here")
+    p.add_argument("--fifo", type=int, default=0, metavar="PRIORITY",
+                   help="wall clock: run SCHED_FIFO at this priority when permitted (qualify: one below the loop)")
+    p.add_argument("--cpus", type=_cpus, default=None, metavar="LIST",
+                   help="wall clock: every thread on these CPUs, e.g. 0 or 0-1 (default: as started)")
     p.set_defaults(run=_run_serve)
+
+
+def _cpus(text: str) -> set[int]:
+    from hil_sim.rt_host import parse_cpus
+
+    try:
+        return parse_cpus(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from exc
 
 
 def _run_serve(args: argparse.Namespace) -> int:

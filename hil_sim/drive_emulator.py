@@ -7,6 +7,10 @@ EMCY and an amplifier-power input (the e-stop circuit cuts it).
 
 `DriveEmulator.poll()` handles every pending frame without blocking, so a lockstep harness calls it
 right after the controller's SYNC in the same thread; `start_thread()` runs it free.
+`use_frames()` (hil-sim serve, wall clock; buses of hil_sim.wire) moves the cyclic traffic off
+can.Message: SYNCs and RPDOs are read as 16-byte frames and dispatched from the frame itself, TPDOs
+are packed in place into one preallocated frame per drive; every other frame (NMT, SDO, heartbeats,
+EMCY, anything unknown) still goes through the Message handlers, so both paths answer alike.
 Lockstep per SYNC k (hil_sim.interfaces): advance the plant one period with the voltages latched at
 SYNC k-1, sample and send the TPDOs, latch the RPDO commands received since SYNC k-1.
 Time (heartbeats) comes from an injectable clock in seconds.
@@ -27,6 +31,7 @@ import canopen
 from canopen.sdo import SdoAbortedError
 
 from drivers.canopen402 import codecs as cc
+from drivers.canopen402 import rawframes as rf
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.statemachine import (
     STATUSWORD_BITS,
@@ -187,6 +192,8 @@ class EmulatedDrive:
         self.counts = 0
         self.velocity_counts_per_s = 0
         self._tpdo_msg = can.Message(arbitration_id=0, data=bytearray(cc.TPDO1_DLC), is_extended_id=False)
+        self._tpdo_frame = rf.frame(0, bytes(cc.TPDO1_DLC))  # the same TPDO as a raw frame (use_frames)
+        self.send_frame: Callable[[bytearray], None] | None = None  # the bus's raw send (use_frames)
         self._qs_option = self._value(0x605A)
         self.reset_communication()
 
@@ -296,6 +303,7 @@ class EmulatedDrive:
         self._tpdo_next_timer = math.inf
         self._sw_sync = tpdo_on and tpdo_type <= 240 and (0x6041, 0) in self._tpdo_map
         self._tpdo_msg.arbitration_id = max(0, self._tpdo_cob)
+        rf.HEAD.pack_into(self._tpdo_frame, 0, max(0, self._tpdo_cob), cc.TPDO1_DLC)
         return None
 
     # --- errors (0x1001, 0x603F, EMCY) --------------------------------------------------------
@@ -499,8 +507,14 @@ class EmulatedDrive:
         if self._tpdo_cob >= 0 and self._tpdo_type <= 240:
             if self._tpdo_fast:
                 if self.counters.syncs % self._tpdo_every == 0:
-                    cc.TPDO1.pack_into(self._tpdo_msg.data, 0, self.statusword, self.counts, self._velocity_raw())
-                    self._send_msg(self._tpdo_msg)
+                    send = self.send_frame
+                    if send is not None:  # the cyclic frame path: packed in place, one send
+                        cc.TPDO1.pack_into(self._tpdo_frame, 8, self.statusword, self.counts, self._velocity_raw())
+                        send(self._tpdo_frame)
+                    else:
+                        cc.TPDO1.pack_into(self._tpdo_msg.data, 0, self.statusword, self.counts,
+                                           self._velocity_raw())
+                        self._send_msg(self._tpdo_msg)
                     self.counters.tpdos_sent += 1
                     if self.state == State402.QUICK_STOP_ACTIVE:
                         self._qs_reported = True
@@ -645,10 +659,13 @@ class DriveEmulator:
         # answer_first: while this says so the plant waits (hil_sim.wire holds TPDOs for their bit time:
         # they are sent before the plant steps, not after it)
         self.defer_advance: Callable[[], bool] | None = None
+        # answer_first: each SYNC's handling (the F/T record of the cycle's first, its drives' TPDOs queued), ns
+        self.answer_log: list[int] | None = None
         # Sees every frame on the buses in bus order (the controller's and, with receive_own_messages
         # on the buses, the drives' own echoed back): the simulator's CAN log, with no extra receiver.
         self.tap: Callable[[int, can.Message], None] | None = None
         self.unknown_frames = 0
+        self._frames = False  # use_frames: the cyclic frames raw
         self._lock = threading.Lock()
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -686,19 +703,8 @@ class DriveEmulator:
     # --- frame handling -----------------------------------------------------------------------
     def poll(self) -> int:
         """Handle every pending frame on every bus (non-blocking); returns how many."""
-        handled = 0
         with self._lock:
-            for b, bus in enumerate(self.buses):
-                while True:
-                    msg = bus.recv(0.0)
-                    if msg is None:
-                        break
-                    if self.tap is not None:
-                        self.tap(b, msg)
-                        if not msg.is_rx:  # our own frame, echoed for the tap
-                            continue
-                    handled += 1
-                    self._dispatch(b, msg)
+            handled = self._read(range(len(self.buses)))
             now = self.clock()
             for d in self.drives:
                 d.tick(now)
@@ -711,6 +717,70 @@ class DriveEmulator:
             if advanced and self.on_advanced is not None:
                 self.on_advanced()
             self._apply_outputs()
+        return handled
+
+    def poll_frames(self, buses: Sequence[int]) -> int:
+        """Only the frames waiting on these buses: no timers, no plant step (a caller waiting for a TPDO's
+        release answers a SYNC meanwhile; poll() does the rest, and applies the drives' outputs to the
+        plant before it steps it)."""
+        with self._lock:
+            return self._read(buses)
+
+    def advance_due(self) -> bool:
+        """answer_first: the plant may run on to the next SYNC now (poll() would step it)."""
+        return self.steps < self._due and (self.defer_advance is None or not self.defer_advance())
+
+    def _read(self, buses: Sequence[int]) -> int:
+        handled = 0
+        for b in buses:
+            bus = self.buses[b]
+            if self._frames and self.tap is None:  # the CAN log taps Messages: it keeps that path
+                handled += self._poll_frames(b, bus)
+                continue
+            while True:
+                msg = bus.recv(0.0)
+                if msg is None:
+                    break
+                if self.tap is not None:
+                    self.tap(b, msg)
+                    if not msg.is_rx:  # our own frame, echoed for the tap
+                        continue
+                handled += 1
+                self._dispatch(b, msg)
+        return handled
+
+    def use_frames(self) -> None:
+        """Move the cyclic frames onto the buses' raw path (hil_sim.wire.FrameBus / TimedBus): see the module doc."""
+        for bus in self.buses:
+            if not callable(getattr(bus, "recv_frame", None)) or not callable(getattr(bus, "send_frame", None)):
+                raise TypeError(f"use_frames needs buses with recv_frame/send_frame (hil_sim.wire), not {bus!r}")
+        for d in self.drives:
+            d.send_frame = self.buses[self._bus_index(d)].send_frame
+        self._frames = True
+
+    def _bus_index(self, drive: EmulatedDrive) -> int:
+        return next(b for b, ds in enumerate(self._by_bus) if drive in ds)
+
+    def _poll_frames(self, b: int, bus) -> int:  # noqa: ANN001 - a hil_sim.wire.FrameBus
+        """Every waiting frame on bus b, read raw: SYNC and RPDOs from the frame, the rest as Messages."""
+        handled = 0
+        buf, recv, view = bus.frame, bus.recv_frame, memoryview(bus.frame)
+        sdo, by_bus = self._sdo[b], self._by_bus[b]
+        while recv():
+            handled += 1
+            cid, n = rf.HEAD.unpack_from(buf, 0)
+            if cid == cc.COB_SYNC:  # flagged ids (EFF, RTR, error) never equal a table's id
+                self._on_sync(b)
+                continue
+            if cid != cc.COB_NMT and cid not in sdo and not cc.COB_HEARTBEAT < cid <= cc.COB_HEARTBEAT + 127:
+                for d in by_bus:  # _rpdo_target, inlined
+                    if d._rpdo_cob == cid and d.nmt_state == cc.NMT_STATE_OPERATIONAL:
+                        d.on_rpdo(view[8 : 8 + min(n, 8)])
+                        break
+                else:
+                    self.unknown_frames += 1
+                continue
+            self._dispatch(b, rf.to_message(buf, bus.stamp if bus.stamp is not None else time.time()))
         return handled
 
     def idle_s(self, longest_s: float) -> float:
@@ -765,6 +835,8 @@ class DriveEmulator:
     def _on_sync(self, b: int) -> None:
         self._sync_counts[b] += 1
         if self.answer_first:
+            log = self.answer_log
+            t0 = time.perf_counter_ns() if log is not None else 0
             cycle = max(self._sync_counts)
             if self._answered < cycle:
                 self._answered = cycle
@@ -774,6 +846,8 @@ class DriveEmulator:
             for d in self._by_bus[b]:
                 d.on_sync(velocities[d.leg])
             self._due = min(self._sync_counts)  # once every bus's drives have answered and latched
+            if log is not None:
+                log.append(time.perf_counter_ns() - t0)
             return
         # Several buses each carry a SYNC per cycle: the plant advances once per cycle, on the first.
         while self.steps < max(self._sync_counts):

@@ -13,7 +13,9 @@ their configured bitrate (hil_sim.wire: each TPDO is released when it would have
 real bus, and the plant steps once the cycle's TPDOs are out), unless `--no-wire-time`.
 
 `--stats FILE` writes where each SYNC's round trip went in this process, as JSON, on exit:
-answer_us (from reading the SYNC to every drive's TPDO queued: decode, state machine, encode),
+answer_us (each SYNC's handling, from its dispatch to its drives' TPDOs queued: the F/T record of
+the cycle's first SYNC, the state machines, encode), sync_read_late_us (a SYNC's read after its send
+stamp: this process's wake-up and whatever it was doing),
 release_late_us (a TPDO's send after its modelled end on the wire: this process's wake-up),
 plant_us (the plant's period and the F/T sample of it, after the TPDOs), and the modelled
 SYNC -> last TPDO wire time per bus.
@@ -21,6 +23,8 @@ SYNC -> last TPDO wire time per bus.
 
 from __future__ import annotations
 
+import copy
+import gc
 import json
 import select
 import signal
@@ -33,8 +37,9 @@ import numpy as np
 
 from drivers.wiring import DeviceConfig
 from hil_sim.frame_time import frame_bits
+from hil_sim.rt_host import SimulatorHost
 from hil_sim.simulator import Simulator
-from hil_sim.wire import TimedBus, next_release
+from hil_sim.wire import FrameBus, TimedBus, next_release
 from rtcontrol.core.clock import MonotonicClock, SteppedClock
 from rtcontrol.core.config import load_yaml
 
@@ -54,9 +59,15 @@ def _tight_timers() -> None:
         pass
 
 
+def _warm_up(plant: Any, period_s: float) -> None:  # noqa: ANN401 - a hil_sim.plant.StewartPlant
+    """Load the compiled plant (numba's cache) now, on a copy: the first SYNCs must not wait ~0.5 s for it."""
+    if getattr(plant, "compiled", False):
+        copy.deepcopy(plant).advance(period_s)
+
+
 class SimulatorProcess:
     def __init__(self, config_dir: Path, experiment: Path | None, lockstep: bool, wire_time: bool = True,
-                 exact_stuffing: bool = False) -> None:
+                 exact_stuffing: bool = False, stats: bool = False) -> None:
         self.devices = DeviceConfig.from_yaml(config_dir / "devices.yaml")
         ctl = load_yaml(config_dir / "controller.yaml")
         self.period_s = 1.0 / ctl.number("rate_hz", gt=0)
@@ -70,17 +81,25 @@ class SimulatorProcess:
         interface = self.devices.can.buses[0].interface
         self.wire_time = wire_time and not lockstep  # lockstep: simulated time, no wall-clock wire
 
-        def wrap(bus: Any, cfg: Any) -> TimedBus:  # noqa: ANN401 - a python-can bus
-            return TimedBus(bus, cfg.bitrate, exact_stuffing=exact_stuffing)
+        def wrap(bus: Any, cfg: Any) -> FrameBus:  # noqa: ANN401 - a python-can bus
+            if self.wire_time:
+                return TimedBus(bus, cfg.bitrate, exact_stuffing=exact_stuffing)
+            return FrameBus(bus)
 
+        # wall clock: the cyclic frames raw (hil_sim.wire); lockstep keeps the Message path it always had
         self.sim = Simulator(config_dir / "platform.yaml", self.devices, env, self.period_s, clock=self.clock,
                              can_interface=interface, environment_file=env_file,
-                             haptic="haptic" in env, wrap_bus=wrap if self.wire_time else None)
+                             haptic="haptic" in env, wrap_bus=None if lockstep else wrap)
+        if not lockstep:
+            self.sim.drives.use_frames()
+            _warm_up(self.sim.plant, self.period_s)
         self.wires = [b for b in self.sim.drives.buses if isinstance(b, TimedBus)]
+        self.record_stats = stats  # --stats: keep every SYNC's figures (unbounded lists: not for a daemon's life)
         self.stats_answer_ns: list[int] = []
         self.stats_plant_ns: list[int] = []
         self.lockstep = lockstep
         self.busy_poll = False
+        self.host_applied: list[str] = []  # hil_sim.rt_host: what main() set for wall clock
         self.running = True
 
     def addresses(self) -> dict:
@@ -105,10 +124,18 @@ class SimulatorProcess:
         if wires:
             _tight_timers()
             for w in wires:
-                w.record_lateness = True
+                w.record_lateness = self.record_stats
             sim.drives.defer_advance = lambda: any(w.pending for w in wires)  # the TPDOs first, then the plant
         drives = sim.drives
-        answer, plant = self.stats_answer_ns, self.stats_plant_ns
+        if not self.lockstep:  # what start-up left is permanent: a collection never walks it mid-cycle
+            gc.collect()
+            gc.freeze()
+        if self.record_stats:
+            drives.answer_log = self.stats_answer_ns
+        plant = self.stats_plant_ns
+        if wires and not spin:
+            self._serve_wire(fds, t_end)
+            return
         clock = time.monotonic_ns
         while self.running and (t_end is None or time.monotonic() < t_end):
             timeout = 0.005 if self.lockstep else drives.idle_s(0.005)
@@ -126,16 +153,55 @@ class SimulatorProcess:
                     pass
             for w in wires:
                 w.release()
-            syncs, steps = drives._answered, drives.steps
+            steps = drives.steps
             t0 = clock()
             sim.service()
-            t1 = clock()
-            if drives._answered != syncs:
-                answer.append(t1 - t0)
-            elif drives.steps != steps:
-                plant.append(t1 - t0)
+            if self.record_stats and drives.steps != steps:
+                plant.append(clock() - t0)
             for w in wires:
                 w.release()
+
+    def _serve_wire(self, fds: list[int], t_end: float | None) -> None:
+        """Wall clock on timed wires: every held TPDO released at its modelled end, the rest around it.
+
+        Releases come first. Within RELEASE_SPIN_S of one the loop stays awake (a timed wake-up comes late
+        by the host's latency) and only reads frames meanwhile (a SYNC's answer queues behind on the wire;
+        an RPDO is latched): the drives' timers, the plant step and the boards wait until no release is
+        near. Otherwise it sleeps in select() until a frame, a release's spin or a drive's timer.
+        """
+        sim, drives, wires = self.sim, self.sim.drives, self.wires
+        bus_of = {fd: b for b, fd in enumerate(fds)}
+        plant = self.stats_plant_ns
+        mono, clock, sel = time.monotonic, time.monotonic_ns, select.select
+        stats = self.record_stats
+        while self.running and (t_end is None or mono() < t_end):
+            now = mono()
+            due = None
+            for w in wires:
+                if w.pending:
+                    end = w.pending[0][0]
+                    if end <= now:
+                        w.release(now)
+                        end = w.next_release()
+                    if end is not None and (due is None or end < due):
+                        due = end
+            if due is not None and due - now < RELEASE_SPIN_S:
+                ready = sel(fds, (), (), 0)[0]
+                if ready:
+                    drives.poll_frames([bus_of[fd] for fd in ready])
+                continue
+            idle = drives.idle_s(0.005)
+            if drives.advance_due():
+                idle = 0.0  # the TPDOs are out: the plant runs on to the next SYNC
+            timeout = idle if due is None else min(idle, due - now - RELEASE_SPIN_S)
+            ready = sel(fds, (), (), timeout)[0] if timeout > 0 else ()
+            if not ready and mono() < now + idle:
+                continue  # woken for a release: nothing else to do
+            steps = drives.steps
+            t0 = clock()
+            sim.service()
+            if stats and drives.steps != steps:
+                plant.append(clock() - t0)
 
     def stats(self) -> dict:
         """Where the SYNC round trips went in this process (see the module doc)."""
@@ -148,6 +214,7 @@ class SimulatorProcess:
                     "p99": round(float(np.percentile(a, 99)), 1), "max": round(float(a.max()), 1)}
 
         late = [t * 1e6 for w in self.wires for t in w.late_s]
+        sync_read = [t * 1e6 for w in self.wires for t in w.sync_read_s]
         can_cfg = self.devices.can
         wire = {}
         for b in can_cfg.buses:
@@ -157,8 +224,10 @@ class SimulatorProcess:
             "wire_time": self.wire_time,
             "answer_us": pct([t / 1000 for t in self.stats_answer_ns]),
             "release_late_us": pct(late),
+            "sync_read_late_us": pct(sync_read),
             "plant_us": pct([t / 1000 for t in self.stats_plant_ns]),
             "plant_compiled": bool(getattr(self.sim.plant, "compiled", False)),
+            "host": self.host_applied,
             "modelled_sync_to_last_tpdo_us": wire,
         }
 
@@ -166,7 +235,8 @@ class SimulatorProcess:
 def main(args: Any) -> int:
     proc = SimulatorProcess(Path(args.config), Path(args.experiment) if args.experiment else None, args.lockstep,
                             wire_time=not getattr(args, "no_wire_time", False),
-                            exact_stuffing=bool(getattr(args, "exact_stuffing", False)))
+                            exact_stuffing=bool(getattr(args, "exact_stuffing", False)),
+                            stats=bool(getattr(args, "stats", None)))
     proc.busy_poll = bool(getattr(args, "busy_poll", False))
 
     def stop(signum: int, frame: object) -> None:
@@ -179,10 +249,17 @@ def main(args: Any) -> int:
     if args.info:
         Path(args.info).write_text(text)
     print(text, flush=True)
+    host = SimulatorHost()
+    if not args.lockstep:  # the drives' stand-in: answer SYNCs as hardware would, whatever else the host runs
+        host.apply(fifo_priority=getattr(args, "fifo", 0) or 0, cpus=getattr(args, "cpus", None))
+        for warn in host.warnings:
+            print(f"hil-sim: {warn}", file=sys.stderr, flush=True)
+    proc.host_applied = host.applied
     print("hil-sim: serving (SIGTERM to stop)", file=sys.stderr, flush=True)
     try:
         proc.serve(args.max_seconds)
     finally:
+        host.release()
         proc.sim.close()
         if getattr(args, "stats", None):
             Path(args.stats).write_text(json.dumps(proc.stats(), sort_keys=True))
