@@ -19,7 +19,11 @@ can:
   drive_consumer_timeout_ms: 80
   drive_heartbeat_ms: 10           # drives' 0x1017 producer time
   drive_heartbeat_timeout_ms: 50   # the driver reports a drive lost after this
-  tpdo_deadline_fraction: 0.5      # collect() waits for TPDOs at most this fraction of the period
+  # collect() waits for TPDOs at most this fraction of the period. The cycle's budget on the bus at 1 kHz
+  # (docs/timing.md): SYNC + 2 TPDOs 325 us on the wire (+ the SYNC sends, the hosts' latency); the deadline
+  # 650 us; the work after the TPDOs ~100 us; 2 RPDOs 190 us on the wire: they end by 940 us, 60 us before
+  # the next SYNC for a late wake-up. check-config refuses a fraction outside [wire, period - work - RPDOs].
+  tpdo_deadline_fraction: 0.65
   tpdo_wait: block                 # block: sleep in select() until the first TPDO, then poll for the rest;
                                    # spin: poll throughout (an isolated core of a real-time kernel)
   tpdo_missing_limit: 3            # consecutive missing TPDOs before the supervisor is told

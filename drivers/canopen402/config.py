@@ -7,7 +7,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from drivers.canopen402.busload import CIA_MAX_LOAD, BusLoad, check_loads, cyclic_load
+from drivers.canopen402.busload import (
+    CIA_MAX_LOAD,
+    BusLoad,
+    CycleBudget,
+    check_cycle_budget,
+    check_loads,
+    cycle_budget,
+    cyclic_load,
+)
 from rtcontrol.core.config import Section, load_yaml
 
 N_LEGS = 6
@@ -52,7 +60,7 @@ class CanConfig:
     drive_heartbeat_s: float = 0.010
     drive_heartbeat_timeout_s: float = 0.050  # the driver declares a drive's heartbeat lost after this
     drive_consumer_timeout_s: float = 0.080  # drives' 0x1016: controller heartbeat lost -> fault (devices.yaml)
-    tpdo_deadline_fraction: float = 0.5  # collect() waits at most this fraction of the period
+    tpdo_deadline_fraction: float = 0.65  # collect() waits at most this fraction of the period (cycle_budget)
     tpdo_wait: str = "block"  # how collect() waits: "block" in select() on the buses' sockets, or "spin"
     tpdo_missing_limit: int = 3  # consecutive missing TPDOs before a TPDO_MISSING event
     quick_stop_option: int = 2  # 0x605A: 2 = stop, then Switch on disabled
@@ -75,10 +83,17 @@ class CanConfig:
             for b in self.buses
         ]
 
+    def cycle_budget(self, rate_hz: float) -> CycleBudget:
+        """One period on the busiest bus: SYNC + TPDOs, the TPDO deadline, the work after it, the RPDOs."""
+        buses = [(sum(1 for d in self.drives if d.bus == b.name), float(b.bitrate)) for b in self.buses]
+        return cycle_budget(buses, 1.0 / rate_hz, self.tpdo_deadline_fraction)
+
     def check_bus_load(self, rate_hz: float) -> list[BusLoad]:
-        """The per-bus loads; raises ConfigError if one exceeds max_bus_load."""
+        """The per-bus loads; raises ConfigError if one exceeds max_bus_load, or if the TPDO deadline does
+        not fit the cycle at this rate (busload.check_cycle_budget)."""
         loads = self.bus_loads(rate_hz)
         check_loads(loads, self.file, self.max_bus_load)
+        check_cycle_budget(self.cycle_budget(rate_hz), self.file, self.tpdo_deadline_fraction)
         return loads
 
     def with_interface(self, interface: str, channel_prefix: str | None = None) -> CanConfig:
@@ -178,7 +193,7 @@ def parse_can_section(s: Section, base_dir: Path) -> CanConfig:
         drive_heartbeat_s=drive_hb,
         drive_heartbeat_timeout_s=drive_to,
         drive_consumer_timeout_s=consumer,
-        tpdo_deadline_fraction=s.number("tpdo_deadline_fraction", 0.5, gt=0, lt=1),
+        tpdo_deadline_fraction=s.number("tpdo_deadline_fraction", 0.65, gt=0, lt=1),
         tpdo_wait=s.string("tpdo_wait", "block", choices=TPDO_WAITS),
         tpdo_missing_limit=s.integer("tpdo_missing_limit", 3, ge=1, le=TPDO_MISSING_MAX),
         quick_stop_option=qs,

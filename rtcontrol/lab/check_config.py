@@ -6,7 +6,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from drivers.canopen402.busload import sync_to_last_tpdo_s
+from drivers.canopen402.busload import CycleBudget, sync_to_last_tpdo_s
 from drivers.wiring import DeviceConfig
 from rtcontrol.core.config import load_yaml
 from rtcontrol.core.errors import RtControlError
@@ -15,6 +15,15 @@ from rtcontrol.model.platform import Platform
 from rtcontrol.runs import validate
 from rtcontrol.runs.setup import Setup, check_simulation
 from rtcontrol.service.service_checks import extra_checks
+
+
+def cycle_line(b: CycleBudget) -> str:
+    """The cycle's budget on the busiest bus, as check-config prints it (docs/timing.md)."""
+    us = 1e6
+    return (f"cycle {b.period_s * us:.0f} us: SYNC -> last TPDO {b.sync_to_last_tpdo_s * us:.0f} us, TPDO deadline "
+            f"{b.tpdo_deadline_s * us:.0f} us, + compute {b.compute_after_s * us:.0f} us + RPDOs "
+            f"{b.rpdo_wire_s * us:.0f} us on the wire = {b.rpdos_end_s * us:.0f} us "
+            f"({(b.period_s - b.rpdos_end_s) * us:.0f} us to spare)")
 
 
 def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
@@ -36,11 +45,12 @@ def checks(config_dir: Path) -> list[tuple[str, Callable[[], str]]]:
 
     def can() -> str:
         c = validate.check_controller(Platform.from_yaml(pf), load_yaml(cf))
-        loads = validate.check_devices(DeviceConfig.from_yaml(df), c)
+        devices = DeviceConfig.from_yaml(df)
+        loads = validate.check_devices(devices, c)
         # the SYNC -> last TPDO wire time per bus: what `hil-sim serve` models and `qualify` measures
         wire = ", ".join(f"{b.name} {sync_to_last_tpdo_s(b.drives, b.bitrate) * 1e6:.0f} us" for b in loads)
         return "worst-case bus load " + ", ".join(f"{b.name} {b.fraction:.0%}" for b in loads) + (
-            f"; SYNC -> last TPDO on the wire {wire}")
+            f"; SYNC -> last TPDO on the wire {wire}; " + cycle_line(devices.can.cycle_budget(1 / c.law.dt)))
 
     def tuning() -> str:
         t = TuningConfig.from_yaml(config_dir / "tuning.yaml")
