@@ -67,8 +67,9 @@ class FrameBus:
         self.junk = 0  # datagrams that were no frame and not the bus's own business
         rx = self.endpoint.rx
         self._iov = [self.frame]
+        # a socket (localcan, socketcan): recvmsg_into with the kernel's stamp; else the bus's Messages
+        # (udp_multicast, test doubles), whose timestamp is the bus's own
         self._recvmsg = rx.recvmsg_into if isinstance(rx, socket.socket) else None
-        self._recv_into = rx.recv_into
         self._send = self.endpoint.send
 
     # --- the cyclic path ----------------------------------------------------------------------
@@ -81,7 +82,7 @@ class FrameBus:
                     n, anc, _, _ = self._recvmsg(self._iov, _ANC_SIZE, MSG_DONTWAIT)
                     stamp = send_stamp(anc) if anc else None
                 else:
-                    n, stamp = self._recv_into(buf, FRAME_SIZE, MSG_DONTWAIT), None
+                    n, stamp = self._recv_message(buf)
             except BlockingIOError:
                 self._idle()
                 return False
@@ -92,6 +93,15 @@ class FrameBus:
         self.stamp = stamp
         self._received(buf, stamp)
         return True
+
+    def _recv_message(self, buf: bytearray) -> tuple[int, float | None]:
+        msg = self.bus.recv(0.0)
+        if msg is None:
+            raise BlockingIOError
+        if msg.is_fd or len(msg.data) > 8:
+            return 0, None  # not a classic frame: junk
+        pack_message(buf, msg)
+        return FRAME_SIZE, msg.timestamp
 
     def send_frame(self, frame: bytearray) -> None:
         """Send a packed frame (the drives' TPDOs)."""

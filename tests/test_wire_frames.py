@@ -183,3 +183,21 @@ def test_an_unbelievable_stamp_falls_back_to_the_read_time() -> None:
     assert wire._offered(time.time() - 1.0) == 100.0
     assert wire._offered(None) == 100.0
     assert wire._offered(time.time()) == pytest.approx(100.0, abs=1e-3)
+
+
+def test_a_bus_without_a_socket_reads_frames_through_its_messages_with_their_stamps() -> None:
+    c = chan("virtual")
+    ctl, sim = can.Bus(interface="virtual", channel=c), can.Bus(interface="virtual", channel=c)
+    port = FrameBus(sim)
+    try:
+        ctl.send(can.Message(arbitration_id=0x201, data=b"\x0f\x00\x10\x27", is_extended_id=False, timestamp=12.5))
+        assert port.recv_frame()
+        assert rf.FRAME.unpack_from(port.frame, 0) == (0x201, 4, b"\x0f\x00\x10\x27" + bytes(4))
+        assert port.stamp is not None and port.stamp > 0
+        assert not port.recv_frame()
+        port.send_frame(rf.frame(0x181, bytes(range(8))))
+        got = ctl.recv(1.0)
+        assert got is not None and (got.arbitration_id, bytes(got.data)) == (0x181, bytes(range(8)))
+    finally:
+        ctl.shutdown()
+        sim.shutdown()

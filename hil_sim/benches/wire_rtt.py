@@ -71,7 +71,7 @@ def measure(seconds: float, wire_time: bool = True, exact: bool = False, period_
                 gc.disable()
                 try:
                     # the driver's own buses (no second receiver on the simulator's frames), its notifier stopped
-                    rtt, per_bus, missing = _cycles(driver.buses, nodes, seconds, period_s)
+                    rtt, per_bus, sends, missing = _cycles(driver.buses, nodes, seconds, period_s)
                 finally:
                     gc.enable()
                     gc.unfreeze()
@@ -88,6 +88,7 @@ def measure(seconds: float, wire_time: bool = True, exact: bool = False, period_
         "cycles_missing_a_tpdo": missing,
         "sync_to_last_tpdo_us": _pct(rtt),
         "per_bus_sync_to_last_tpdo_us": _pct(per_bus),
+        "sync_sends_us": _pct(sends),
         "modelled_us": model,
         "simulator": sim_stats,
     }
@@ -126,12 +127,12 @@ def _pct(values: list[float]) -> dict:
 
 
 def _cycles(buses: list[can.BusABC], nodes: list[list[int]], seconds: float,
-            period_s: float) -> tuple[list[float], list[float], int]:
+            period_s: float) -> tuple[list[float], list[float], list[float], int]:
     """The controller's cycle on raw frames (drivers.canopen402.rawframes), nothing else in it.
 
     Returns per cycle SYNC (first bus's send) -> last TPDO of all buses, and the largest over the buses
     of each bus's own SYNC send -> its last TPDO (what the per-bus wire model predicts), and how many
-    cycles missed a TPDO within 0.9 periods."""
+    cycles missed a TPDO within 0.9 periods, and per cycle the time the SYNC sends took."""
     eps = [rf.raw_endpoint(bus) for bus in buses]
     fds = [bus.fileno() for bus in buses]
     buf = bytearray(rf.FRAME_SIZE)
@@ -156,6 +157,7 @@ def _cycles(buses: list[can.BusABC], nodes: list[list[int]], seconds: float,
 
     rtt: list[float] = []
     per_bus: list[float] = []
+    sends: list[float] = []
     missing = 0
     cycles = int(seconds / period_s)
     clock = time.monotonic_ns
@@ -173,6 +175,7 @@ def _cycles(buses: list[can.BusABC], nodes: list[list[int]], seconds: float,
         for k in range(nb):
             sent[k] = clock()
             eps[k].send(sync)
+        sends.append((clock() - sent[0]) / 1000)
         todo = [len(w) for w in want]
         deadline = sent[0] + int(0.9 * period_ns)
         first = True
@@ -193,7 +196,7 @@ def _cycles(buses: list[can.BusABC], nodes: list[list[int]], seconds: float,
         for k in range(nb):
             for f in rpdos[k]:
                 eps[k].send(f)
-    return rtt, per_bus, missing
+    return rtt, per_bus, sends, missing
 
 
 def main() -> None:
@@ -215,6 +218,7 @@ def main() -> None:
           f"{r['cycles_missing_a_tpdo']} of {r['cycles']} cycles missed a TPDO within 0.9 periods")
     print(f"each bus's SYNC -> its last TPDO (worst bus): p50 {pb['p50']} p99 {pb['p99']} max {pb['max']} us "
           f"(p50 {pb['p50'] / model - 1:+.1%} on the model)")
+    print(f"the SYNC sends on every bus took p50 {r['sync_sends_us']['p50']} p99 {r['sync_sends_us']['p99']} us")
     print("placement:", "; ".join(r["placement"]) or "none (SCHED_OTHER, unpinned)")
     print("simulator:", json.dumps(r["simulator"], sort_keys=True))
 
