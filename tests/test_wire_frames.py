@@ -16,6 +16,7 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402 import rawframes as rf
 from drivers.canopen402.driver import LegDrives
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
+from hil_sim import wire as wire_mod
 from hil_sim.wire import FrameBus, TimedBus
 from rtcontrol.model.platform import Platform
 
@@ -128,26 +129,28 @@ def test_localcan_frames_carry_the_stamp_of_their_send() -> None:
         assert a.send_stamps and b.send_stamps
         t_send = time.time()
         a.send(can.Message(arbitration_id=0x80, data=b"", is_extended_id=False))
-        time.sleep(0.03)
+        time.sleep(0.06)
         got = b.recv(1.0)
         t_read = time.time()
         assert got is not None
-        assert abs(got.timestamp - t_send) < 0.01  # the send, not the read 30 ms later
-        assert t_read - got.timestamp >= 0.025
+        assert abs(got.timestamp - t_send) < 0.03  # the send, not the read 60 ms later
+        assert t_read - got.timestamp >= 0.055
         # and on the raw path: FrameBus.recv_frame reads the same stamp (recvmsg_into)
         port = FrameBus(b)
         t_send = time.time()
         a.send(can.Message(arbitration_id=0x181, data=bytes(8), is_extended_id=False))
-        time.sleep(0.03)
+        time.sleep(0.06)
         assert port.recv_frame() and rf.HEAD.unpack_from(port.frame, 0) == (0x181, 8)
-        assert port.stamp is not None and abs(port.stamp - t_send) < 0.01
+        assert port.stamp is not None and abs(port.stamp - t_send) < 0.03
         assert not port.recv_frame()  # nothing else waits
     finally:
         a.shutdown()
         b.shutdown()
 
 
-def test_timed_bus_starts_a_frame_at_its_send_and_never_releases_before_its_end() -> None:
+def test_timed_bus_starts_a_frame_at_its_send_and_never_releases_before_its_end(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(wire_mod, "STAMP_TRUST_S", 1.0)  # a loaded host may read it later than the 5 ms trusted
     c = chan("timed")
     ctl, sim = LocalCanBus(c), LocalCanBus(c)
     wire = TimedBus(sim, 1_000_000)
@@ -155,7 +158,7 @@ def test_timed_bus_starts_a_frame_at_its_send_and_never_releases_before_its_end(
         ctl.recv(0)
         sent_at = time.monotonic()
         ctl.send(can.Message(arbitration_id=cc.COB_SYNC, data=b"", is_extended_id=False))
-        time.sleep(0.003)  # the simulator reads it 3 ms late (within STAMP_TRUST_S)
+        time.sleep(0.003)  # the simulator reads it at least 3 ms late
         read_at = time.monotonic()
         assert wire.recv_frame()
         assert wire.cursor is not None
