@@ -15,8 +15,8 @@ from drivers.canbus_local import LocalCanBus
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402 import rawframes as rf
 from drivers.canopen402.driver import LegDrives
-from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from hil_sim import wire as wire_mod
+from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from hil_sim.wire import FrameBus, TimedBus
 from rtcontrol.model.platform import Platform
 
