@@ -82,6 +82,11 @@ def test_a_short_qualify_run_reports_both_distributions_and_the_contract(tmp_pat
     assert set(ours["cycle_split_us"]) == {"sync", "tpdo_wait", "ft", "estop", "update", "rpdo", "record"}
     assert all(0 <= v["p50"] <= v["p99"] for v in ours["cycle_split_us"].values())
     assert r["timing_contract"]["met"] == (out.returncode == 0)
+    # the simulator's own split of each SYNC (hil-sim serve --stats), wall clock on the timed wire
+    split = ours["simulator"]["split_us"]
+    assert set(split) == {"answer", "release_late", "sync_read_late", "plant"}
+    assert all(0 <= v["p50"] <= v["p99"] for v in split.values())
+    assert any("cpu_dma_latency" in p or "SCHED_FIFO" in p or "CPU" in p for p in ours["simulator"]["placement"])
 
 
 def test_the_simulator_is_kept_off_the_loops_cpu_with_all_its_threads() -> None:

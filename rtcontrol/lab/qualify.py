@@ -128,7 +128,9 @@ def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll
         # runs: SCHED_FIFO just below the loop when permitted (it sleeps on its sockets, so it takes a CPU
         # only for the frames; a busy-polling one stays SCHED_OTHER, or it would starve its CPU).
         fifo = 0 if busy_poll else max(1, (s.timing.priority or 80) - 1)
-        with SimulatorChild(cfg, exp, lockstep=False, busy_poll=busy_poll, fifo_priority=fifo) as sim:
+        stats_file = Path(tmp) / "simulator-stats.json"  # hil-sim serve --stats: written as it exits
+        with SimulatorChild(cfg, exp, lockstep=False, busy_poll=busy_poll, fifo_priority=fifo,
+                            extra_args=("--stats", str(stats_file))) as sim:
             placed = _place_simulator(sim.proc.pid, s.timing, busy_poll)  # type: ignore[union-attr]
             if sim.fifo:
                 placed.append(f"simulator SCHED_FIFO {fifo}")
@@ -137,8 +139,19 @@ def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll
             print(f"qualify: the control loop for {seconds:g} s against the simulator ...", file=sys.stderr)
             result = _run_loop(s, seconds, sim.info)
         mode = "wall clock, busy-polling" if busy_poll else "wall clock"
-        result["simulator"] = {"process": f"hil-sim serve ({mode})", "can": transport, "placement": placed}
+        split = json.loads(stats_file.read_text()) if stats_file.exists() else {}
+        result["simulator"] = {"process": f"hil-sim serve ({mode})", "can": transport,
+                               "placement": placed + list(split.get("host", [])), "split_us": _sim_split(split)}
         return ct, result
+
+
+SIM_SPLIT = ("answer_us", "release_late_us", "sync_read_late_us", "plant_us")  # hil_sim.serve's --stats
+
+
+def _sim_split(stats: dict) -> dict:
+    """The simulator's own split of each SYNC (p50/p99 us), from `hil-sim serve --stats`."""
+    return {k.removesuffix("_us"): {q: stats[k][q] for q in ("p50", "p99")}
+            for k in SIM_SPLIT if isinstance(stats.get(k), dict) and "p50" in stats[k]}
 
 
 def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
@@ -265,6 +278,10 @@ def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR, busy_poll
         if ours["startup_fault"]:
             print(f"the loop did not reach HOLD against the simulator: {ours['startup_fault']}")
         sim = ours["simulator"]
+        if sim.get("split_us"):
+            print("simulator split p50/p99 us (answer: a SYNC's TPDOs queued; release_late: a TPDO sent after its "
+                  "end on the wire; sync_read_late: a SYNC read after its send): "
+                  + ", ".join(f"{n} {v['p50']:.0f}/{v['p99']:.0f}" for n, v in sim["split_us"].items()))
         print(f"simulator: {sim['process']}, CAN over {sim['can']}; {'; '.join(sim['placement']) or 'not placed'}; "
               f"the loop waits for TPDOs by {'polling' if ours['tpdo_wait'] == 'spin' else 'sleeping in select()'} "
               "(can.tpdo_wait)")
