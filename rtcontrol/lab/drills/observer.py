@@ -29,7 +29,7 @@ class Observer:
         self.loop = session.loop
         self.lockstep = lockstep
         cfg = self.sim.can_config
-        self.buses = [open_bus(b) for b in cfg.buses]
+        self.buses: list = []  # listen(): opened once the session is armed
         self.rpdo_cobs = {cc.COB_RPDO1 + d.node_id for d in cfg.drives}
         self.ctrl_hb_cob = cc.COB_HEARTBEAT + cfg.controller_node_id
         self._offset_ns = time.time_ns() - time.monotonic_ns()  # frame stamps are time.time() at send
@@ -50,6 +50,13 @@ class Observer:
         self._enabled = [self.sim.drives.by_leg[i].amplifier_enabled for i in range(6)]
         self._real_set_enabled = plant.set_amplifier_enabled
         plant.set_amplifier_enabled = self._set_enabled  # the drives' amplifier outputs, seen as they happen
+
+    def listen(self) -> None:
+        """Open the listener on every channel. After the session's start-up, not before: what the start-up
+        put on the wire (SDO, ~hundreds of cycles of arming) is not the drill's, and reading that backlog
+        as Messages in the first drill cycle took ~50 ms at 1 kHz (a REALTIME_STALL at cycle ~211)."""
+        if not self.buses:
+            self.buses = [open_bus(b) for b in self.sim.can_config.buses]
 
     def _set_enabled(self, leg: int, enabled: bool) -> None:
         self._real_set_enabled(leg, enabled)

@@ -93,6 +93,7 @@ class DrillRunner:
             self.failures.append(f"did not arm (state {sup.state.name})")
             self.setup_failed = True
             return
+        self.obs.listen()
         if not self.enter_phase():
             why = f", {sup.active.describe()}" if sup.active else ""
             self.failures.append(f"phase {d.phase} not reached (state {sup.state.name}{why}, force {loop.force:.2f} N)")
