@@ -79,11 +79,21 @@ def test_daemon_sigkill_across_processes_over_udp_multicast(tmp_path: Path) -> N
 def test_no_cross_process_channel_fails_loudly(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.setattr(channel, "vcan_available", lambda: False)
     monkeypatch.setattr(channel, "udp_multicast_available", lambda: False)
+    monkeypatch.setattr(channel, "localcan_available", lambda: False)
     row = run_drill(DRILLS["daemon_sigkill"], SETUP, tmp_path)
     assert not row["passed"] and row["setup_failed"]
     assert "no cross-process CAN channel" in row["failures"][0]
     with pytest.raises(ValueError, match="unknown CAN interface"):
         channel.cross_process_interface("virtual")
+
+
+def test_without_vcan_auto_is_localcan_on_channels_of_its_own(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    monkeypatch.setattr(channel, "vcan_available", lambda: False)
+    assert channel.cross_process_interface() == "localcan" == channel.cross_process_interface("localcan")
+    a = load_can_config(configs.make_configs(CONFIG_DIR, tmp_path / "a", 200.0, "localcan", seed=1) / "devices.yaml")
+    b = load_can_config(configs.make_configs(CONFIG_DIR, tmp_path / "b", 200.0, "localcan", seed=2) / "devices.yaml")
+    assert {x.interface for x in a.buses} == {"localcan"}
+    assert len({x.channel for x in a.buses}) == 3 and not {x.channel for x in a.buses} & {x.channel for x in b.buses}
 
 
 def test_config_copies(tmp_path: Path) -> None:

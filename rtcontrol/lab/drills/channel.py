@@ -1,9 +1,12 @@
-"""The cross-process CAN channel of the two-process SIGKILL drill: SocketCAN vcan or udp_multicast.
+"""The cross-process CAN channel of the two-process SIGKILL drill: SocketCAN vcan, localcan or udp_multicast.
 
-SocketCAN vcan0..2 when the kernel has them (a lab PC, the VM of tests/vcan); elsewhere python-can's
-`udp_multicast` interface (loopback multicast; needs msgpack), one group and one UDP port per bus,
-chosen at random per drill so concurrent runs on one host do not hear each other (a udp_multicast
-socket receives every group joined on its port, hence distinct ports).
+SocketCAN vcan0..2 when the kernel has them (a lab PC, the VM of tests/vcan); elsewhere `localcan`
+(drivers/canbus_local.py: Unix datagram sockets, one system call per frame, and the kernel's stamp of
+each frame's send, as vcan's, so the wire listener times the wire and not its own reads), on channels
+named per drill; or, asked for, python-can's `udp_multicast` interface (loopback multicast; needs
+msgpack; 25-40 us a frame, too slow for 1 kHz), one group and one UDP port per bus, chosen at random
+per drill so concurrent runs on one host do not hear each other (a udp_multicast socket receives every
+group joined on its port, hence distinct ports).
 """
 
 from __future__ import annotations
@@ -19,6 +22,10 @@ def vcan_available() -> bool:
     return vcan_missing(VCAN_CHANNELS) is None
 
 
+def localcan_available() -> bool:
+    return hasattr(socket, "AF_UNIX")
+
+
 def udp_multicast_available() -> bool:
     try:
         import msgpack  # noqa: F401 - optional: python-can's udp_multicast packs frames with it
@@ -28,17 +35,20 @@ def udp_multicast_available() -> bool:
 
 
 def cross_process_interface(prefer: str = "auto") -> str | None:
-    """'socketcan' (vcan0..2 present), 'udp_multicast' (msgpack installed), or None; `prefer` forces one."""
+    """'socketcan' (vcan0..2 present), 'localcan', 'udp_multicast' (msgpack installed), or None; `prefer`
+    forces one."""
     if prefer == "socketcan":
         return "socketcan" if vcan_available() else None
+    if prefer == "localcan":
+        return "localcan" if localcan_available() else None
     if prefer == "udp_multicast":
         return "udp_multicast" if udp_multicast_available() else None
     if prefer != "auto":
-        # not localcan (drivers/canbus_local.py): its frames are stamped when a receiver reads them, so
-        # the listener would time its own scheduling, not the wire (SocketCAN and udp_multicast: the kernel)
-        raise ValueError(f"unknown CAN interface {prefer!r} (auto, socketcan, udp_multicast)")
+        raise ValueError(f"unknown CAN interface {prefer!r} (auto, socketcan, localcan, udp_multicast)")
     if vcan_available():
         return "socketcan"
+    if localcan_available():  # its frames carry their send stamps (SO_TIMESTAMPNS), as vcan's
+        return "localcan"
     return "udp_multicast" if udp_multicast_available() else None
 
 

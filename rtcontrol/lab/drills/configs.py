@@ -76,7 +76,8 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
 
     The copy keeps the drives' timing (heartbeats, the 0x1016 consumer timeout); it changes the rate
     (the F/T bias keeps its duration; the F/T low-pass stays below Nyquist), the CAN channels
-    (udp_multicast: a random group and port per bus), widens the controller's own detections to
+    (udp_multicast: a random group and port per bus; localcan: channels named for this drill), widens
+    the controller's own detections to
     ride out a HOST_STALL_MS stall and, unless `realtime`, lowers the real-time host settings (SCHED_FIFO
     DAEMON_FIFO_PRIORITY, below the simulator's; no CPU pin or cpu_dma_latency: the daemon shares the
     host with the simulator process).
@@ -130,6 +131,10 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
     elif interface == "socketcan":
         for i, name in enumerate(buses):
             buses[name] = {"interface": "socketcan", "channel": VCAN_CHANNELS[i]}
+    elif interface == "localcan":
+        tag = random.Random(seed).randrange(1 << 32) if seed is not None else random.SystemRandom().randrange(1 << 32)
+        for i, name in enumerate(buses):  # channels of this drill only: concurrent drills do not meet
+            buses[name] = {"interface": "localcan", "channel": f"drill-{tag:08x}-{i}"}
     else:
         raise ValueError(f"not a cross-process CAN interface: {interface!r}")
     overlay.dump(dev, dev_file, header="drill copy (rtcontrol/lab/drills/configs.py)")

@@ -21,7 +21,7 @@ the legs were moving (TPDO statusword and velocity); afterwards that the daemon 
 that its service process noticed and finished the run folder by itself (summary.json
 `daemon_died`, telemetry.csv rows without a gap up to the cycle it last reported).
 
-Cross-process CAN: SocketCAN vcan0..2 when the kernel has them, else python-can's udp_multicast.
+Cross-process CAN: SocketCAN vcan0..2 when the kernel has them, else localcan (rtcontrol.lab.drills.channel).
 
 The bound and the verdict: rtcontrol.lab.drills.kill_judge. The wire listener and its analysis:
 rtcontrol.lab.drills.wire. The config copy: rtcontrol.lab.drills.configs; the channel:
@@ -95,7 +95,8 @@ def run_process_drill(drill: Drill, config_dir: Path, folder: Path, *, rate_hz: 
         raise ValueError(f"controller must be daemon or hold, not {controller!r}")
     iface = cross_process_interface(interface)
     if iface is None:
-        failures.append(f"no cross-process CAN channel ({interface}): neither vcan0..2 nor udp_multicast (msgpack)")
+        failures.append(f"no cross-process CAN channel ({interface}): neither vcan0..2, localcan nor "
+                        "udp_multicast (msgpack)")
         return _finish(row, drill, failures, t0, setup_failed=True)
     cfg = make_configs(config_dir, folder, rate_hz, iface, realtime, physics_rate_hz=physics_rate_hz)
     if physics_rate_hz is not None:
