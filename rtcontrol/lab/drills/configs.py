@@ -77,10 +77,9 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
     The copy keeps the drives' timing (heartbeats, the 0x1016 consumer timeout); it changes the rate
     (the F/T bias keeps its duration; the F/T low-pass stays below Nyquist), the CAN channels
     (udp_multicast: a random group and port per bus; localcan: channels named for this drill), widens
-    the controller's own detections to
-    ride out a HOST_STALL_MS stall and, unless `realtime`, lowers the real-time host settings (SCHED_FIFO
-    DAEMON_FIFO_PRIORITY, below the simulator's; no CPU pin or cpu_dma_latency: the daemon shares the
-    host with the simulator process).
+    the controller's own detections to ride out a HOST_STALL_MS stall and, unless `realtime`, lowers the
+    real-time host settings (SCHED_FIFO DAEMON_FIFO_PRIORITY, below the simulator's; no CPU pin or
+    cpu_dma_latency: the daemon shares the host with the simulator process).
     `physics_rate_hz`: the plant's sub-step rate (and its mass-matrix refresh at most a quarter of
     it), for a simulator that cannot otherwise keep real time (the emulated VM).
     """
