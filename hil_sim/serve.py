@@ -12,13 +12,18 @@ monotonic clock, with SYNCs arriving at the controller's rate; the buses are ser
 their configured bitrate (hil_sim.wire: each TPDO is released when it would have finished on the
 real bus, and the plant steps once the cycle's TPDOs are out), unless `--no-wire-time`.
 
+Wall clock, the cyclic frames go raw (hil_sim.wire.FrameBus/TimedBus, DriveEmulator.use_frames), the
+held TPDOs are released first (_serve_wire), and the process stands in for the drives' hardware
+(hil_sim.rt_host: cpu_dma_latency, `--fifo`, `--cpus`; the collector frozen after start-up, the
+compiled plant loaded before the first SYNC).
+
 `--stats FILE` writes where each SYNC's round trip went in this process, as JSON, on exit:
 answer_us (each SYNC's handling, from its dispatch to its drives' TPDOs queued: the F/T record of
 the cycle's first SYNC, the state machines, encode), sync_read_late_us (a SYNC's read after its send
-stamp: this process's wake-up and whatever it was doing),
-release_late_us (a TPDO's send after its modelled end on the wire: this process's wake-up),
-plant_us (the plant's period and the F/T sample of it, after the TPDOs), and the modelled
-SYNC -> last TPDO wire time per bus.
+stamp: this process's wake-up and whatever it was doing), release_late_us (a TPDO's send, the
+syscall included, after its modelled end on the wire), plant_us (the plant's period and the F/T
+sample of it, after the TPDOs), host (what rt_host applied) and the modelled SYNC -> last TPDO wire
+time per bus. Recorded only with --stats (the lists grow with the run).
 """
 
 from __future__ import annotations
