@@ -190,6 +190,10 @@ def test_cli_json_and_exit_code(monkeypatch: pytest.MonkeyPatch, capsys: pytest.
     out = json.loads(capsys.readouterr().out)
     assert out["passed"] is False and [r["name"] for r in out["drills"]] == ["estop_free_motion", "tpdo_lost"]
     assert seen["lockstep"] is False and seen["rate_hz"] == 250.0
+    assert seen["realtime"] is True  # wall clock runs with the service's timing settings unless told not to
+    assert cli.main(["drill", "estop", "--sim", "--json", "--wallclock", "--no-realtime"]) == 1
+    capsys.readouterr()
+    assert seen["realtime"] is False and seen["rate_hz"] == 1000.0
     rows.pop()
     assert cli.main(["drill", "estop", "--sim"]) == 0
     assert "1/1 passed" in capsys.readouterr().out

@@ -26,12 +26,14 @@ def _cmd_estop(args: argparse.Namespace) -> int:
     rate = args.rate_hz
     if args.wallclock and rate is None:
         rate = suite.WALLCLOCK_RATE_HZ
+    # wall clock runs as the service does: controller.yaml's timing applied (best effort) unless --no-realtime
+    realtime = args.wallclock if args.realtime is None else args.realtime
     progress = None if args.json else (lambda m: print(f"  {m}", file=sys.stderr))
     sigkill_rate = args.sigkill_rate_hz or rate or suite.WALLCLOCK_RATE_HZ
     try:
         result = suite.run_drills(lockstep=not args.wallclock, rate_hz=rate, only=args.only or None,
                                   out=Path(args.out) if args.out else None, config_dir=Path(args.config),
-                                  progress=progress, realtime=args.realtime, process_rate_hz=sigkill_rate,
+                                  progress=progress, realtime=realtime, process_rate_hz=sigkill_rate,
                                   can_interface=args.can)
     except ValueError as exc:
         print(f"rtcontrol drill estop: {exc}", file=sys.stderr)
@@ -57,9 +59,10 @@ def add_subcommands(sub: argparse._SubParsersAction) -> None:
     e.add_argument("--wallclock", action="store_true",
                    help="real time on absolute deadlines instead of lockstep (default rate: see --rate-hz)")
     e.add_argument("--rate-hz", type=float, default=None,
-                   help="control rate for the drills (a temporary copy of the config; wall clock default 500)")
-    e.add_argument("--realtime", action="store_true",
-                   help="wall clock: apply controller.yaml's timing section (SCHED_FIFO, CPU pin, mlockall, ...)")
+                   help="control rate for the drills (a temporary copy of the config; wall clock default 1000)")
+    e.add_argument("--realtime", action=argparse.BooleanOptionalAction, default=None,
+                   help="wall clock: apply controller.yaml's timing section (SCHED_FIFO, CPU pin, mlockall, ...) "
+                        "as the service does, where permitted (default with --wallclock; --no-realtime: not)")
     e.add_argument("--can", choices=("auto", "socketcan", "udp_multicast"), default="auto",
                    help="daemon_sigkill's cross-process CAN (auto: vcan0..2 if present, else udp_multicast)")
     e.add_argument("--sigkill-rate-hz", type=float, default=None,
