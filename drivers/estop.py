@@ -153,30 +153,32 @@ class EStopBoard:
             except PortClosed:
                 self.port_errors += 1
                 data = b""
-            if data:
-                self.parser.feed(data)
-        parser = self.parser
-        got = False
-        while parser.next_frame() >= 0:
-            flags, _, ack, uptime = STATUS.unpack_from(parser.buffer, parser.payload_offset)
-            self.button_pressed = bool(flags & ST_BUTTON_PRESSED)
-            if self.button_pressed:
-                self._latched |= _BUTTON  # per frame: a short press between polls still latches
-            self.relay_closed = bool(flags & ST_RELAY_CLOSED)
-            self.reset_refused = bool(flags & ST_RESET_REFUSED)
-            self.board_ack_seq = ack
-            self.board_uptime_ms = uptime
-            got = True
-        if got:
-            self._last_rx_ns = now_ns
-            self._send(0)
+        else:
+            data = b""
+        if data:  # without new bytes the parser has no frame: the last poll took every complete one
+            parser = self.parser
+            parser.feed(data)
+            got = False
+            while parser.next_frame() >= 0:
+                flags, _, ack, uptime = STATUS.unpack_from(parser.buffer, parser.payload_offset)
+                self.button_pressed = bool(flags & ST_BUTTON_PRESSED)
+                if self.button_pressed:
+                    self._latched |= _BUTTON  # per frame: a short press between polls still latches
+                self.relay_closed = bool(flags & ST_RELAY_CLOSED)
+                self.reset_refused = bool(flags & ST_RESET_REFUSED)
+                self.board_ack_seq = ack
+                self.board_uptime_ms = uptime
+                got = True
+            if got:
+                self._last_rx_ns = now_ns
+                self._send(0)
         live = self._live(now_ns)
         fresh = not (live & _HEARTBEAT_LOST)
         if self._fresh and not fresh:
             self.heartbeat_timeouts += 1
         self._fresh = fresh
-        self._latched |= live
-        return self.pressed
+        latched = self._latched = self._latched | live
+        return bool(latched) or not self.relay_closed  # `pressed`, without the property call
 
     def reset(self, now_ns: int) -> bool:
         """Supervisor's deliberate reset: clears the latch if every cause is gone, asks the board to re-close.

@@ -26,6 +26,8 @@ fault the supervisor must act on becomes a `DriveEvent` (see `drain_events`).
 from __future__ import annotations
 
 import select
+import struct
+import sys
 import time
 from collections import deque
 from collections.abc import Callable, Sequence
@@ -67,6 +69,11 @@ _ENABLED = Target.ENABLED
 _unpack_tpdo = cc.TPDO1.unpack_from  # at offset 8 of a raw frame
 _pack_rpdo = cc.RPDO1.pack_into
 _unpack_head = rf.HEAD.unpack_from  # can_id (with the EFF/RTR/ERR flags: never in a table), len
+if sys.byteorder == "little":  # can_id is in host order, the TPDO's payload little-endian: one call reads both
+    _unpack_frame = struct.Struct("<IB3x" + cc.TPDO1.format.lstrip("<")).unpack_from
+else:  # pragma: no cover - no big-endian CI host
+    def _unpack_frame(buf: bytearray, offset: int = 0) -> tuple[int, ...]:
+        return (*_unpack_head(buf, 0), *_unpack_tpdo(buf, 8))
 _FRAME_SIZE = rf.FRAME_SIZE
 _DONTWAIT = rf.MSG_DONTWAIT
 _pc = time.perf_counter_ns
@@ -222,6 +229,15 @@ class LegDrives:
             t[cc.COB_EMCY + d.node_id] = _EMCY << 3 | leg
             t[cc.COB_HEARTBEAT + d.node_id] = _HB << 3 | leg
             t[cc.COB_SDO_TX + d.node_id] = _SDO << 3 | leg
+        # the cycle's own lookup: per bus, TPDO COB-ID -> leg, and how many TPDOs each SYNC brings on it
+        self._tpdo_leg: list[dict[int, int]] = [{} for _ in self.buses]
+        for leg, d in enumerate(cfg.drives):
+            self._tpdo_leg[self._bus_of[leg]][cc.COB_TPDO1 + d.node_id] = leg
+        self._bus_tpdos = [len(t) for t in self._tpdo_leg]
+        self._owed = [0] * len(self.buses)  # per bus: this SYNC's TPDOs not yet in
+        self._no_legs = [False] * n
+        self._zero_counts = [0] * n
+        self._consec_any = False  # some consecutive_missing count may be non-zero
         # The cycle's frames, preallocated (the kernel copies them at send: one of each serves every bus)
         self._sync_frame = rf.frame(cc.COB_SYNC)
         self._hb_frame = rf.frame(cc.COB_HEARTBEAT + cfg.controller_node_id, bytes([cc.NMT_STATE_OPERATIONAL]))
@@ -409,10 +425,9 @@ class LegDrives:
         """Start a cycle: anything still queued is from the previous SYNC (late); SYNC; our heartbeat."""
         self._drain(True)
         self.cycle += 1
-        fresh = self.fb.fresh
-        for i in range(self.n):
-            fresh[i] = False
+        self.fb.fresh[:] = self._no_legs
         self._pending = self.n
+        self._owed[:] = self._bus_tpdos
         self._wrote = False
         # _send inlined here and in write (same code): saves a method call on each of the ~9 frames a
         # cycle sends; only the rare error path goes through a call (_tx_failed).
@@ -485,12 +500,26 @@ class LegDrives:
         fb = self.fb
         cycle = fb.cycle = self.cycle
         fresh, consec, lost, hb, state = fb.fresh, fb.consecutive_missing, fb.heartbeat_lost, self._hb_ns, fb.state
+        hb_timeout = self._hb_timeout_ns
+        pending = self._pending
+        oldest_hb = min(hb)
+        if not pending and oldest_hb and now - oldest_hb <= hb_timeout:
+            # the usual cycle: every TPDO in, every drive heard from within its timeout; the per-leg
+            # loop below would only zero the missing counts and find nothing
+            if self._consec_any:
+                consec[:] = self._zero_counts
+                self._consec_any = False
+            fb.all_fresh = True
+            n = self.n
+            enabled = fb.all_enabled = state.count(_OPERATION_ENABLED) == n  # identity compares, in C
+            fb.any_fault = not enabled and (_FAULT in state or _FAULT_REACTION_ACTIVE in state)
+            return fb
         # Loop invariants as locals: each self.X in the six-leg loop is an attribute lookup per leg.
         limit = self.cfg.tpdo_missing_limit
-        hb_timeout = self._hb_timeout_ns
         started = self.started
         enabled = True
         any_fault = False
+        self._consec_any = True
         for i in range(self.n):
             if fresh[i]:
                 consec[i] = 0
@@ -507,7 +536,7 @@ class LegDrives:
                 enabled = False
                 if st is _FAULT or st is _FAULT_REACTION_ACTIVE:
                     any_fault = True
-        fb.all_fresh = self._pending == 0
+        fb.all_fresh = pending == 0
         fb.all_enabled = enabled
         fb.any_fault = any_fault
         return fb
@@ -601,32 +630,17 @@ class LegDrives:
         """Dispatch every queued frame; late=True: TPDOs still queued belong to the previous SYNC.
 
         With a poll object over every bus's socket (socketcan, localcan, inproc in socket mode) one
-        poll(0) says which buses have a frame and each of those gets one recv_into per round, until a
-        poll finds nothing: an empty bus costs no failed recv (on this VM a recv that raises EAGAIN
-        costs ~3x a poll). At most MAX_FRAMES_PER_DRAIN frames: a babbling node cannot hold the cycle.
+        poll(0) says which buses have a frame (an empty bus costs no failed recv: on this VM a recv
+        that raises EAGAIN costs ~3x a poll), then _read reads them. Otherwise each bus is read until
+        it has nothing. At most MAX_FRAMES_PER_DRAIN frames: a babbling node cannot hold the cycle.
         """
-        buf, dispatch = self._rxbuf, self._dispatch
         poll = self._poll
         if poll is not None:
-            fd_bus, rx = self._fd_bus, self._rx
-            left = MAX_FRAMES_PER_DRAIN
-            while left > 0:
-                events = poll(0)
-                if not events:
-                    return
-                for fd, _ in events:
-                    b = fd_bus[fd]
-                    try:
-                        n = rx[b](buf, _FRAME_SIZE, _DONTWAIT)
-                    except BlockingIOError:
-                        continue
-                    except OSError:  # the interface went down...: counted; the missing TPDOs become the fault
-                        self._rx_errors[b] += 1
-                        left -= 1
-                        continue
-                    dispatch(b, n, late)
-                    left -= 1
+            events = poll(0)
+            if events:
+                self._read(poll, events, late)
             return
+        buf, dispatch = self._rxbuf, self._dispatch
         for b, ep in enumerate(self.endpoints):
             recv_into = ep.rx.recv_into  # bound once per bus, not per frame
             for _ in range(MAX_FRAMES_PER_DRAIN):
@@ -638,6 +652,66 @@ class LegDrives:
                     self._rx_errors[b] += 1
                     break
                 dispatch(b, n, late)
+
+    def _read(self, poll: Callable[[int], list[tuple[int, int]]], events: list[tuple[int, int]], late: bool) -> None:
+        """Read the buses `events` found readable, then poll again, until a poll finds none.
+
+        A readable bus that still owes TPDOs of this SYNC is read on without polling again (the drives
+        answer one SYNC back to back: 2 polls + 6 recvs a cycle for 6 TPDOs on 3 buses, not 3 + 6); a
+        recv that finds it empty after all (EAGAIN) ends that bus's turn. TPDOs are handled here (the
+        same code as _dispatch's TPDO branch, without the call); every other frame goes to _dispatch.
+        """
+        buf, fd_bus, rx, owed, tpdo_leg = self._rxbuf, self._fd_bus, self._rx, self._owed, self._tpdo_leg
+        fb = self.fb
+        statusword, counts_of, length, velocity, state, fresh = (
+            fb.statusword, fb.counts, fb.length_m, fb.velocity_m_per_s, fb.state, fb.fresh)
+        received = self._received
+        lmin, mpc, vscale = self.length_min, self.mpc, self._vscale
+        left = MAX_FRAMES_PER_DRAIN
+        while True:
+            for fd, _ in events:
+                b = fd_bus[fd]
+                recv, legs = rx[b], tpdo_leg[b]
+                while True:
+                    try:
+                        n = recv(buf, _FRAME_SIZE, _DONTWAIT)
+                    except BlockingIOError:
+                        break
+                    except OSError:  # the interface went down...: counted; the missing TPDOs become the fault
+                        self._rx_errors[b] += 1
+                        left -= 1
+                        break
+                    left -= 1
+                    cid, dlc, sw, counts, vel = _unpack_frame(buf, 0)
+                    leg = legs.get(cid) if n == _FRAME_SIZE and dlc == _TPDO_DLC else None
+                    if leg is None:
+                        self._dispatch(b, n, late)
+                    else:
+                        statusword[leg] = sw
+                        counts_of[leg] = counts
+                        length[leg] = lmin + counts * mpc
+                        velocity[leg] = vel * vscale
+                        st = _STATES[sw & 0x7F]
+                        if st is not state[leg]:
+                            self._on_state_change(leg, state[leg], st, sw)
+                        received[leg] += 1
+                        if late:
+                            self._late[leg] += 1
+                        elif fresh[leg]:
+                            self._dup[leg] += 1
+                        else:
+                            fresh[leg] = True
+                            owed[b] -= 1
+                            self._pending -= 1
+                            if not self._pending:
+                                fb.sync_to_last_tpdo_ns = _pc() - self._sync_ns
+                    if late or owed[b] <= 0 or left <= 0:
+                        break
+                if left <= 0:
+                    return
+            events = poll(0)
+            if not events:
+                return
 
     def _dispatch(self, b: int, n: int, late: bool) -> None:
         """One datagram of bus b, in self._rxbuf (n bytes): a frame for a leg, or counted junk."""

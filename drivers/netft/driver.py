@@ -117,6 +117,7 @@ class NetFTSensor:
         self._buf = bytearray(RECV_BUFFER)  # the next datagram goes here
         self._kept = bytearray(RECV_BUFFER)  # the newest accepted record's bytes (swapped with _buf)
         self._rec: tuple[int, ...] | None = None  # newest accepted record's header (3 values) not yet converted
+        self._orientation: tuple[float, float, float] | None = None  # what read() last gave the frames
         self._last_seq: int | None = None
         self._latched_status = 0
         self._timed_out = False
@@ -182,6 +183,7 @@ class NetFTSensor:
         self._rec = None
         self._timed_out = False
         self.sample.age = 0
+        self._orientation = None
         if orientation is not None:
             self.frames.set_orientation(*orientation)
         self.filter.reset()
@@ -325,7 +327,7 @@ class NetFTSensor:
             rec = head(buf)  # sequence, ft_sequence, status: the counts only of the record kept
             seq = rec[0]
             last = self._last_seq
-            if last is not None:
+            if last is not None and seq - last != 1:  # the next record (the usual case) needs no classifying
                 kind, skipped = classify(seq, last)
                 if kind == rdt.SEQ_DUPLICATE:
                     c.duplicates += 1
@@ -377,7 +379,14 @@ class NetFTSensor:
         s = self.sample
         got = self.poll()
         if orientation is not None:
-            self.frames.set_orientation(orientation[0], orientation[1], orientation[2])
+            roll, pitch, yaw = orientation[0], orientation[1], orientation[2]
+            # the same float objects give the same gravity terms: recomputed only when the pose was
+            # replaced (FK leaves it as it was in most cycles). Identity, not ==: -0.0 == 0.0 and
+            # NaN != NaN, and either would make the skip inexact or useless.
+            last = self._orientation
+            if last is None or roll is not last[0] or pitch is not last[1] or yaw is not last[2]:
+                self.frames.set_orientation(roll, pitch, yaw)
+                self._orientation = (roll, pitch, yaw)
         raw = s.sensor
         rec = self._rec
         if got and rec is not None:

@@ -50,11 +50,16 @@ class RateLimiter:
 
     def step(self, target: Sequence[float]) -> list[float]:
         v, vel, steps, dsteps = self.value, self.velocity, self.steps, self.dsteps
+        inf = math.inf
         for k in range(6):
             d = target[k] - v[k]
+            if d == 0.0 and vel[k] == 0.0:  # at rest on the target (most axes, most cycles): what the
+                vel[k] = 0.0                # branches below compute for it, without their arithmetic
+                v[k] += 0.0
+                continue
             s = steps[k]
             a = dsteps[k]
-            if a == math.inf:
+            if a == inf:
                 move = s if d > s else (-s if d < -s else d)
             else:
                 # the largest step w = a (n + f) (n whole, 0 <= f < 1) from which braking by `a` per
