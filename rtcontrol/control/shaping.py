@@ -53,8 +53,9 @@ class RateLimiter:
         inf = math.inf
         for k in range(6):
             d = target[k] - v[k]
-            if d == 0.0 and vel[k] == 0.0:  # at rest on the target (most axes, most cycles): what the
-                vel[k] = 0.0                # branches below compute for it, without their arithmetic
+            if d == 0.0 and vel[k] == 0.0:
+                # at rest on the target (most axes, most cycles): what the branches below give, without the maths
+                vel[k] = 0.0
                 v[k] += 0.0
                 continue
             s = steps[k]
