@@ -413,3 +413,24 @@ def test_icmp_unreachable_is_counted_not_raised():
     assert drv.read().fault == FtFault.TIMEOUT
     assert drv.counters.socket_errors <= 1
     drv.close()
+
+
+def test_gravity_terms_follow_every_orientation_change_also_when_the_same_pose_objects_repeat(source):
+    """read() recomputes the orientation's gravity terms only when the pose floats were replaced (FK ran):
+    equal values in new objects, a change back, and -0.0 after 0.0 all land where set_orientation puts them."""
+    from drivers.netft.frames import WrenchFrames
+
+    mount = FtMount((0.0, 0.0, 0.015), (0.0, 0.0, 0.5), (1.0,) * 3, (1.0,) * 3, 0.12, (0.0, 0.0, 0.03))
+    with NetFTEmulator(source) as emu:
+        drv = started(emu, mount)
+        tilt = (0.1, -0.15, 0.2)
+        poses = [(0.0, 0.0, 0.0), tilt, tilt, (0.0, 0.0, 0.0), tuple(v * 1.0 + 0.0 for v in tilt),
+                 (-0.0, 0.0, 0.0), (0.0, 0.2, 0.0), (0.0, 0.2, 0.0)]
+        for pose in poses:
+            step(emu, drv, orientation=pose)
+            ref = WrenchFrames(mount)
+            ref.set_orientation(*pose)
+            assert drv.frames._ez_plate == ref._ez_plate and drv.frames.tool_gravity() == ref.tool_gravity()  # noqa: SLF001
+            assert [math.copysign(1.0, v) for v in drv.frames._ez_plate] == [  # noqa: SLF001
+                math.copysign(1.0, v) for v in ref._ez_plate]  # noqa: SLF001
+        drv.close()
