@@ -429,7 +429,9 @@ class ControlLoop:
         except KinematicsError as exc:
             self.sup.trip(FaultKind.FK_NOT_CONVERGED, k, exc.residual, law.platform.fk_tolerance)
             return False
-        if self.checks.pose_finite(k, pose):
+        # the legs did not move: FK hands back the pose it made before, checked finite in the cycle it was
+        # made (a non-finite one re-seeds the law below, which clears FK's cache)
+        if pose is before or self.checks.pose_finite(k, pose):
             return True
         # never leave NaN in the law (its FK warm start, the F/T's orientation): re-seed it at the last good pose
         law.reset(before if first_non_finite(before) < 0 else self.hold_pose)
