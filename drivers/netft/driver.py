@@ -57,6 +57,10 @@ class FtFault(enum.IntEnum):
     STATUS = 2  # the sensor sent a non-zero status word (latched until reset_fault())
 
 
+# read() reports one per cycle: bound once (an enum member looked up on its class costs ~0.3 us on 3.11)
+_FT_NONE, _FT_TIMEOUT, _FT_STATUS = FtFault.NONE, FtFault.TIMEOUT, FtFault.STATUS
+
+
 class FtCounters:
     """Plain int counters (reset by start())."""
 
@@ -264,10 +268,10 @@ class NetFTSensor:
     @property
     def fault(self) -> FtFault:
         if self._latched_status:
-            return FtFault.STATUS
+            return _FT_STATUS
         if self._timed_out:
-            return FtFault.TIMEOUT
-        return FtFault.NONE
+            return _FT_TIMEOUT
+        return _FT_NONE
 
     @property
     def latched_status(self) -> int:

@@ -65,6 +65,11 @@ _BUTTON = ESTOP_BUTTON
 _ARMED = frozenset({State.ENABLING, State.HOLD, State.RUNNING, State.STOPPING})
 _ENERGISED = frozenset({State.HOLD, State.RUNNING, State.STOPPING})  # drives enabled and the law running
 _STOPPED = frozenset({State.FAULT, State.ESTOP})
+# the states and kinds the update compares every cycle, bound once: an enum member looked up on its class
+# costs ~0.3 us on 3.11 (a module global ~0.02), and the RUNNING path compares six of them
+_ESTOP, _FAULT, _DISABLED, _ENABLING, _HOLD, _RUNNING, _STOPPING = (
+    State.ESTOP, State.FAULT, State.DISABLED, State.ENABLING, State.HOLD, State.RUNNING, State.STOPPING)
+_CONTACT_FORCE = FaultKind.CONTACT_FORCE
 # Faults that leave the drives, the encoders and the F/T usable: tripped in contact, the loop backs off
 # the object as after CONTACT_FORCE instead of braking where it is (the brakes would hold whatever the
 # stop ended at, above the reference: issue 18). Drive, CAN, F/T and non-finite faults still quick-stop
@@ -267,7 +272,8 @@ class ControlLoop:
         if estop is not None:
             estop.poll(now)
         split[SPLIT_ESTOP] = _pc() - t3
-        self._apply_commands(now)
+        if self.commands:  # rare: no call in the usual cycle
+            self._apply_commands(now)
         m.cycle = self.cycle
         m.now_ns = now
         m.drives = fb
@@ -326,9 +332,9 @@ class ControlLoop:
         volts: Sequence[float] = self.zeros
         force_ref: float | None = None
         self.reference = self.hold_pose
-        if state is State.ESTOP or state is State.FAULT:
-            if entered and state is State.FAULT and was_energised and sup.active is not None and fk_ok \
-                    and (sup.active.kind is FaultKind.CONTACT_FORCE
+        if state is _ESTOP or state is _FAULT:
+            if entered and state is _FAULT and was_energised and sup.active is not None and fk_ok \
+                    and (sup.active.kind is _CONTACT_FORCE
                          or (sup.active.kind in _BACK_OFF_IN_CONTACT and force > self.RETREAT_RELEASED_N)):
                 self._begin_retreat(k)
                 self._notify(f"FAULT: {sup.active.describe()}; backing off the object")
@@ -345,11 +351,11 @@ class ControlLoop:
                     self._notify(f"{state.name}: {sup.active.describe() if sup.active else ''}")
             elif self._stop_done(state, fb.state, k):
                 drives.disable()
-        elif state is State.DISABLED:
+        elif state is _DISABLED:
             if entered:
                 self._retreating = False  # a reset ends a back-off: the drives go off
                 drives.disable()
-        elif state is State.ENABLING:
+        elif state is _ENABLING:
             if entered:
                 drives.enable()
             if fb.all_enabled and fb.all_fresh:
@@ -361,12 +367,12 @@ class ControlLoop:
                 self._notify("HOLD: drives enabled, holding the measured pose")
             elif (k - self._enable_cycle) * law.dt > sup.limits.enable_timeout_s:
                 sup.trip(FaultKind.ENABLE_TIMEOUT, k, (k - self._enable_cycle) * law.dt, sup.limits.enable_timeout_s)
-        elif state is State.HOLD:
+        elif state is _HOLD:
             # holding still: a rising force is pushed at the platform, not pressed by it, so a stop decided
             # now would not lower it; the measured force against the limit (check_motion) stands. An impulse
             # (a tap on the tool) would otherwise be extrapolated far past the limit.
             volts = law.step(self.hold_pose, None, fb.length_m, fb.velocity_m_per_s, force)
-        elif state is State.RUNNING:
+        elif state is _RUNNING:
             exp, track = self.experiment, self.track
             assert exp is not None and track is not None  # RUNNING only after _start_experiment
             self.run_time = (k - self.run_t0_cycle) * law.dt
@@ -381,7 +387,7 @@ class ControlLoop:
             sup.check_tracking(k, law.leg_reference, fb.length_m)
             if self.run_time >= exp.duration_s:
                 sup.stop()
-        elif state is State.STOPPING:
+        elif state is _STOPPING:
             if entered:
                 self.hold_pose = list(law.command_pose)
                 self.reference = self.hold_pose
@@ -397,7 +403,7 @@ class ControlLoop:
             # tripped after the law ran this cycle: nothing more is driven, except that a
             # contact-force trip keeps this cycle's command (the law already stopped pressing)
             active = sup.active
-            if sup.state is State.ESTOP or active is None or active.kind is not FaultKind.CONTACT_FORCE:
+            if sup.state is _ESTOP or active is None or active.kind is not _CONTACT_FORCE:
                 volts = self.zeros
         self.volts = volts
         self.force_ref = force_ref if force_ref is not None else 0.0
