@@ -57,6 +57,10 @@ class FtFault(enum.IntEnum):
     STATUS = 2  # the sensor sent a non-zero status word (latched until reset_fault())
 
 
+# read() reports one per cycle: bound once (an enum member looked up on its class costs ~0.3 us on 3.11)
+_FT_NONE, _FT_TIMEOUT, _FT_STATUS = FtFault.NONE, FtFault.TIMEOUT, FtFault.STATUS
+
+
 class FtCounters:
     """Plain int counters (reset by start())."""
 
@@ -117,6 +121,7 @@ class NetFTSensor:
         self._buf = bytearray(RECV_BUFFER)  # the next datagram goes here
         self._kept = bytearray(RECV_BUFFER)  # the newest accepted record's bytes (swapped with _buf)
         self._rec: tuple[int, ...] | None = None  # newest accepted record's header (3 values) not yet converted
+        self._orientation: tuple[float, float, float] | None = None  # what read() last gave the frames
         self._last_seq: int | None = None
         self._latched_status = 0
         self._timed_out = False
@@ -182,6 +187,7 @@ class NetFTSensor:
         self._rec = None
         self._timed_out = False
         self.sample.age = 0
+        self._orientation = None
         if orientation is not None:
             self.frames.set_orientation(*orientation)
         self.filter.reset()
@@ -262,10 +268,10 @@ class NetFTSensor:
     @property
     def fault(self) -> FtFault:
         if self._latched_status:
-            return FtFault.STATUS
+            return _FT_STATUS
         if self._timed_out:
-            return FtFault.TIMEOUT
-        return FtFault.NONE
+            return _FT_TIMEOUT
+        return _FT_NONE
 
     @property
     def latched_status(self) -> int:
@@ -325,7 +331,7 @@ class NetFTSensor:
             rec = head(buf)  # sequence, ft_sequence, status: the counts only of the record kept
             seq = rec[0]
             last = self._last_seq
-            if last is not None:
+            if last is not None and seq - last != 1:  # the next record (the usual case) needs no classifying
                 kind, skipped = classify(seq, last)
                 if kind == rdt.SEQ_DUPLICATE:
                     c.duplicates += 1
@@ -377,7 +383,14 @@ class NetFTSensor:
         s = self.sample
         got = self.poll()
         if orientation is not None:
-            self.frames.set_orientation(orientation[0], orientation[1], orientation[2])
+            roll, pitch, yaw = orientation[0], orientation[1], orientation[2]
+            # the same float objects give the same gravity terms: recomputed only when the pose was
+            # replaced (FK leaves it as it was in most cycles). Identity, not ==: -0.0 == 0.0 and
+            # NaN != NaN, and either would make the skip inexact or useless.
+            last = self._orientation
+            if last is None or roll is not last[0] or pitch is not last[1] or yaw is not last[2]:
+                self.frames.set_orientation(roll, pitch, yaw)
+                self._orientation = (roll, pitch, yaw)
         raw = s.sensor
         rec = self._rec
         if got and rec is not None:
