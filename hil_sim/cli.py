@@ -61,6 +61,9 @@ def _add_serve(sub: argparse._SubParsersAction) -> None:
                    help="wall clock: run SCHED_FIFO at this priority when permitted (qualify: one below the loop)")
     p.add_argument("--cpus", type=_cpus, default=None, metavar="LIST",
                    help="wall clock: every thread on these CPUs, e.g. 0 or 0-1 (default: as started)")
+    p.add_argument("--parent-pid", type=int, default=None, metavar="PID",
+                   help="stop when process PID is no longer this one's parent (how rtcontrol starts it: a "
+                        "killed qualify or run does not leave a SCHED_FIFO simulator behind)")
     p.set_defaults(run=_run_serve)
 
 

@@ -31,9 +31,11 @@ from __future__ import annotations
 import copy
 import gc
 import json
+import os
 import select
 import signal
 import sys
+import threading
 import time
 from pathlib import Path
 from typing import Any
@@ -237,6 +239,28 @@ class SimulatorProcess:
         }
 
 
+PARENT_CHECK_S = 0.5
+
+
+def watch_parent(parent_pid: int, interval_s: float = PARENT_CHECK_S) -> threading.Thread:
+    """SIGTERM to this process once `parent_pid` is no longer its parent (killed, even by SIGKILL).
+
+    The simulator is started in a session of its own (a Ctrl-C at the terminal is the parent's to
+    handle), so nothing else stops it when its parent dies; left running at SCHED_FIFO it would hold
+    a CPU. A thread that wakes twice a second, not a check in the cycle; PR_SET_PDEATHSIG is not
+    used because it fires when the *thread* that started the child exits.
+    """
+
+    def run() -> None:
+        while os.getppid() == parent_pid:
+            time.sleep(interval_s)
+        os.kill(os.getpid(), signal.SIGTERM)
+
+    t = threading.Thread(target=run, name="parent-watch", daemon=True)
+    t.start()
+    return t
+
+
 def main(args: Any) -> int:
     proc = SimulatorProcess(Path(args.config), Path(args.experiment) if args.experiment else None, args.lockstep,
                             wire_time=not getattr(args, "no_wire_time", False),
@@ -260,6 +284,8 @@ def main(args: Any) -> int:
         for warn in host.warnings:
             print(f"hil-sim: {warn}", file=sys.stderr, flush=True)
     proc.host_applied = host.applied
+    if getattr(args, "parent_pid", None):  # after apply: the watcher shares the process's policy (no GIL inversion)
+        watch_parent(args.parent_pid)
     print("hil-sim: serving (SIGTERM to stop)", file=sys.stderr, flush=True)
     try:
         proc.serve(args.max_seconds)

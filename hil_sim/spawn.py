@@ -59,7 +59,7 @@ class SimulatorChild:
             args.append("--busy-poll")
         if self.experiment is not None:
             args += ["--experiment", str(self.experiment)]
-        args += self.extra_args
+        args += ["--parent-pid", str(os.getpid()), *self.extra_args]
         self.fifo = fifo_permitted(self.fifo_priority)
         self.proc = subprocess.Popen(args, stdout=subprocess.DEVNULL, stderr=err, start_new_session=True,
                                      preexec_fn=fifo_preexec(self.fifo_priority) if self.fifo else None)
