@@ -15,7 +15,9 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-VCAN_TESTS = 5  # tests in tests/vcan: cross-process CAN x3, Fig 9 across processes, can.log (tests/vcan_extra: by hand)
+# tests in tests/vcan: cross-process CAN x3, can.log. Only what needs a kernel CAN stack runs in the VM;
+# Fig 9 across processes is tests/test_two_processes.py over localcan here, over vcan by hand (tests/vcan_extra).
+VCAN_TESTS = 4
 
 
 @pytest.mark.vcan_vm

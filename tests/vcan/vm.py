@@ -280,6 +280,10 @@ def run_vm(cmd: list[str], timeout: float, cpus: int, memory: str) -> int:
         for t in threads:
             t.join()
         raise HarnessError(f"VM run timed out after {timeout:.0f} s (see {out})") from None
+    except BaseException:  # SIGTERM (see main) or Ctrl-C: the VM is in a session of its own, stop it too
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        raise
     finally:
         stop.set()
         for t in threads:
@@ -305,6 +309,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--memory", default="2G", help="VM memory (default 2G)")
     p.add_argument("cmd", nargs=argparse.REMAINDER, help="-- command to run (default: pytest -q tests/vcan)")
     args = p.parse_args(argv)
+    # scripts/test.sh stops its background VM part with SIGTERM: exit through run_vm's cleanup (no orphan VM)
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(128 + signum))
     cmd = args.cmd[1:] if args.cmd[:1] == ["--"] else args.cmd
     cmd = cmd or DEFAULT_CMD
     try:
