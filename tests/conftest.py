@@ -13,6 +13,8 @@ Without `--part` (plain `pytest`) every selected test runs, as before.
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
 
 # Modules whose tests run processes or threads against the wall clock (a daemon at its rate, a simulator
@@ -28,6 +30,7 @@ WALLCLOCK_MODULES = frozenset({
 # Elsewhere, a test whose name says it runs in wall clock (the wall-clock drills, collect deadlines, ...).
 WALLCLOCK_NAMES = ("wall_clock", "wallclock")
 PARTS = ("parallel", "vm", "wallclock")
+VM_MODULE = "test_vcan_harness.py"  # the one module with vcan_vm tests
 # Modules holding the parallel part's longest tests or module fixtures (tens of seconds each): scheduled
 # first (the workers take whole files, --dist loadfile), so no worker is left with one of them at the end.
 LONG_FIRST = ("test_wheel.py", "test_force_envelope.py", "test_free_space_settle.py", "test_plot.py", "test_tune.py",
@@ -37,6 +40,13 @@ LONG_FIRST = ("test_wheel.py", "test_force_envelope.py", "test_free_space_settle
 def pytest_addoption(parser: pytest.Parser) -> None:
     parser.addoption("--part", choices=PARTS, default=None,
                      help="run one part of the suite (scripts/test.sh): parallel, vm or wallclock")  # fmt: skip
+
+
+def pytest_ignore_collect(collection_path: Path, config: pytest.Config) -> bool | None:
+    # the VM part needs one module: importing the whole suite for it, beside the parallel part, is slow on a busy host
+    if config.getoption("--part") == "vm" and collection_path.suffix == ".py" and collection_path.name != VM_MODULE:
+        return True
+    return None
 
 
 def pytest_configure(config: pytest.Config) -> None:

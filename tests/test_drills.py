@@ -2,7 +2,9 @@
 
 import dataclasses
 import json
+import math
 import os
+import re
 from pathlib import Path
 
 import pytest
@@ -12,7 +14,7 @@ from rtcontrol.core.config import load_yaml
 from rtcontrol.core.paths import CONFIG_DIR
 from rtcontrol.lab.drills import definitions, suite
 from rtcontrol.lab.drills import runner as drill_runner
-from rtcontrol.lab.drills.configs import WALLCLOCK_HOST_STALL_MS, config_for_rate
+from rtcontrol.lab.drills.configs import config_for_rate
 from rtcontrol.lab.drills.definitions import FREE, drills_for
 from rtcontrol.lab.drills.report import DrillReport, check_telemetry
 from rtcontrol.lab.drills.suite import run_drill
@@ -25,7 +27,28 @@ BUTTON = ("estop_free_motion", "estop_in_contact", "estop_force_hold")
 ISSUE_17 = ("ft_nan_sample", "ft_lateral_over_range", "ft_pull", "encoder_jump")
 
 
-WALLCLOCK_ATTEMPTS = 3  # a loaded 2-core CI host can stall a wall-clock session before its drill starts
+WALLCLOCK_ATTEMPTS = 5  # a loaded 2-core CI host can stall a wall-clock session before its drill starts
+# The wall-clock drills here check the e-stop paths (same-cycle detection, quick stop, off in 2 cycles,
+# the drives' consumer after a kill), not the controller's own stall detections, which the lockstep
+# drills above check at their stock limits. Their config copies ride out what a loaded host does to
+# a Python loop (measured at load ~11: gaps up to ~100 ms between cycles, runs of 20+ late cycles), so
+# that arming and the phase before the fault do not trip on it: feedback/TPDO/F/T timeouts 200 ms,
+# 1 s of consecutive overruns.
+LOADED_HOST_STALL_MS = 200.0
+LOADED_HOST_OVERRUNS_S = 1.0
+
+
+def loaded_host_config(rate_hz: float) -> Path:
+    """config_for_rate's copy with the stall detections widened as above (the caller removes cfg.parent)."""
+    cfg = config_for_rate(rate_hz, host_stall_ms=LOADED_HOST_STALL_MS)
+    periods = math.ceil(LOADED_HOST_STALL_MS * rate_hz / 1000.0)
+    for name, key, value in (("controller.yaml", "overruns_in_a_row", round(LOADED_HOST_OVERRUNS_S * rate_hz)),
+                             ("devices.yaml", "tpdo_missing_limit", periods),
+                             ("devices.yaml", "timeout_periods", periods)):  # fmt: skip
+        text, n = re.subn(rf"(?m)^(\s+){key}: \d+", rf"\g<1>{key}: {value}", (cfg / name).read_text())
+        assert n == 1, key
+        (cfg / name).write_text(text)
+    return cfg
 
 
 def run(name: str, tmp_path: Path, config_dir: Path = CONFIG_DIR, lockstep: bool = True, **bounds: float) -> dict:
@@ -40,9 +63,9 @@ def run(name: str, tmp_path: Path, config_dir: Path = CONFIG_DIR, lockstep: bool
         # the host stalled before the fault was injected (run_drills retries too): what the drill checks
         # (detection, reaction, final state) never ran, so that is no verdict on it
         row = run_drill(d, setup, tmp_path / f"{name}-{attempt}", lockstep=lockstep)
-    if row["setup_failed"] and not lockstep:
-        pytest.skip(f"host too busy to arm in wall clock ({WALLCLOCK_ATTEMPTS} tries, load average "
-                    f"{os.getloadavg()[0]:.1f}): {row['failures']}")
+    # a failure, not a skip: a busy CI host must not hide a drill that can no longer arm
+    assert not (row["setup_failed"] and not lockstep), (
+        f"no wall-clock arm in {WALLCLOCK_ATTEMPTS} tries (load average {os.getloadavg()[0]:.1f}): {row['failures']}")
     return row
 
 
@@ -104,8 +127,17 @@ def test_config_for_rate_keeps_the_bias_duration(config_250: Path) -> None:
     assert load_yaml(config_250 / "devices.yaml").section("can").number("drive_consumer_timeout_ms") == consumer
 
 
-def test_estop_in_free_motion_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
-    row = run("estop_free_motion", tmp_path, config_250, lockstep=False)
+@pytest.fixture(scope="module")
+def loaded_250() -> Path:
+    cfg = loaded_host_config(250.0)
+    yield cfg
+    import shutil
+
+    shutil.rmtree(cfg.parent, ignore_errors=True)
+
+
+def test_estop_in_free_motion_in_wall_clock_at_250_hz(loaded_250: Path, tmp_path: Path) -> None:
+    row = run("estop_free_motion", tmp_path, loaded_250, lockstep=False)
     assert row["passed"], row["failures"]
     assert row["detect_cycles"] == 0 and row["qs_cycle_offset"] == 0  # same cycle, however late the cycle ran
 
@@ -131,7 +163,7 @@ def test_wall_clock_estop_a_cycle_late_or_too_slow_a_rate_fails() -> None:
 
 
 def test_software_estop_in_wall_clock_at_500_hz(tmp_path: Path) -> None:
-    cfg = config_for_rate(500.0, host_stall_ms=WALLCLOCK_HOST_STALL_MS)  # as run_drills in wall clock
+    cfg = loaded_host_config(500.0)  # run_drills in wall clock widens the stall limit less (WALLCLOCK_HOST_STALL_MS)
     try:
         row = run("estop_software", tmp_path, cfg, lockstep=False)
     finally:
@@ -142,10 +174,10 @@ def test_software_estop_in_wall_clock_at_500_hz(tmp_path: Path) -> None:
     assert row["qs_to_off_cycles"] <= definitions.ESTOP_OFF_CYCLES
 
 
-def test_daemon_kill_in_wall_clock_at_250_hz(config_250: Path, tmp_path: Path) -> None:
+def test_daemon_kill_in_wall_clock_at_250_hz(loaded_250: Path, tmp_path: Path) -> None:
     # generous: a loaded host wakes the simulator's ticks late; the drives' consumer itself is as configured
-    consumer_ms = Setup.load(EXPERIMENTS / FREE, config_250).devices.can.drive_consumer_timeout_s * 1000
-    row = run("daemon_sigkill_model", tmp_path, config_250, lockstep=False, off_after_kill_ms=250.0)
+    consumer_ms = Setup.load(EXPERIMENTS / FREE, loaded_250).devices.can.drive_consumer_timeout_s * 1000
+    row = run("daemon_sigkill_model", tmp_path, loaded_250, lockstep=False, off_after_kill_ms=250.0)
     assert row["passed"], row["failures"]
     assert consumer_ms - 1.0 <= row["last_heartbeat_to_off_ms"] <= 250.0
 
