@@ -48,8 +48,9 @@ def _make_config(folder: Path) -> Path:
     ctl = re.sub(r"(?m)^  dma_latency: .*$", "  dma_latency: false", ctl)
     ctl = re.sub(r"(?m)^  sched_fifo_priority: .*$", "  sched_fifo_priority: 40", ctl)
     ctl = re.sub(r"(?m)^  overruns_in_a_row: .*$", "  overruns_in_a_row: 200", ctl)
-    # a 100 ms stall of this shared machine is not the REALTIME_STALL these tests are about (the drills test it)
-    ctl, n = re.subn(r"(?m)^  feedback_timeout_periods: .*$", f"  feedback_timeout_periods: {RATE // 10}", ctl)
+    # a 200 ms stall of this shared machine is not the REALTIME_STALL these tests are about (the drills test it);
+    # 100 ms was not enough: at load ~6 the serial wall-clock part saw a 112 ms gap (28 periods) fault a run
+    ctl, n = re.subn(r"(?m)^  feedback_timeout_periods: .*$", f"  feedback_timeout_periods: {RATE // 5}", ctl)
     assert n == 1
     (cfg / "controller.yaml").write_text(ctl)
     plat = (cfg / "platform.yaml").read_text()
