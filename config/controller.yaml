@@ -45,6 +45,10 @@ force_law:
       overshoot_floor_N: 0.5     # the envelope's overshoot bound max(0.5 N, 10 % f_r)
       overshoot_fraction: 0.1
       min_speed_mm_per_s: 1.0    # capped above by approach_speed_mm_per_s
+    search:                      # a force asked and none felt: keep advancing (+z) at the approach speed past the
+                                 # reference, until contact (docs/control-law.md, "The search move"; absent: no search)
+      margin_mm: 0.5             # stop this far inside the workspace's z edge and the legs' soft stroke
+      dwell_ms: 100.0            # at that limit this long with no contact: FAULT NO_CONTACT
   force_guard:                 # predicted force = f + df/dt x (latency_periods x period + drive_stop_ms)
     latency_periods: 2         # the decision reaches the drives a period later, on a period-old F/T sample
     drive_stop_ms: 8.0         # the plate's stop once commanded (simulator: 3-7 ms backing off, 8 ms 0 V braking)

@@ -46,6 +46,7 @@ from rtcontrol.control.force_law import ForceLaw
 from rtcontrol.control.fuzzy import FuzzyController
 from rtcontrol.control.impedance import ImpedanceFilter
 from rtcontrol.control.scheduled_force_law import ScheduledForceLaw
+from rtcontrol.control.search_move import SearchMove
 from rtcontrol.control.servo import LegServo
 from rtcontrol.control.stiffness_estimate import StiffnessEstimate
 from rtcontrol.core.config import Section, load_yaml
@@ -79,6 +80,7 @@ class ControlLaw:
         scheduled: ScheduledForceLaw | None = None,
         approach: ApproachSpeed | None = None,
         z_bounds: tuple[float, float] = (-math.inf, math.inf),
+        search: SearchMove | None = None,
     ) -> None:
         self.platform = platform
         self.fuzzy = fuzzy
@@ -107,6 +109,8 @@ class ControlLaw:
         self.scheduled = scheduled
         self.approach = approach
         self.z_bounds = z_bounds  # absolute z the commanded pose stays inside (the workspace)
+        self.search = search  # kind scheduled: advance until contact when the reference does not reach it
+        self.searching = False  # the search move set this period's z
 
     @classmethod
     def from_yaml(cls, platform: Platform, path: str | Path) -> ControlLaw:
@@ -132,9 +136,10 @@ class ControlLaw:
             if "z_mm" in ws:
                 lo_mm, hi_mm = ws.vector("z_mm", 2)
                 z_lo, z_hi = home_z + lo_mm / 1000.0, home_z + hi_mm / 1000.0
-        scheduled, approach = None, None
+        scheduled, approach, search = None, None, None
         if fl.string("kind", "paper", choices=("paper", "scheduled")) == "scheduled":
             scheduled, approach = _scheduled_from_section(fl, law, approach_speed, (z_lo, z_hi))
+            search = _search_from_section(fl.section("scheduled"), platform, z_hi, dt)
         return cls(
             platform,
             FuzzyController.from_section(s.section("fuzzy")),
@@ -150,12 +155,28 @@ class ControlLaw:
             scheduled=scheduled,
             approach=approach,
             z_bounds=(z_lo, z_hi),
+            search=search,
         )
 
     @property
     def predicted_force(self) -> float:
         """The force a stop decided in the last step would end at (N, ForceGuard.predict)."""
         return self.guard.predict(self._last_force, self.force_rate)
+
+    @property
+    def no_contact_found(self) -> bool:
+        """The search move reached its limit (workspace z edge or leg stroke) and felt no contact."""
+        return self.search is not None and self.search.exhausted
+
+    @property
+    def search_limit(self) -> float:
+        """The absolute z (m) the search move stops at (inf without one)."""
+        return self.search.z_limit if self.search is not None else math.inf
+
+    def allow_search(self, allowed: bool) -> None:
+        """Whether the search move may run in the next experiment (off where the operator drives the pose)."""
+        if self.search is not None:
+            self.search.enabled = allowed
 
     def limit_force(self, max_force: float) -> None:
         """The run's hard contact-force limit (N); the guard stops pressing a margin below it."""
@@ -175,6 +196,9 @@ class ControlLaw:
         self.force_law.reset()
         if self.scheduled is not None:
             self.scheduled.reset()
+        if self.search is not None:
+            self.search.reset()
+        self.searching = False
         self.servo.reset()
         self.measured_pose = [float(v) for v in measured_pose]
         self.fk.reset(self.measured_pose)
@@ -221,9 +245,18 @@ class ControlLaw:
         assert self.approach is not None
         speed = self.approach.speed(force_reference)
         thr = law.contact_threshold
+        reference_z = z_ref
         z_ref, withdrawing = self._contact_guard(z_ref, force, force > thr or (law.in_contact and force > 0.5 * thr))
         x = law.step(z_ref, force_reference, force, self.force_rate, self.measured_pose[2], self.dt,
                      self.approach.in_contact, x_start=previous_z, hold=withdrawing)
+        search = self.search
+        searching = search is not None and search.update(reference_z, force_reference > thr) and not law.in_contact
+        if searching:  # no contact felt: keep advancing past the reference, at the approach speed below
+            assert search is not None
+            x = max(x, search.z_limit)
+        elif search is not None and law.in_contact:
+            search.contact()
+        self.searching = searching
         # before contact the approach speed; in contact the law bounds its own rate (the braking bound)
         z_max = previous_z + (self.approach.max_speed if law.in_contact else speed) * self.dt
         if law.in_contact and True in self.servo.saturated and previous_z > self.measured_pose[2]:
@@ -240,6 +273,9 @@ class ControlLaw:
             x = z_max
             if law.in_contact:
                 law.offset = x - z_ref
+        if searching:
+            # the offset carries the search (ramped out at the release speed once it is disarmed)
+            law.offset = x - z_ref
         return max(x, lo)
 
     def estimate_pose(self, lengths: Sequence[float]) -> list[float]:
@@ -278,6 +314,9 @@ class ControlLaw:
             self.force_law.reset()
             if self.scheduled is not None:
                 self.scheduled.reset()
+            if self.search is not None:
+                self.search.reset()
+                self.searching = False
             if press < 1.0:  # position control: the reference is shaped, only the guard applies
                 cmd[2] = min(cmd[2], self._guarded_z(press, previous_z, cmd[2]))
         elif self.scheduled is not None:
@@ -300,7 +339,23 @@ class ControlLaw:
         else:
             self.phase = Phase.IMPACT
         self.leg_reference = self.platform.inverse_list(cmd)
+        if self.searching:
+            self._search_stroke(cmd, previous_z)
         return self.servo.step(self.leg_reference, lengths, rates, dt)
+
+    def _search_stroke(self, cmd: list[float], previous_z: float) -> None:
+        """A searching command past the search's leg stroke (or its z limit) does not advance; at the
+        limit the search counts towards `exhausted` (no contact inside the workspace)."""
+        search = self.search
+        assert search is not None and self.scheduled is not None
+        at_limit = cmd[2] >= search.z_limit - 1e-9
+        if not search.legs_ok(self.leg_reference):
+            at_limit = True
+            if cmd[2] > previous_z:
+                self.scheduled.offset -= cmd[2] - previous_z
+                cmd[2] = previous_z
+                self.leg_reference = self.platform.inverse_list(cmd)
+        search.count(at_limit)
 
 
 class ApproachSpeed:
@@ -350,7 +405,7 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
     command is also clamped inside the workspace), not a fixed number of millimetres."""
     sc = fl.section("scheduled")
     sc.reject_unknown({"bandwidth_per_s", "withdraw_speed_mm_per_s", "lead_ms", "lead_stiffness_N_per_m",
-                       "stiffness_estimate", "approach"})
+                       "stiffness_estimate", "approach", "search"})
     ap = sc.section("approach")
     ap.reject_unknown({"design_stiffness_N_per_m", "reaction_ms", "overshoot_floor_N", "overshoot_fraction",
                        "min_speed_mm_per_s"})
@@ -372,3 +427,22 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
         lead=sc.number("lead_ms", 0.0, ge=0, le=100) / 1000.0,
         lead_stiffness=sc.number("lead_stiffness_N_per_m", 1.0, gt=0))
     return scheduled, approach
+
+
+def _search_from_section(sc: Section, platform: Platform, z_hi: float, dt: float) -> SearchMove | None:
+    """`force_law.scheduled.search: {margin_mm, dwell_ms}` (absent: no search move). The search stops
+    `margin_mm` inside the workspace's z edge and the legs' soft stroke (the plate overtravels its
+    command by ~ speed x 10 ms when it stops) and is exhausted after `dwell_ms` there without contact."""
+    if "search" not in sc:
+        return None
+    se = sc.section("search")
+    se.reject_unknown({"margin_mm", "dwell_ms"})
+    margin = se.number("margin_mm", gt=0, le=10) / 1000.0
+    dwell = se.number("dwell_ms", gt=0, le=10000) / 1000.0
+    legs = platform.legs
+    if legs is not None:
+        leg_min, leg_max = legs.length_min + legs.soft_margin + margin, legs.length_max - legs.soft_margin - margin
+    else:
+        leg_min, leg_max = -math.inf, math.inf
+    z_limit = z_hi - margin if math.isfinite(z_hi) else z_hi
+    return SearchMove(z_limit, leg_min, leg_max, max(1, int(round(dwell / dt))))

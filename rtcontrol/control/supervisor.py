@@ -65,6 +65,9 @@ class FaultKind(IntEnum):
     TORQUE_LIMIT = 67  # plate-frame torque beyond max_torque_Nm; index = axis 3-5
     ENCODER_JUMP = 68  # a leg moved further in one cycle than its speed allows; index = leg
     REALTIME_STALL = 69  # a cycle's gap since the previous one exceeded the feedback timeout
+    # issue 18: the search move (force_law.kind scheduled) reached the workspace's z edge or the legs' stroke
+    # with no contact; value = the commanded z offset from home (m), limit = the search's limit (m)
+    NO_CONTACT = 70
 
 
 ESTOP_KINDS = frozenset(

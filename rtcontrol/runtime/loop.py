@@ -195,6 +195,7 @@ class ControlLoop:
         self.track = ReferenceTrack(experiment, self.home)
         self.sup.max_force = min(self.sup.limits.max_force, experiment.max_force_N)
         self.law.limit_force(self.sup.max_force)
+        self.law.allow_search(experiment.source != "haptic")  # the operator drives the approach
         self.shaper.reset(self.law.command_pose)  # every move starts where the platform is held
         self.run_t0_cycle = self.cycle
         self.sup.start()
@@ -379,6 +380,8 @@ class ControlLoop:
             volts = law.step(ref, force_ref, fb.length_m, fb.velocity_m_per_s, force)
             sup.check_predicted_force(k, law.predicted_force)
             sup.check_tracking(k, law.leg_reference, fb.length_m)
+            if law.no_contact_found:  # the search move found no object inside the workspace
+                sup.trip(FaultKind.NO_CONTACT, k, law.command_pose[2] - self.home[2], law.search_limit - self.home[2])
             if self.run_time >= exp.duration_s:
                 sup.stop()
         elif state is State.STOPPING:

@@ -105,7 +105,7 @@ class Cell:
     stiffness_N_per_m: float
     force_N: float
     surface_mm: float
-    ref_above_mm: float  # reference pose z minus the surface's z (> 0: the pose lies beyond the surface)
+    ref_above_mm: float  # reference pose z minus the surface's z (> 0: beyond the surface; < 0: short of it)
     plant: tuple[tuple[str, float], ...] = ()
 
     @property

@@ -37,7 +37,7 @@ class Grid:
     stiffness: tuple[float, ...]
     forces: tuple[float, ...]
     surfaces: tuple[float, ...] = (2.0, 8.0, 14.0)
-    offsets: tuple[float, ...] = (2.0,)  # reference pose z minus the surface's z
+    offsets: tuple[float, ...] = (2.0,)  # reference pose z minus the surface's z (< 0: short of the surface)
     spread: bool = True  # surfaces x offsets round-robin over the stiffness x force cells, else the product
 
 
@@ -46,12 +46,14 @@ def _log(lo: float, hi: float, n: int) -> tuple[float, ...]:
 
 
 # coarse: 20 cells (25 minus the 5 over 12 mm), both ends of both ranges, every surface height, a
-# reference pose 1 mm past the surface (the integrator must find the rest) and 4 mm (the law must hold back)
-# fine: 12 x 12 log-spaced, 123 cells inside the envelope, three surface heights, three offsets
+# reference pose 2 mm short of the surface (the search move must find it), 1 mm past it (the law must
+# find the rest) and 4 mm (the law must hold back)
+# fine: 12 x 12 log-spaced, 123 cells inside the envelope, three surface heights, reference poses from
+# 3 mm short of the surface to 6 mm past it
 PRESETS = {
     "coarse": Grid((500.0, 1500.0, 5000.0, 15000.0, 50000.0), (0.5, 2.0, 8.0, 20.0, 50.0),
-                   (2.0, 8.0, 14.0), (1.0, 4.0)),
-    "fine": Grid(_log(500.0, 50000.0, 12), _log(0.5, 50.0, 12), (2.0, 8.0, 14.0), (0.5, 2.0, 6.0)),
+                   (2.0, 8.0, 14.0), (-2.0, 1.0, 4.0)),
+    "fine": Grid(_log(500.0, 50000.0, 12), _log(0.5, 50.0, 12), (2.0, 8.0, 14.0), (-3.0, 0.5, 2.0, 6.0)),
 }
 
 ROBUST_DEVIATION = 0.3
@@ -251,7 +253,7 @@ def report(result: EnvelopeResult, name: str) -> list[str]:
     for r in result.failing:
         plant = f" [{r['plant']}]" if r["plant"] else ""
         lines.append(f"  K {r['stiffness_N_per_m']:g} N/m, F {r['force_N']:g} N, surface {r['surface_mm']:g} mm, "
-                     f"ref +{r['ref_above_mm']:g} mm{plant}: {r['reasons']}")
+                     f"ref {r['ref_above_mm']:+g} mm{plant}: {r['reasons']}")
     return lines
 
 
