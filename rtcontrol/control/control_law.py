@@ -405,6 +405,7 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
     command is also clamped inside the workspace), not a fixed number of millimetres."""
     sc = fl.section("scheduled")
     sc.reject_unknown({"bandwidth_per_s", "withdraw_speed_mm_per_s", "lead_ms", "lead_stiffness_N_per_m",
+                       "lead_deadband_N_per_s",
                        "stiffness_estimate", "approach", "search"})
     ap = sc.section("approach")
     ap.reject_unknown({"design_stiffness_N_per_m", "reaction_ms", "overshoot_floor_N", "overshoot_fraction",
@@ -425,7 +426,8 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
         law.contact_threshold, span, law.release_speed if math.isfinite(law.release_speed) else 0.04,
         sc.number("withdraw_speed_mm_per_s", gt=0, le=1000) / 1000.0,
         lead=sc.number("lead_ms", 0.0, ge=0, le=100) / 1000.0,
-        lead_stiffness=sc.number("lead_stiffness_N_per_m", 1.0, gt=0))
+        lead_stiffness=sc.number("lead_stiffness_N_per_m", 1.0, gt=0),
+        lead_deadband=sc.number("lead_deadband_N_per_s", 0.0, ge=0, le=10000))
     return scheduled, approach
 
 

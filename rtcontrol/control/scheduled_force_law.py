@@ -45,11 +45,12 @@ class ScheduledForceLaw:
 
     def __init__(self, bandwidth: float, estimate: StiffnessEstimate, contact_threshold: float,
                  offset_limit: float, release_speed: float, withdraw_speed: float, lead: float = 0.0,
-                 lead_stiffness: float = 1.0) -> None:
+                 lead_stiffness: float = 1.0, lead_deadband: float = 0.0) -> None:
         if bandwidth <= 0 or contact_threshold < 0 or offset_limit <= 0 or release_speed <= 0 or withdraw_speed <= 0:
             raise ValueError("bandwidth, offset_limit, release_speed, withdraw_speed > 0; contact_threshold >= 0")
-        if lead < 0 or lead_stiffness <= 0:
-            raise ValueError("lead >= 0, lead_stiffness > 0")
+        if lead < 0 or lead_stiffness <= 0 or lead_deadband < 0:
+            raise ValueError("lead >= 0, lead_stiffness > 0, lead_deadband >= 0")
+        self.lead_deadband = lead_deadband
         self.lead_stiffness = lead_stiffness
         self.bandwidth = bandwidth
         self.lead = lead
@@ -86,7 +87,12 @@ class ScheduledForceLaw:
                 # rises K_e x overtravel), hardly on a soft one: the lead grows with the estimate up to
                 # lead_stiffness, where it reaches `lead`
                 lead = self.lead * min(1.0, k_hat / self.lead_stiffness)
-                rate = self.bandwidth * (force_reference - force - lead * force_rate) / k_hat
+                # the lead acts on the force rate beyond a deadband: impacts (K_e x approach speed, >= 50 N/s)
+                # pass, the sensor noise's rate (~13 N/s rms at 3x noise) and small ringing do not, so at rest
+                # the lead's proportional gain around the leg resonance is off (robustness, docs)
+                db = self.lead_deadband
+                r = force_rate - db if force_rate > db else (force_rate + db if force_rate < -db else 0.0)
+                rate = self.bandwidth * (force_reference - force - lead * r) / k_hat
                 # until the estimate has data the braking bound assumes the stiffest object (speed's None)
                 v_max = speed(force_reference, force, k_hat if self.estimate.updates >= 2 else None)
                 if rate > v_max:
