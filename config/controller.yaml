@@ -29,10 +29,14 @@ force_law:
   # set for 0.5-50 N on 500-50 000 N/m. contact_threshold_N and release_speed_mm_per_s serve both.
   kind: scheduled
   scheduled:
-    bandwidth_per_s: 45.0        # the force loop's first-order bandwidth once the stiffness is estimated
+    bandwidth_per_s: 35.0        # the force loop's first-order bandwidth once the stiffness is estimated
+                                 # (45 until the robustness grid: its lead gain bandwidth x lead rang the leg
+                                 # mode of a plant with 0.7x motor constants; docs/control-law.md)
     withdraw_speed_mm_per_s: 40.0 # the correction's slew limit out of the object
     lead_ms: 10.0                # force-rate lead (the plate overtravels ~10 ms after its command stops) ...
     lead_stiffness_N_per_m: 20000 # ... reached at this estimated stiffness, proportionally less below it
+    lead_deadband_N_per_s: 25.0  # ... on the force rate beyond this: impacts pass (>= ~50 N/s), the 3x sensor
+                                 # noise's rate (13 N/s rms) and small ringing do not
     stiffness_estimate:          # RLS on force vs penetration increments (rtcontrol/control/stiffness_estimate.py);
                                  # after two pairs a short pair of the wrong sign is noise and not taken
       initial_N_per_m: 20000     # prior until the first pairs; reset when contact is lost
@@ -41,7 +45,8 @@ force_law:
       forgetting: 0.9            # per pair
     approach:                    # v = (f_r + max(floor, fraction f_r) - threshold) / (design stiffness x reaction)
       design_stiffness_N_per_m: 50000 # the stiffest object the envelope admits (the controller is not told)
-      reaction_ms: 10.0          # F/T filter + latency + the plate's stop (measured overtravel ~9-11 ms)
+      reaction_ms: 13.0          # F/T filter + latency + the plate's stop (measured overtravel ~9-11 ms on the
+                                 # nominal plant; 13 covers mass 1.3x / motor constants 0.7x, robustness grid)
       overshoot_floor_N: 0.5     # the envelope's overshoot bound max(0.5 N, 10 % f_r)
       overshoot_fraction: 0.1
       min_speed_mm_per_s: 1.0    # capped above by approach_speed_mm_per_s
