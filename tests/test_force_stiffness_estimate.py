@@ -84,3 +84,37 @@ def test_loop_time_constant_is_the_same_for_every_object_and_force(k_true: float
     assert settled * 0.001 < 0.3
     assert max(forces) <= f_ref * 1.02 + 0.01
     assert math.isclose(forces[-1], f_ref, rel_tol=1e-3)
+
+
+def _law(lead: float, deadband: float) -> ScheduledForceLaw:
+    return ScheduledForceLaw(35.0, _est(), contact_threshold=0.3, offset_limit=0.06, release_speed=0.04,
+                             withdraw_speed=0.04, lead=lead, lead_stiffness=20000.0, lead_deadband=deadband)
+
+
+def _one_step(law: ScheduledForceLaw, force_rate: float) -> float:
+    fast = lambda fr, f, k: 1.0  # noqa: E731 - no braking bound in the way
+    law.step(0.01, 5.0, 4.0, force_rate, 0.0, 1e-3, fast)  # first contact period (re-bases the offset)
+    law.offset = 0.0
+    return law.step(0.01, 5.0, 4.0, force_rate, 0.0, 1e-3, fast) - 0.01
+
+
+@pytest.mark.parametrize("rate", [20.0, -20.0, 25.0])
+def test_the_lead_ignores_a_force_rate_inside_its_deadband(rate: float) -> None:
+    assert _one_step(_law(0.01, 25.0), rate) == pytest.approx(_one_step(_law(0.0, 0.0), rate))
+
+
+def test_the_lead_acts_on_the_force_rate_beyond_its_deadband() -> None:
+    plain, banded = _one_step(_law(0.01, 0.0), 100.0), _one_step(_law(0.01, 25.0), 100.0)
+    none = _one_step(_law(0.0, 0.0), 100.0)
+    assert plain < banded < none  # withdraws on a rising force, less by the deadband
+    assert (none - banded) / (none - plain) == pytest.approx(0.75)  # lead x (100 - 25) against lead x 100
+
+
+def test_the_braking_bound_in_contact_may_assume_a_slower_stop_than_the_approach() -> None:
+    from rtcontrol.control.control_law import ApproachSpeed
+
+    a = ApproachSpeed(50000.0, 0.010, 0.5, 0.1, 0.3, 1e-3, 0.04, contact_reaction_s=0.013)
+    same = ApproachSpeed(50000.0, 0.010, 0.5, 0.1, 0.3, 1e-3, 0.04)
+    assert a.speed(5.0) == pytest.approx(same.speed(5.0)) == pytest.approx(5.2 / (50000 * 0.010))
+    assert a.in_contact(5.0, 0.3, None) == pytest.approx(5.2 / (50000 * 0.013))
+    assert same.in_contact(5.0, 0.3, None) == pytest.approx(same.speed(5.0))

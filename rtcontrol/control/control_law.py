@@ -373,9 +373,15 @@ class ApproachSpeed:
     """
 
     def __init__(self, design_stiffness: float, reaction_s: float, overshoot_floor: float,
-                 overshoot_fraction: float, contact_threshold: float, min_speed: float, max_speed: float) -> None:
+                 overshoot_fraction: float, contact_threshold: float, min_speed: float, max_speed: float,
+                 contact_reaction_s: float | None = None) -> None:
         if design_stiffness <= 0 or reaction_s <= 0 or overshoot_floor < 0 or overshoot_fraction < 0:
             raise ValueError("design_stiffness, reaction_s > 0; overshoot floor and fraction >= 0")
+        if contact_reaction_s is not None and contact_reaction_s <= 0:
+            raise ValueError("contact_reaction_s > 0")
+        # in contact the braking bound may assume a slower stop than the approach (a plant slower than
+        # platform.yaml's: the robustness grid); None = the same
+        self.contact_reaction_s = contact_reaction_s if contact_reaction_s is not None else reaction_s
         if not 0 < min_speed <= max_speed:
             raise ValueError("0 < min_speed <= max_speed")
         self.design_stiffness, self.reaction_s = design_stiffness, reaction_s
@@ -385,14 +391,17 @@ class ApproachSpeed:
 
     def speed(self, force_reference: float) -> float:
         """m/s: the approach speed for this force reference (N), before contact."""
-        return self.in_contact(force_reference, self.contact_threshold, self.design_stiffness)
+        return self._bound(force_reference, self.contact_threshold, self.design_stiffness, self.reaction_s)
 
     def in_contact(self, force_reference: float, force: float, stiffness: float | None) -> float:
         """m/s: the braking bound at this force on this (estimated) stiffness, None = the design
         stiffness: a stop from it ends inside the overshoot budget above the reference."""
+        return self._bound(force_reference, force, stiffness or self.design_stiffness, self.contact_reaction_s)
+
+    def _bound(self, force_reference: float, force: float, stiffness: float, reaction: float) -> float:
         f = abs(force_reference)
         budget = f + max(self.overshoot_floor, self.overshoot_fraction * f) - force
-        v = budget / ((stiffness or self.design_stiffness) * self.reaction_s)
+        v = budget / (stiffness * reaction)
         return self.min_speed if v < self.min_speed else (self.max_speed if v > self.max_speed else v)
 
 
@@ -408,8 +417,8 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
                        "lead_deadband_N_per_s",
                        "stiffness_estimate", "approach", "search"})
     ap = sc.section("approach")
-    ap.reject_unknown({"design_stiffness_N_per_m", "reaction_ms", "overshoot_floor_N", "overshoot_fraction",
-                       "min_speed_mm_per_s"})
+    ap.reject_unknown({"design_stiffness_N_per_m", "reaction_ms", "contact_reaction_ms", "overshoot_floor_N",
+                       "overshoot_fraction", "min_speed_mm_per_s"})
     min_speed = ap.number("min_speed_mm_per_s", gt=0) / 1000.0
     if min_speed > max_speed:
         raise ap.error("min_speed_mm_per_s", f"must be <= force_law.approach_speed_mm_per_s ({max_speed * 1000:g})",
@@ -417,7 +426,8 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
     approach = ApproachSpeed(
         ap.number("design_stiffness_N_per_m", gt=0), ap.number("reaction_ms", gt=0, le=1000) / 1000.0,
         ap.number("overshoot_floor_N", ge=0), ap.number("overshoot_fraction", ge=0, le=1),
-        law.contact_threshold, min_speed, max_speed)
+        law.contact_threshold, min_speed, max_speed,
+        ap.number("contact_reaction_ms", gt=0, le=1000) / 1000.0 if "contact_reaction_ms" in ap else None)
     lo, hi = z_bounds
     span = hi - lo if math.isfinite(hi - lo) else law.integral_limit
     scheduled = ScheduledForceLaw(

@@ -27,7 +27,7 @@ class StiffnessEstimate:
 
     def __init__(self, initial: float, k_min: float, k_max: float, forgetting: float = 0.9,
                  min_step: float = 5e-6, min_force_step: float = 0.02, long_step: float = 1e-4,
-                 p_initial: float = 1e12, sign_check_after: int = 2, z_delay_periods: int = 0) -> None:
+                 p_initial: float = 1e12, sign_check_after: int = 2) -> None:
         if not 0 < k_min <= initial <= k_max:
             raise ValueError("stiffness bounds need 0 < k_min <= initial <= k_max")
         if not 0 < forgetting <= 1 or min_step <= 0 or long_step < min_step or min_force_step < 0 or p_initial <= 0:
@@ -37,14 +37,6 @@ class StiffnessEstimate:
         self.min_step, self.min_force_step, self.long_step = min_step, min_force_step, long_step
         self.p_max = p_initial
         self.sign_check_after = sign_check_after  # pairs before a short opposite-sign pair is rejected
-        if z_delay_periods < 0:
-            raise ValueError("z_delay_periods >= 0")
-        # the measured force lags the measured z (the F/T filter's group delay, the sample's age): z is
-        # paired with the force from this many periods later, else a decelerating impact reads stiffer and
-        # an accelerating one softer
-        self._zbuf = [0.0] * z_delay_periods
-        self._zi = 0
-        self._zfill = 0
         self.value = initial
         self.p = p_initial
         self.updates = 0
@@ -57,7 +49,7 @@ class StiffnessEstimate:
         """`stiffness_estimate: {initial_N_per_m, min_N_per_m, max_N_per_m, forgetting?, min_step_um?,
         min_force_step_N?, long_step_um?}` (a part of `force_law:`)."""
         s.reject_unknown({"initial_N_per_m", "min_N_per_m", "max_N_per_m", "forgetting", "min_step_um",
-                          "min_force_step_N", "long_step_um", "z_delay_periods"})
+                          "min_force_step_N", "long_step_um"})
         k_min = s.number("min_N_per_m", gt=0)
         k_max = s.number("max_N_per_m", gt=0)
         if k_max < k_min:
@@ -68,8 +60,7 @@ class StiffnessEstimate:
         if long_step < min_step:
             raise s.error("long_step_um", "must be >= min_step_um", long_step * 1e6)
         return cls(initial, k_min, k_max, forgetting=s.number("forgetting", 0.9, gt=0, le=1),
-                   min_step=min_step, min_force_step=s.number("min_force_step_N", 0.02, ge=0), long_step=long_step,
-                   z_delay_periods=s.integer("z_delay_periods", 0, ge=0, le=50))
+                   min_step=min_step, min_force_step=s.number("min_force_step_N", 0.02, ge=0), long_step=long_step)
 
     def reset(self) -> None:
         """Back to the prior (contact lost: the next object may be another)."""
@@ -77,21 +68,9 @@ class StiffnessEstimate:
         self.p = self.p_max
         self.updates = 0
         self._anchored = False
-        self._zfill = 0
 
     def update(self, z: float, force: float) -> float:
         """One period's measured z (m, positive into the object) and force (N); returns the estimate."""
-        buf = self._zbuf
-        n = len(buf)
-        if n:  # z from n periods ago (none yet: wait)
-            i = self._zi
-            old = buf[i]
-            buf[i] = z
-            self._zi = i + 1 if i + 1 < n else 0
-            if self._zfill < n:
-                self._zfill += 1
-                return self.value
-            z = old
         if not self._anchored:
             self._z0, self._f0, self._anchored = z, force, True
             return self.value
