@@ -15,10 +15,10 @@ TIMING_COLUMNS = {"wakeup_latency_us", "compute_us"}
 
 def short_fig9(config: Path, folder: Path, duration_s: float, surface_mm: float | None = None) -> Path:
     """Fig 9 cut to `duration_s`; `surface_mm`: the sponge that high (the reference pose 2 mm past it), so a
-    short run touches early (the shipped law approaches a 5 N contact at ~10 mm/s: Fig 9's 9 mm at ~0.9 s)."""
+    short run touches early (the shipped law approaches a 5 N contact at ~8 mm/s: Fig 9's 9 mm at ~1.1 s)."""
     text = (config / "experiments" / "fig9-sponge-5N.yaml").read_text()
-    assert "duration_s: 1.5" in text
-    text = text.replace("duration_s: 1.5", f"duration_s: {duration_s}")
+    assert "duration_s: 2.0" in text
+    text = text.replace("duration_s: 2.0", f"duration_s: {duration_s}")
     if surface_mm is not None:
         assert "pose: {z_mm: 11.0}" in text and "object: {z_mm: 9.0," in text
         text = text.replace("pose: {z_mm: 11.0}", f"pose: {{z_mm: {surface_mm + 2.0}}}")

@@ -2,7 +2,7 @@
 # does not give the spring's position; it sits at 6 mm here, so the reference lies beyond it
 # (as in Figs 9-10: pure position control would press 6.9 N).
 name: fig18-spring-2300
-duration_s: 1.5
+duration_s: 2.0
 reference:
   pose: {z_mm: 9.0}
   force_N: 5.0
