@@ -2,7 +2,8 @@
 
 20 cells of the force-control envelope (rtcontrol.lab.tuning.envelope_sweep PRESETS["coarse"]): object
 stiffness 500-50 000 N/m x force reference 0.5-50 N (both ends of both ranges), compression f_r / K_e up
-to 12 mm, the object's surface 2, 8 and 14 mm above home, the reference pose 1 mm or 4 mm past it. Each
+to 12 mm, the object's surface 2, 8 and 14 mm above home, the reference pose 2 mm short of it (the search
+move must find the surface: 7 cells), 1 mm or 4 mm past it. Each
 cell is fig9-sponge-5N.yaml with the object, the force and the pose replaced, run just long enough to
 judge (approach + the settling bound + the 0.5 s steady-state window). Per cell, after first contact:
 overshoot <= max(0.5 N, 10 % f_r), steady-state error <= max(0.05 N, 1 % f_r), settling <= 0.3 s +
@@ -40,6 +41,8 @@ def test_the_coarse_grid_spans_the_envelope() -> None:
     assert all(c.compression_mm <= envelope.MAX_COMPRESSION_MM for c in CELLS)
     # the stiffest object at the smallest and the largest force, the softest at the smallest
     assert {(50000.0, 0.5), (50000.0, 50.0), (500.0, 0.5)} <= {(c.stiffness_N_per_m, c.force_N) for c in CELLS}
+    # reference poses short of the surface (position control alone never touches) and past it
+    assert min(c.ref_above_mm for c in CELLS) < 0 < max(c.ref_above_mm for c in CELLS)
 
 
 @pytest.fixture(scope="module")
