@@ -11,9 +11,9 @@ while every leg stays `margin` inside the soft stroke.
 Armed when force control begins; once contact has been felt, disarmed when the reference withdraws (-z:
 the reference takes the platform out of contact, paper Fig 17) and armed again when it advances. Before
 the first contact a reference moving away from the object does not stop the search: the force asked is
-the task, and the reference's z only says where to begin (the controller does not know the surface). At the limit with no contact
-for `dwell` periods it is `exhausted`: the loop trips FaultKind.NO_CONTACT (docs/control-law.md, "The
-search move"), never a silent hold.
+the task, and the reference's z only says where to begin (the controller does not know the surface).
+At the limit with no contact for `dwell` periods it is `exhausted`: the loop trips FaultKind.NO_CONTACT
+(docs/control-law.md, "The search move"), never a silent hold.
 
 Pure computation: no I/O, a few comparisons per period.
 """
@@ -70,10 +70,7 @@ class SearchMove:
     def legs_ok(self, lengths: Sequence[float]) -> bool:
         """Whether a searching command keeps every leg inside the search's stroke."""
         lo, hi = self.leg_min, self.leg_max
-        for v in lengths:
-            if not lo <= v <= hi:
-                return False
-        return True
+        return all(lo <= v <= hi for v in lengths)
 
     def count(self, at_limit: bool) -> None:
         """One searching period without contact: at the limit or not. `exhausted` after `dwell` in a row."""

@@ -21,6 +21,10 @@ Contact-force limit: the loop gives the law the run's hard limit with `limit_for
 enable and at every start); `predicted_force` is the force a stop decided in the last step would
 end at (rtcontrol.control.force_guard), which the supervisor checks against that limit after the
 law ran. A law without a force guard reports 0.0 there (the measured-force check still applies).
+
+Search move: `allow_search(False)` at a start where the operator drives the pose (haptic); after a
+RUNNING step `no_contact_found` True makes the loop trip NO_CONTACT (value: the commanded z, limit:
+`search_limit`, both from home). A law that never searches reports False and inf.
 """
 
 from __future__ import annotations
@@ -54,8 +58,13 @@ class Law(Protocol):
     def force_integral_m(self) -> float: ...
     @property
     def predicted_force(self) -> float: ...  # N: the force a stop decided now would end at
+    @property
+    def no_contact_found(self) -> bool: ...  # a search for the surface reached its limit untouched
+    @property
+    def search_limit(self) -> float: ...  # absolute z (m) that search stops at (inf: none)
 
     def limit_force(self, max_force: float) -> None: ...
+    def allow_search(self, allowed: bool) -> None: ...  # per experiment: may the law search for contact
 
     def reset(self, measured_pose: Sequence[float]) -> None: ...
     def estimate_pose(self, lengths: Sequence[float]) -> Sequence[float]: ...

@@ -36,6 +36,8 @@ class HoldLaw:
         self.u_fz = 0.0
         self.force_integral_m = 0.0  # the Law protocol's telemetry field: no force law here
         self.predicted_force = 0.0  # no force guard: only the supervisor's measured-force check applies
+        self.no_contact_found = False  # no search move
+        self.search_limit = float("inf")
         self.reset(platform.home)
 
     def reset(self, measured_pose: Sequence[float]) -> None:
@@ -47,6 +49,9 @@ class HoldLaw:
 
     def limit_force(self, max_force: float) -> None:
         """No force guard: nothing to limit."""
+
+    def allow_search(self, allowed: bool) -> None:
+        """No search move: nothing to allow."""
 
     def estimate_pose(self, lengths: Sequence[float]) -> list[float]:
         """FK of the measured legs, warm-started from the last estimate (raises KinematicsError)."""
