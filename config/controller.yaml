@@ -105,7 +105,8 @@ servo:
   # grid passed 11/20. K_d 0.05 gives zeta ~0.48 at 0.7x, ~0.72 nominal, ~0.98 at 1.3x: with the
   # stiffness estimate's sign rule, `rtcontrol sweep config/experiments/fig9-sponge-5N.yaml --robust`
   # 18/20, `--envelope fine --robust` 100/123, nominal `--envelope` 20/20 (docs/control-law.md,
-  # "Robustness"; 0.07 loses a stiff impact at 1.3x motor constants).
+  # "Robustness"; 0.07 loses a stiff impact at 1.3x motor constants). With force_law's second pass
+  # (bandwidth 35, lead deadband, reaction 13 ms): 19/20 and 108/123.
   kp_V_per_mm: 17.993
   kd_V_s_per_mm: 0.05
   ku: 1.0128
