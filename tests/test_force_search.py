@@ -29,6 +29,14 @@ def test_armed_when_force_control_begins_and_not_without_a_force() -> None:
     assert not s.update(0.0, False)  # position control: off
 
 
+def test_an_advancing_reference_leads_until_it_stops() -> None:
+    s = _search()
+    assert s.update(0.0, True)
+    assert not s.update(0.001, True)  # a ramp onto the object keeps its own pace
+    assert not s.update(0.002, True)
+    assert s.update(0.002, True)  # stopped short of the surface: the search takes over
+
+
 def test_a_withdrawing_reference_disarms_only_after_contact() -> None:
     s = _search()
     assert s.update(0.010, True)
@@ -36,7 +44,8 @@ def test_a_withdrawing_reference_disarms_only_after_contact() -> None:
     s.contact()
     assert not s.update(0.008, True)  # after contact: leaving the object (paper Fig 17)
     assert not s.update(0.008, True)  # at rest after withdrawing: stays off
-    assert s.update(0.0085, True)  # advancing again: searches again
+    assert not s.update(0.0085, True)  # advancing again: armed, the reference leads ...
+    assert s.update(0.0085, True)  # ... and once it stops, the search goes on
 
 
 def test_disabled_never_arms() -> None:
@@ -96,11 +105,11 @@ def sim(tmp_path: Path):  # noqa: ANN201
 
 
 def test_a_reference_short_of_the_surface_gets_its_force(sim) -> None:  # noqa: ANN001
-    sess = sim(7.0, 5.0, 1.6)  # the sponge's surface at 9 mm, the reference pose 2 mm short of it
+    sess = sim(7.0, 5.0, 2.0)  # the sponge's surface at 9 mm, the reference pose 2 mm short of it
     loop = sess.loop
     forces = []
     contact = None
-    for _ in range(1600):
+    for _ in range(2000):
         loop.step()
         if loop.sup.state is not State.RUNNING:
             break
@@ -108,7 +117,7 @@ def test_a_reference_short_of_the_surface_gets_its_force(sim) -> None:  # noqa: 
         if contact is None and loop.force > 0.3:
             contact = len(forces)
     assert loop.sup.state is not State.FAULT
-    assert contact is not None
+    assert contact is not None and len(forces) - contact > 700  # touched at ~1.1 s (8 mm/s from home)
     b = envelope.bounds(5.0, 4700.0)
     assert max(forces) - 5.0 <= b.overshoot_N
     tail = forces[-500:]

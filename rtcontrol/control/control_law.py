@@ -259,7 +259,7 @@ class ControlLaw:
         self.searching = searching
         # before contact the approach speed; in contact the law bounds its own rate (the braking bound)
         z_max = previous_z + (self.approach.max_speed if law.in_contact else speed) * self.dt
-        if law.in_contact and True in self.servo.saturated and previous_z > self.measured_pose[2]:
+        if (law.in_contact or searching) and True in self.servo.saturated and previous_z > self.measured_pose[2]:
             # a leg's servo was at its supply voltage last period: the legs already move as fast as
             # they can, so the correction may not press further ahead of the plate (conditional
             # integration, as the servo's own anti-windup; a slow, heavily damped plant otherwise

@@ -8,8 +8,10 @@ approach speed (control_law.ApproachSpeed: the impact stays inside the overshoot
 object of the envelope), beyond the reference, up to `z_limit` (the workspace's z edge less a margin) and
 while every leg stays `margin` inside the soft stroke.
 
-Armed when force control begins; once contact has been felt, disarmed when the reference withdraws (-z:
-the reference takes the platform out of contact, paper Fig 17) and armed again when it advances. Before
+While the reference itself advances it leads (a slow ramp onto the object stays slow); the search takes
+over once it stops short. Armed when force control begins; once contact has been felt, disarmed when
+the reference withdraws (-z: the reference takes the platform out of contact, paper Fig 17) and armed
+again when it advances. Before
 the first contact a reference moving away from the object does not stop the search: the force asked is
 the task, and the reference's z only says where to begin (the controller does not know the surface).
 At the limit with no contact for `dwell` periods it is `exhausted`: the loop trips FaultKind.NO_CONTACT
@@ -60,12 +62,15 @@ class SearchMove:
             self.armed = self.enabled
         elif z_ref < self._last_ref - _STILL and self._touched:
             self.armed = False
-        elif z_ref > self._last_ref + _STILL:
+        advancing = z_ref > self._last_ref + _STILL
+        if advancing:
             self.armed = self.enabled
         self._last_ref = z_ref
-        if not self.armed:
+        if not self.armed or advancing:
+            # a reference still advancing leads the approach at its own pace (a slow ramp stays slow)
             self._at_limit = 0
-        return self.armed
+            return False
+        return True
 
     def legs_ok(self, lengths: Sequence[float]) -> bool:
         """Whether a searching command keeps every leg inside the search's stroke."""
