@@ -17,9 +17,9 @@ from rtcontrol.core.paths import CONFIG_DIR
 @pytest.mark.timeout(300)
 def test_fig9_across_processes_equals_the_in_process_run(tmp_path: Path) -> None:
     config = local_config(CONFIG_DIR, tmp_path / "config")
-    local, remote, diff = compare_runs(config, tmp_path, 1.1)
+    local, remote, diff = compare_runs(config, tmp_path, 1.4)
     assert local["safety"]["completed"] and remote["safety"]["completed"]
-    # contact (at ~0.88 s: the 5 N approach is ~10 mm/s) and force control happened within the 1.1 s
+    # contact (at ~1.13 s: the 5 N approach is ~8 mm/s) and force control happened within the 1.4 s
     assert local["contact"]["time_s"] is not None
     assert remote["timing"]["cycles"] == local["timing"]["cycles"]
     for section in ("force", "contact", "position", "orientation", "safety"):
