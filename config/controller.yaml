@@ -29,10 +29,14 @@ force_law:
   # set for 0.5-50 N on 500-50 000 N/m. contact_threshold_N and release_speed_mm_per_s serve both.
   kind: scheduled
   scheduled:
-    bandwidth_per_s: 45.0        # the force loop's first-order bandwidth once the stiffness is estimated
+    bandwidth_per_s: 35.0        # the force loop's first-order bandwidth once the stiffness is estimated
+                                 # (45 until the robustness grid: its lead gain bandwidth x lead rang the leg
+                                 # mode of a plant with 0.7x motor constants; docs/control-law.md)
     withdraw_speed_mm_per_s: 40.0 # the correction's slew limit out of the object
     lead_ms: 10.0                # force-rate lead (the plate overtravels ~10 ms after its command stops) ...
     lead_stiffness_N_per_m: 20000 # ... reached at this estimated stiffness, proportionally less below it
+    lead_deadband_N_per_s: 25.0  # ... on the force rate beyond this: impacts pass (>= ~50 N/s), the 3x sensor
+                                 # noise's rate (13 N/s rms) and small ringing do not
     stiffness_estimate:          # RLS on force vs penetration increments (rtcontrol/control/stiffness_estimate.py);
                                  # after two pairs a short pair of the wrong sign is noise and not taken
       initial_N_per_m: 20000     # prior until the first pairs; reset when contact is lost
@@ -41,10 +45,15 @@ force_law:
       forgetting: 0.9            # per pair
     approach:                    # v = (f_r + max(floor, fraction f_r) - threshold) / (design stiffness x reaction)
       design_stiffness_N_per_m: 50000 # the stiffest object the envelope admits (the controller is not told)
-      reaction_ms: 10.0          # F/T filter + latency + the plate's stop (measured overtravel ~9-11 ms)
+      reaction_ms: 13.0          # F/T filter + latency + the plate's stop (measured overtravel ~9-11 ms on the
+                                 # nominal plant; 13 covers mass 1.3x / motor constants 0.7x, robustness grid)
       overshoot_floor_N: 0.5     # the envelope's overshoot bound max(0.5 N, 10 % f_r)
       overshoot_fraction: 0.1
       min_speed_mm_per_s: 1.0    # capped above by approach_speed_mm_per_s
+    search:                      # a force asked and none felt: keep advancing (+z) at the approach speed past the
+                                 # reference, until contact (docs/control-law.md, "The search move"; absent: no search)
+      margin_mm: 0.5             # stop this far inside the workspace's z edge and the legs' soft stroke
+      dwell_ms: 100.0            # at that limit this long with no contact: FAULT NO_CONTACT
   force_guard:                 # predicted force = f + df/dt x (latency_periods x period + drive_stop_ms)
     latency_periods: 2         # the decision reaches the drives a period later, on a period-old F/T sample
     drive_stop_ms: 8.0         # the plate's stop once commanded (simulator: 3-7 ms backing off, 8 ms 0 V braking)
@@ -96,7 +105,8 @@ servo:
   # grid passed 11/20. K_d 0.05 gives zeta ~0.48 at 0.7x, ~0.72 nominal, ~0.98 at 1.3x: with the
   # stiffness estimate's sign rule, `rtcontrol sweep config/experiments/fig9-sponge-5N.yaml --robust`
   # 18/20, `--envelope fine --robust` 100/123, nominal `--envelope` 20/20 (docs/control-law.md,
-  # "Robustness"; 0.07 loses a stiff impact at 1.3x motor constants).
+  # "Robustness"; 0.07 loses a stiff impact at 1.3x motor constants). With force_law's second pass
+  # (bandwidth 35, lead deadband, reaction 13 ms): 19/20 and 108/123.
   kp_V_per_mm: 17.993
   kd_V_s_per_mm: 0.05
   ku: 1.0128
