@@ -81,3 +81,21 @@ def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item
     if drop:
         config.hook.pytest_deselected(items=drop)
         items[:] = keep
+
+
+# --- the shipped config's platform and CAN layout, shared by the CAN and driver test modules ------------------------
+SHIPPED_CONFIG = Path(__file__).resolve().parents[1] / "config"
+
+
+@pytest.fixture(scope="module")
+def platform():  # noqa: ANN201 - rtcontrol.model.platform.Platform (imported lazily: conftest stays light)
+    from rtcontrol.model.platform import Platform
+
+    return Platform.from_yaml(SHIPPED_CONFIG / "platform.yaml")
+
+
+@pytest.fixture(scope="module")
+def cfg():  # noqa: ANN201 - drivers.canopen402.config.CanConfig
+    from drivers.canopen402.config import load_can_config
+
+    return load_can_config(SHIPPED_CONFIG / "devices.yaml")

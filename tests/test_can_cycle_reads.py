@@ -15,22 +15,10 @@ import pytest
 
 from drivers.canbus_inproc import InprocBus
 from drivers.canopen402 import codecs as cc
-from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import DriveEventKind
 from hil_sim.rigs import LockstepRig
-from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
-
-
-@pytest.fixture(scope="module")
-def platform():
-    return Platform.from_yaml(CONFIG / "platform.yaml")
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_can_config(CONFIG / "devices.yaml")
 
 
 @pytest.fixture

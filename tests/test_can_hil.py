@@ -14,26 +14,14 @@ import can
 import pytest
 
 from drivers.canopen402 import codecs as cc
-from drivers.canopen402.config import load_can_config
 from drivers.canopen402.driver import DriveEventKind as FaultKind
 from drivers.canopen402.driver import DriveStartError, LegDrives
 from drivers.canopen402.statemachine import State402, Target
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from hil_sim.rigs import LockstepRig
-from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 OE = State402.OPERATION_ENABLED
-
-
-@pytest.fixture(scope="module")
-def platform():
-    return Platform.from_yaml(CONFIG / "platform.yaml")
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_can_config(CONFIG / "devices.yaml")
 
 
 @pytest.fixture

@@ -14,13 +14,12 @@ from can.bus import BusState
 from drivers.canbus_inproc import InprocBus, channels, register
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
-from drivers.canopen402.config import BusConfig, load_can_config
+from drivers.canopen402.config import BusConfig
 from drivers.canopen402.driver import DriveEventKind as FaultKind
 from drivers.canopen402.driver import LegDrives
 from drivers.canopen402.statemachine import State402
 from hil_sim.drive_emulator import DriveEmulator, FirstOrderLegs
 from hil_sim.rigs import rig_on
-from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 _ids = itertools.count()
@@ -265,16 +264,6 @@ def test_open_bus_accepts_inproc_and_passes_options(chan):
 
 
 # --- the CAN HIL scenarios on both interfaces ------------------------------------------------------
-@pytest.fixture(scope="module")
-def platform():
-    return Platform.from_yaml(CONFIG / "platform.yaml")
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_can_config(CONFIG / "devices.yaml")
-
-
 @pytest.fixture(params=["inproc", "virtual"])
 def rig(request, cfg, platform):
     r = rig_on(request.param, cfg, platform)

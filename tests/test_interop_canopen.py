@@ -27,11 +27,6 @@ EDS = CONFIG / "leg_drive.eds"
 _channels = itertools.count()
 
 
-@pytest.fixture(scope="module")
-def platform():
-    return Platform.from_yaml(CONFIG / "platform.yaml")
-
-
 class Bench:
     """Two emulated drives (nodes 1, 2) served by a thread, and a canopen master on the same channel."""
 

@@ -21,9 +21,7 @@ from drivers.canbus_inproc import InprocBus, channels
 from drivers.canbus_local import LocalCanBus
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402 import rawframes as rf
-from drivers.canopen402.config import load_can_config
 from hil_sim.rigs import LockstepRig
-from rtcontrol.model.platform import Platform
 
 CONFIG = Path(__file__).resolve().parents[1] / "config"
 _ids = itertools.count()
@@ -199,16 +197,6 @@ def test_socketcan_endpoint_needs_a_can_raw_socket():
 
 
 # --- the driver's cycle on the raw path -------------------------------------------------------------------------------
-@pytest.fixture(scope="module")
-def platform():
-    return Platform.from_yaml(CONFIG / "platform.yaml")
-
-
-@pytest.fixture(scope="module")
-def cfg():
-    return load_can_config(CONFIG / "devices.yaml")
-
-
 @pytest.mark.parametrize("interface", ["inproc", "localcan"])
 def test_driver_cycle_on_raw_frames(cfg, platform, interface):
     rig = LockstepRig(cfg, platform, interface=interface)

@@ -29,11 +29,6 @@ def chan(name: str) -> str:
     return f"test-wire-{name}-{os.getpid()}-{next(_chans)}"
 
 
-@pytest.fixture(scope="module")
-def platform() -> Platform:
-    return Platform.from_yaml(CONFIG / "platform.yaml")
-
-
 def _emulator(platform: Platform, bus: can.BusABC, frames: bool, answer_first: bool) -> DriveEmulator:
     port = FrameBus(bus) if frames else bus
     emu = DriveEmulator([port], [(0, 0, 1), (1, 0, 2)], EDS, FirstOrderLegs.from_platform(platform),
