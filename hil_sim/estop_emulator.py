@@ -67,6 +67,8 @@ class EStopEmulator:
         self._rng = random.Random(seed)
         self._lock = threading.RLock()
         self._now_ns = 0
+        self._relay_opened_ns = 0
+        self.power_hold_ns = 0  # wall clock: Simulator.start_board_threads (see amplifier_power)
         self._t0_ns: int | None = None
         self._next_hb_ns: int | None = None
         self._script: list[tuple[int, str, object]] = []  # absolute times
@@ -78,8 +80,13 @@ class EStopEmulator:
     # -- outputs other emulators read -------------------------------------------------------
     @property
     def amplifier_power(self) -> bool:
-        """True while the relay is closed (the CAN drive emulators cut their amplifiers otherwise)."""
-        return self.relay_closed
+        """True while the relay is closed, and for `power_hold_ns` after it opens (the CAN drive emulators cut
+        their amplifiers otherwise). The hold is the drives' DC link riding through the relay's release: on
+        the platform the board's STATUS (microseconds) reaches the controller before a drive reports the
+        undervoltage (milliseconds). Lockstep holds 0 (deterministic, as before); wall clock sets it."""
+        if self.relay_closed:
+            return True
+        return self.power_hold_ns > 0 and self._now_ns - self._relay_opened_ns < self.power_hold_ns
 
     @property
     def bytes_in(self) -> int:
@@ -91,6 +98,8 @@ class EStopEmulator:
         with self._lock:
             changed = not self.button_pressed or self.relay_closed
             self.button_pressed = True
+            if self.relay_closed:
+                self._relay_opened_ns = self._now_ns
             self.relay_closed = False
             if changed and self.report_on_change:
                 self._send_status()

@@ -61,6 +61,11 @@ def parse_stylus(s: Section, key: str) -> list[tuple[float, list[float], list[fl
     return out
 
 
+# Wall clock: the drives' DC link rides through the relay's release this long, so the board's STATUS reaches
+# the controller first, as on the platform (a pty write can lag the CAN path by milliseconds here).
+ESTOP_POWER_HOLD_NS = 10_000_000
+
+
 class Simulator:
     """Everything the controller's drivers talk to, built from the same config files."""
 
@@ -308,6 +313,7 @@ class Simulator:
         drives go on answering while a board waits. Lockstep keeps them in the step (deterministic).
         """
         self._boards_threaded = True
+        self.estop.power_hold_ns = ESTOP_POWER_HOLD_NS
         self.estop.start()
         if self.haptic_active:
             self.haptic.start()
