@@ -87,6 +87,13 @@ def test_a_short_qualify_run_reports_both_distributions_and_the_contract(tmp_pat
     assert set(split) == {"answer", "release_late", "sync_read_late", "plant"}
     assert all(0 <= v["p50"] <= v["p99"] for v in split.values())
     assert any("cpu_dma_latency" in p or "SCHED_FIFO" in p or "CPU" in p for p in ours["simulator"]["placement"])
+    # the stall witness ran on every CPU while the loop did, and said whether a fault followed a host stall
+    import os
+
+    stalls = ours["host_stalls"]
+    assert set(stalls["during_loop"]) == {str(c) for c in os.sched_getaffinity(0)}
+    assert all(v["stalls"] >= v["over_1ms"] >= 0 for v in stalls["during_loop"].values())
+    assert ("before_fault" in stalls) == (ours["fault"] is not None)
 
 
 def test_the_simulator_is_kept_off_the_loops_cpu_with_all_its_threads() -> None:
@@ -110,3 +117,34 @@ def test_the_simulator_is_kept_off_the_loops_cpu_with_all_its_threads() -> None:
     finally:
         child.kill()
         child.wait()
+
+
+def test_the_stall_witness_records_a_late_wake_up_with_the_deadline_it_missed() -> None:
+    from rtcontrol.lab import stall_witness as sw
+
+    t = [0]
+    oversleep = {3: 2_300_000}  # the 3rd sleep ends 2.3 ms late: the host stopped the witness
+
+    def sleep(s: float) -> None:
+        n = sleep.calls = getattr(sleep, "calls", 0) + 1
+        t[0] += round(s * 1e9) + oversleep.get(n, 1_000)
+
+    stalls, wakes = sw.watch(0.005, period_us=500, over_us=500, clock_ns=lambda: t[0], sleep=sleep)
+    assert stalls == [(1_500_000, 2300.0)]  # deadline 3 x 500 us, 2.3 ms late; 1 us late wake-ups are not stalls
+    # after a stall longer than a period the next deadline counts from the wake-up (one stall, not five)
+    assert wakes == 1 + (5_000_000 - 1_501_000 - 2_300_000) // 501_000 + 3
+
+
+def test_a_fault_is_put_down_to_a_stall_that_overlaps_the_periods_before_it() -> None:
+    from rtcontrol.lab import stall_witness as sw
+
+    report = {"period_us": 500, "over_us": 500, "priority": 99, "per_cpu": {
+        "0": {"stalls": [(10_000_000, 2000.0), (50_000_000, 600.0)]},  # 10.0-12.0 ms; 50.0-50.6 ms
+        "1": {"stalls": [(19_000_000, 4000.0)]}}}  # 19-23 ms: the other CPU still stopped at 20 ms
+    assert [s.cpu for s in sw.near(report, 20_000_000, 6_000_000, 500_000)] == [1]
+    assert [(s.cpu, s.late_us) for s in sw.near(report, 15_000_000, 6_000_000, 500_000)] == [(0, 2000.0)]
+    assert sw.near(report, 40_000_000, 6_000_000, 500_000) == []
+    out = qualify.host_stalls(report, (0, 30_000_000), 20_000_000)
+    assert out["during_loop"]["0"] == {"stalls": 1, "longest_us": 2000.0, "over_1ms": 1, "warnings": []}
+    assert out["before_fault"] == [{"cpu": 1, "late_us": 4000.0, "ends_ms_before_fault": -3.0}]
+    assert "before_fault" not in qualify.host_stalls(report, (0, 30_000_000), None)

@@ -112,7 +112,7 @@ def _cmd_export(args: argparse.Namespace) -> int:
 def _cmd_qualify(args: argparse.Namespace) -> int:
     from rtcontrol.lab import qualify  # lazy: start-up cost (the loop, the simulator)
 
-    return qualify.main(args.seconds, args.json, Path(args.config), args.busy_poll)
+    return qualify.main(args.seconds, args.json, Path(args.config), args.busy_poll, not args.no_stall_witness)
 
 
 def _cmd_check_config(args: argparse.Namespace) -> int:
@@ -181,6 +181,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--config", default=str(CONFIG_DIR), help="config folder")
     p.add_argument("--busy-poll", action="store_true",
                    help="the simulator spins instead of sleeping on its sockets (a real-time host's model)")
+    p.add_argument("--no-stall-witness", action="store_true",
+                   help="no SCHED_FIFO 99 witness on each CPU (it tells a host stall from a fault of ours)")
     p.set_defaults(func=_cmd_qualify)
 
     p = sub.add_parser("plot", help="(re)draw plot.png of a run folder")

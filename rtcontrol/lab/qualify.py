@@ -39,6 +39,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import time
 from pathlib import Path
 
 import numpy as np
@@ -48,11 +49,16 @@ from drivers.wiring import DeviceConfig
 from rtcontrol.control.supervisor import State
 from rtcontrol.core.errors import RtControlError
 from rtcontrol.core.paths import CONFIG_DIR
+from rtcontrol.lab import stall_witness
 from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.setup import Setup
 from rtcontrol.runs.sim.process import SimulatorChild, local_config, vcan_missing
 from rtcontrol.runtime import rt
 from rtcontrol.runtime.loop import CYCLE_SPLIT
+
+# A fault this soon after a host stall (seen by the stall witness on any of our CPUs) follows it: the
+# drives' TPDO timeout is 3 missed periods and REALTIME_STALL 3 periods, plus a period of detection.
+STALL_BEFORE_FAULT_NS = 6_000_000
 
 
 def cyclictest(seconds: float, period_us: int, priority: int, cpu: int | None) -> dict:
@@ -117,8 +123,15 @@ def _place_simulator(pid: int, settings: rt.RtSettings, busy_poll: bool) -> list
     return done
 
 
-def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll: bool = False) -> tuple[dict, dict]:
-    """(cyclictest with the simulator process up, the loop against it), the same process placement for both."""
+def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll: bool = False,
+                     witness: bool = True) -> tuple[dict, dict]:
+    """(cyclictest with the simulator process up, the loop against it), the same process placement for both.
+
+    witness: a stall witness on every CPU for both (rtcontrol.lab.stall_witness), so that a fault can be
+    told from a host stall.
+    """
+    import os
+
     with tempfile.TemporaryDirectory(prefix="rtcontrol-qualify-") as tmp:
         cfg, transport = simulator_config(config_dir, Path(tmp))
         exp = cfg / "experiments" / "fig9-sponge-5N.yaml"
@@ -134,10 +147,19 @@ def beside_simulator(seconds: float, config_dir: Path, period_us: int, busy_poll
             placed = _place_simulator(sim.proc.pid, s.timing, busy_poll)  # type: ignore[union-attr]
             if sim.fifo:
                 placed.append(f"simulator SCHED_FIFO {fifo}")
-            print(f"qualify: cyclictest for {seconds:g} s beside the simulator process ...", file=sys.stderr)
-            ct = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
-            print(f"qualify: the control loop for {seconds:g} s against the simulator ...", file=sys.stderr)
-            result = _run_loop(s, seconds, sim.info)
+            witnesses = stall_witness.Witnesses(sorted(os.sched_getaffinity(0)) if witness else [],
+                                                2 * seconds + 60, Path(tmp))
+            with witnesses:
+                print(f"qualify: cyclictest for {seconds:g} s beside the simulator process ...", file=sys.stderr)
+                ct = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
+                print(f"qualify: the control loop for {seconds:g} s against the simulator ...", file=sys.stderr)
+                result = _run_loop(s, seconds, sim.info)
+            if witness:
+                result["host_stalls"] = host_stalls(witnesses.report(), result.pop("window_ns"),
+                                                    result.pop("fault_ns"))
+            else:
+                result.pop("window_ns")
+                result.pop("fault_ns")
         mode = "wall clock, busy-polling" if busy_poll else "wall clock"
         split = json.loads(stats_file.read_text()) if stats_file.exists() else {}
         result["simulator"] = {"process": f"hil-sim serve ({mode})", "can": transport,
@@ -174,9 +196,12 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
         split = np.zeros((cycles, len(CYCLE_SPLIT)))
         fresh = 0
         k = 0
+        fault_ns = None  # the deadline (CLOCK_MONOTONIC) of the cycle that first had a fault active
 
         def sample() -> bool:
-            nonlocal k, fresh
+            nonlocal k, fresh, fault_ns
+            if fault_ns is None and loop.sup.active is not None:
+                fault_ns = loop.deadline_ns
             late[k] = loop.wakeup_latency_us
             compute[k] = loop.compute_us
             rtt[k] = loop.sync_to_last_tpdo_us  # NaN: a TPDO did not come in time
@@ -186,7 +211,9 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
             return k >= cycles
 
         missed0 = loop.missed_total
+        start_ns = time.monotonic_ns()
         loop.run_wallclock(cycles, until=sample)
+        end_ns = time.monotonic_ns()
         state = loop.sup.state
         active = loop.sup.active
     finally:
@@ -215,7 +242,30 @@ def _run_loop(s: Setup, seconds: float, sim_info: dict) -> dict:
         "rate_hz": 1.0 / s.law.dt,
         "tpdo_wait": s.devices.can.tpdo_wait,
         "state_ok": held and state in (State.RUNNING, State.HOLD, State.STOPPING),
+        "window_ns": (start_ns, end_ns),
+        "fault_ns": fault_ns,
     }
+
+
+def host_stalls(report: dict, window_ns: tuple[int, int], fault_ns: int | None) -> dict:
+    """The witness's stalls while the loop ran (per CPU: count, longest) and the ones just before its fault."""
+    start, end = window_ns
+    during = [s for s in stall_witness.stalls_of(report) if start <= s.deadline_ns <= end]
+    per_cpu = {}
+    for cpu, r in report["per_cpu"].items():
+        mine = [s for s in during if s.cpu == int(cpu)]
+        per_cpu[cpu] = {"stalls": len(mine), "longest_us": round(max((s.late_us for s in mine), default=0.0), 1),
+                        "over_1ms": sum(s.late_us > 1000 for s in mine), "warnings": r.get("warnings", [])}
+    out: dict = {"witness": f"SCHED_FIFO {report['priority']} on each CPU, waking every {report['period_us']} us; "
+                            f"a stall = a wake-up later than {report['over_us']} us (a lower bound of its length)",
+                 "during_loop": per_cpu}
+    if fault_ns is not None:
+        before = stall_witness.near(report, fault_ns, STALL_BEFORE_FAULT_NS, report["period_us"] * 1000)
+        # ends_ms_before_fault < 0: the stall (on the other CPU) was still going on when the loop faulted
+        out["before_fault"] = [{"cpu": s.cpu, "late_us": round(s.late_us, 1),
+                                "ends_ms_before_fault": round((fault_ns - s.deadline_ns - s.late_us * 1000) / 1e6, 2)}
+                               for s in before]
+    return out
 
 
 def _pct(a: np.ndarray) -> dict:
@@ -223,12 +273,13 @@ def _pct(a: np.ndarray) -> dict:
             "max": round(float(np.max(a)), 1)}
 
 
-def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR, busy_poll: bool = False) -> int:
+def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR, busy_poll: bool = False,
+         witness: bool = True) -> int:
     s = Setup.load(config_dir / "experiments" / "fig9-sponge-5N.yaml", config_dir)
     period_us = int(round(s.law.dt * 1e6))
     print(f"qualify: cyclictest for {seconds:g} s at {period_us} us on the idle host ...", file=sys.stderr)
     idle = cyclictest(seconds, period_us, s.timing.priority or 80, s.timing.cpu)
-    ct, ours = beside_simulator(seconds, config_dir, period_us, busy_poll)
+    ct, ours = beside_simulator(seconds, config_dir, period_us, busy_poll, witness)
     ratio = ours["wakeup_latency_us"]["p99"] / ct["p99"] if ct["p99"] > 0 else float("inf")
     ratio_idle = ours["wakeup_latency_us"]["p99"] / idle["p99"] if idle["p99"] > 0 else float("inf")
     budget = ours["wakeup_latency_us"]["p99"] + ours["compute_us"]["p99"]
@@ -275,6 +326,19 @@ def main(seconds: float, as_json: bool, config_dir: Path = CONFIG_DIR, busy_poll
         print(f"overruns: {ours['overruns']} of {ours['cycles']} cycles; all TPDOs in time in "
               f"{100 * ours['feedback_in_time_fraction']:.1f} % of cycles; final state {ours['final_state']}"
               + (f" ({ours['fault']})" if ours["fault"] else ""))
+        stalls = ours.get("host_stalls")
+        if stalls:
+            print("host stalls while the loop ran (" + stalls["witness"] + "): "
+                  + "; ".join(f"CPU {c} {v['stalls']} (over 1 ms: {v['over_1ms']}, longest {v['longest_us']:.0f} us)"
+                              for c, v in stalls["during_loop"].items()))
+            if "before_fault" in stalls:
+                print("the fault " + ("followed a host stall: " + ", ".join(
+                    f"CPU {b['cpu']} stopped >= {b['late_us']:.0f} us, "
+                    + (f"ending {b['ends_ms_before_fault']:.1f} ms before it" if b["ends_ms_before_fault"] >= 0
+                       else f"still stopped when it came (for {-b['ends_ms_before_fault']:.1f} ms more)")
+                    for b in stalls["before_fault"]) if stalls["before_fault"] else
+                    f"had no host stall in the {STALL_BEFORE_FAULT_NS / 1e6:.0f} ms before it: it is the loop's or "
+                    "the simulator's own"))
         if ours["startup_fault"]:
             print(f"the loop did not reach HOLD against the simulator: {ours['startup_fault']}")
         sim = ours["simulator"]
