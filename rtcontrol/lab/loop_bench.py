@@ -44,7 +44,7 @@ PARTS: dict[str, tuple[str, str]] = {
 
 
 @contextlib.contextmanager
-def _running_loop(cycles: int, config_dir: Path, applied: list[str] | None = None) -> Iterator[ControlLoop]:
+def running_loop(cycles: int, config_dir: Path, applied: list[str] | None = None) -> Iterator[ControlLoop]:
     """The loop against the embedded simulator, Fig 9 started (approach, contact, force control).
 
     `applied`, when given, receives what the real-time settings applied (or why none were).
@@ -107,7 +107,7 @@ def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]
 
 
 def _whole_cycle(cycles: int, config_dir: Path, applied: list[str] | None = None) -> dict[str, float]:
-    with _running_loop(cycles, config_dir, applied) as loop:
+    with running_loop(cycles, config_dir, applied) as loop:
         samples = [0.0] * cycles
         ref = [0.0] * cycles
         for _ in range(200):  # warm up, then size the reference workload to the cycle's median
@@ -165,7 +165,7 @@ def _per_part(cycles: int, config_dir: Path) -> dict[str, float]:
         return call
 
     rows: list[dict[str, int]] = []
-    with _running_loop(cycles, config_dir) as loop:
+    with running_loop(cycles, config_dir) as loop:
         for label, (path, name) in PARTS.items():
             obj = loop
             for attr in filter(None, path.split(".")):
@@ -198,6 +198,15 @@ FREE_IN_FLOOR: tuple[tuple[str, str], ...] = (
 )
 
 
+def make_floor(loop: ControlLoop) -> None:
+    """Make FREE_IN_FLOOR free on this loop's instances (the law holds zero volts, FK the last pose)."""
+    zeros = [0.0] * 6
+    law = loop.law
+    free = {"step": lambda *a, **k: zeros, "estimate_pose": lambda lengths: law.measured_pose}
+    for owner, name in FREE_IN_FLOOR:
+        setattr(getattr(loop, owner), name, free.get(name, lambda *a, **k: None))
+
+
 def _io_floor(cycles: int, config_dir: Path) -> dict[str, float]:
     """The cycle with the law, FK and the supervisor's checks made free (`cycle_io_floor_us_*`).
 
@@ -206,14 +215,10 @@ def _io_floor(cycles: int, config_dir: Path) -> dict[str, float]:
     on this host. The law holds zero volts and FK keeps the last pose, so the platform sits still;
     the run stays in RUNNING (checked on leaving), so the cycle takes the same path as the full one.
     """
-    zeros = [0.0] * 6
-    with _running_loop(cycles, config_dir) as loop:
+    with running_loop(cycles, config_dir) as loop:
         for _ in range(200):
             loop.step()
-        law = loop.law
-        free = {"step": lambda *a, **k: zeros, "estimate_pose": lambda lengths: law.measured_pose}
-        for owner, name in FREE_IN_FLOOR:
-            setattr(getattr(loop, owner), name, free.get(name, lambda *a, **k: None))
+        make_floor(loop)
         samples = [0.0] * cycles
         with _collector_off():
             for i in range(cycles):
