@@ -104,6 +104,7 @@ def test_a_frame_that_arrives_while_the_buses_are_read_is_read_in_the_next_round
     rig.emulator.poll()
     held = take(rig, late_bus)
     assert len(held) == len(legs_on(rig, late_bus))
+    d._c_ctx = None  # noqa: SLF001  # the hook below is the Python path's (the compiled one: test_driver_compiled.py)
     real = d._rx[0]  # noqa: SLF001
     calls = []
     with InprocBus(rig.cfg.buses[late_bus].channel) as rogue:

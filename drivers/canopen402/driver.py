@@ -25,7 +25,9 @@ fault the supervisor must act on becomes a `DriveEvent` (see `drain_events`).
 
 from __future__ import annotations
 
+import os
 import select
+import socket
 import struct
 import sys
 import time
@@ -51,6 +53,16 @@ from drivers.canopen402.statemachine import (
     decode_state,
 )
 from rtcontrol.core.errors import DriverError
+
+# The compiled cyclic path (drivers/canopen402/_cyclic.c, built by setup.py when a compiler is there): the
+# same system calls and results as the Python code below, without Python's per-call and per-frame work.
+# Absent, or RTCONTROL_CAN_PURE_PYTHON=1 (tests, A/B benches), the Python path runs.
+try:
+    from drivers.canopen402 import _cyclic as _compiled
+except ImportError:  # pragma: no cover - exercised by the fallback tests through RTCONTROL_CAN_PURE_PYTHON
+    _compiled = None
+if sys.byteorder != "little":  # pragma: no cover - the C reads the TPDO fields in host order
+    _compiled = None
 
 SdoError = (SdoAbortedError, SdoCommunicationError)
 _TPDO, _EMCY, _HB, _SDO = 1, 2, 3, 4
@@ -304,6 +316,51 @@ class LegDrives:
         self._rx_errors = [0] * len(self.buses)
         self._tx_fault = [False] * len(self.buses)
         self._nan = 0
+        self._c_ctx = self._compiled_ctx()
+
+    # --- the compiled path's set-up (once; the lists it writes are these very objects) ----------------
+    def _compiled_ctx(self) -> tuple | None:
+        """The C reader's context, or None: no extension, pure Python asked for, or a bus without a socket."""
+        if _compiled is None or self._poll is None or os.environ.get("RTCONTROL_CAN_PURE_PYTHON") == "1":
+            return None
+        fb = self.fb
+        self._c_tx, self._c_guards = self._compiled_tx()
+        return (tuple(self._fd_bus), tuple(self._tpdo_leg), self._rxbuf, fb.statusword, fb.counts, fb.length_m,
+                fb.velocity_m_per_s, fb.state, fb.fresh, self._received, self._late, self._dup, self._owed,
+                self._rx_errors, _STATES, float(self.length_min), float(self.mpc), float(self._vscale), _TPDO_DLC,
+                MAX_FRAMES_PER_DRAIN, self._dispatch, self._on_state_change)
+
+    def _compiled_tx(self) -> tuple[tuple[int, ...] | None, tuple]:
+        """Each bus's sending fd when every endpoint's send is one socket send (else None), and the
+        (endpoint, send) pairs whose send an inproc channel may rebind (checked before each use)."""
+        fds: list[int] = []
+        guards = []
+        self._c_eps = list(self.endpoints)
+        for ep in self.endpoints:
+            if isinstance(ep, rf.SocketcanEndpoint):
+                fds.append(ep.rx.fileno())  # type: ignore[attr-defined]
+                continue
+            send = ep.send
+            owner = getattr(send, "__self__", None)
+            if not isinstance(owner, socket.socket) or getattr(send, "__name__", "") != "send":
+                return None, ()
+            fds.append(owner.fileno())
+            guards.append((ep, send))
+        self._c_rpdo = (tuple(fds[self._bus_of[i]] for i in range(self.n)), tuple(self._rpdo_frames))
+        self._c_sync = tuple(self._sync_frame for _ in fds)
+        return tuple(fds), tuple(guards)
+
+    def _c_sends(self) -> tuple[int, ...] | None:
+        """The sending fds if still valid (an inproc channel rebinds its endpoints' send when receivers change;
+        a test or a drill may swap an endpoint)."""
+        if self.endpoints != self._c_eps:
+            self._c_tx, self._c_guards = self._compiled_tx()
+            return self._c_tx
+        for ep, send in self._c_guards:
+            if ep.send is not send:
+                self._c_tx, self._c_guards = self._compiled_tx()
+                return self._c_tx
+        return self._c_tx
 
     # --- start-up (blocking; never inside the cycle) --------------------------------------------
     def start(self, *, enable: bool = True, timeout_s: float = 2.0, sdo_timeout_s: float | None = None) -> None:
@@ -433,6 +490,28 @@ class LegDrives:
         # cycle sends; only the rare error path goes through a call (_tx_failed).
         self.fb.sync_to_last_tpdo_ns = -1
         eps, tx_fault, sync = self.endpoints, self._tx_fault, self._sync_frame
+        tx = None if self._c_ctx is None else self._c_sends()
+        if tx is not None:
+            self._sync_ns = _pc()
+            failed = _compiled.send_each(tx, self._c_sync)  # type: ignore[union-attr]
+            if failed or True in tx_fault:
+                for b in range(len(eps)):
+                    if failed >> b & 1:
+                        self._tx_failed(b)
+                    elif tx_fault[b]:
+                        tx_fault[b] = False
+        else:
+            self._send_sync_py(eps, tx_fault, sync)
+        # Our heartbeat goes out with the SYNC when due. Timed by the clock, not by counting cycles,
+        # so cycles the loop skips after a stall do not stretch it towards the drives' timeout.
+        now = self.clock_ns()
+        if self._hb_due or now - self._last_own_hb_ns >= self._hb_period_ns:
+            self._hb_due = False
+            self._last_own_hb_ns = now
+            for b in range(len(eps)):
+                self._send(b, self._hb_frame)  # not every cycle: the plain method will do
+
+    def _send_sync_py(self, eps: list[rf.RawEndpoint], tx_fault: list[bool], sync: bytearray) -> None:
         self._sync_ns = _pc()
         for b in range(len(eps)):
             try:
@@ -442,14 +521,6 @@ class LegDrives:
             else:
                 if tx_fault[b]:
                     tx_fault[b] = False
-        # Our heartbeat goes out with the SYNC when due. Timed by the clock, not by counting cycles,
-        # so cycles the loop skips after a stall do not stretch it towards the drives' timeout.
-        now = self.clock_ns()
-        if self._hb_due or now - self._last_own_hb_ns >= self._hb_period_ns:
-            self._hb_due = False
-            self._last_own_hb_ns = now
-            for b in range(len(eps)):
-                self._send(b, self._hb_frame)  # not every cycle: the plain method will do
 
     def wait_for_feedback(self, timeout_s: float) -> bool:
         """Block (wall clock) until every drive's TPDO for this SYNC is in; True if they all came.
@@ -546,6 +617,7 @@ class LegDrives:
         states = self.fb.state
         target, reset, last = self._target, self._reset_pending, self._last_cw
         frames, bus_of, eps, tx_fault = self._rpdo_frames, self._bus_of, self.endpoints, self._tx_fault
+        compiled = self._c_ctx is not None and self._c_sends() is not None
         for i in range(self.n):
             t = target[i]
             if reset[i]:
@@ -570,6 +642,8 @@ class LegDrives:
             frame = frames[i]
             _pack_rpdo(frame, 8, cw, mv)  # in place, behind the frame's head
             last[i] = cw
+            if compiled:
+                continue  # all six sent below in one call, their outcomes taken in the same order
             b = bus_of[i]
             try:  # _send inlined, as in send_sync
                 eps[b].send(frame)
@@ -578,6 +652,15 @@ class LegDrives:
             else:
                 if tx_fault[b]:
                     tx_fault[b] = False
+        if compiled:
+            failed = _compiled.send_each(*self._c_rpdo)  # type: ignore[union-attr]
+            if failed or True in tx_fault:
+                for i in range(self.n):
+                    b = bus_of[i]
+                    if failed >> i & 1:
+                        self._tx_failed(b)
+                    elif tx_fault[b]:
+                        tx_fault[b] = False
         self._wrote = True
 
     def quick_stop(self, legs: Sequence[int] | None = None) -> None:
@@ -636,6 +719,12 @@ class LegDrives:
         """
         poll = self._poll
         if poll is not None:
+            ctx = self._c_ctx
+            if ctx is not None:  # the same as _read below, compiled
+                self._pending, last_ns = _compiled.read(ctx, late, self._pending)  # type: ignore[union-attr]
+                if last_ns >= 0:
+                    self.fb.sync_to_last_tpdo_ns = last_ns - self._sync_ns
+                return
             events = poll(0)
             if events:
                 self._read(poll, events, late)
