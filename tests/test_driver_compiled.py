@@ -36,7 +36,8 @@ def snapshot(rig: LockstepRig) -> tuple:
     ev = [(e.cycle, e.leg, e.kind, e.code) for e in rig.drives.drain_events()]
     return (fb.cycle, list(fb.statusword), list(fb.counts), list(fb.length_m), list(fb.velocity_m_per_s),
             list(fb.state), list(fb.fresh), list(fb.consecutive_missing), list(fb.heartbeat_lost), fb.all_fresh,
-            fb.all_enabled, fb.any_fault, fb.tx_errors, fb.sync_to_last_tpdo_ns >= 0, ev, h)
+            fb.all_enabled, fb.any_fault, fb.tx_errors, fb.sync_to_last_tpdo_ns >= 0, ev, h,
+            [bytes(f) for f in rig.drives._rpdo_frames], list(rig.drives._last_cw))  # noqa: SLF001  # what went out
 
 
 def rogue_frames(rig: LockstepRig, *messages: can.Message) -> None:
@@ -81,7 +82,7 @@ def disturb(rig: LockstepRig, k: int) -> None:
         rig.emulator.inject_fault(4)  # DRIVE_FAULT from the statusword, its EMCY, the state change callback
 
 
-def run_both(cfg, platform, monkeypatch, cycles: int = 30) -> tuple[list[tuple], list[tuple]]:  # noqa: ANN001
+def run_both(cfg, platform, monkeypatch, cycles: int = 36) -> tuple[list[tuple], list[tuple]]:  # noqa: ANN001
     out = []
     for compiled in (False, True):
         rig = make_rig(cfg, platform, monkeypatch, compiled)
@@ -92,6 +93,17 @@ def run_both(cfg, platform, monkeypatch, cycles: int = 30) -> tuple[list[tuple],
                 volts = [0.5 * ((k + i) % 5 - 2) for i in range(6)]
                 if k == 15:
                     volts[3] = float("nan")  # counted, never on the wire
+                    volts[5] = float("-inf")
+                if k in (16, 19):
+                    volts[0], volts[2] = (1e6, -1e6) if k == 16 else (-40.0, 40.0)  # clamped to int16 mV
+                if k in (21, 22, 23):
+                    volts[1] = (0.0005, 0.0015, -0.0025)[k - 21]  # half-way mV: round() is half-even
+                if k == 10:
+                    rig.drives.quick_stop([2])
+                if k in (12, 28):
+                    rig.drives.enable([2, 4])
+                if k == 24:
+                    rig.drives.fault_reset([4])  # the reset edge, then disable, then enable again
                 step(rig, k, volts)
                 snaps.append(snapshot(rig))
             out.append(snaps)
@@ -109,6 +121,8 @@ def test_compiled_and_python_paths_give_the_same_feedback_events_and_health(cfg,
     assert not py[6][9] and py[-1][9]  # a cycle with a TPDO missing, and the usual cycle again
     h = py[-1][15]
     assert h.tpdo_duplicate[0] and h.tpdo_late[0] and h.malformed[0] and h.unknown_frames[0]  # every branch seen
+    assert h.nan_commands == 2 and all(s[12] == 0 for s in py)  # NaN and -inf counted; no send failed
+    assert len({s[16][2] for s in py}) > 3  # the RPDOs carried changing controlwords and voltages
 
 
 @needs_c

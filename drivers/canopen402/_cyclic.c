@@ -10,6 +10,7 @@
 #define PY_SSIZE_T_CLEAN
 #include <Python.h>
 #include <errno.h>
+#include <math.h>
 #include <poll.h>
 #include <stdint.h>
 #include <string.h>
@@ -174,7 +175,85 @@ static PyObject *read_frames(PyObject *self, PyObject *args) {
     }
 }
 
+/* write(ctx, volts) -> (failed bitmask, non-finite count)
+ * LegDrives.write's per-leg loop and sends: the controlword from the target and the state (or the fault
+ * reset edge), the voltage in mV rounded half-even as Python's round() and clamped to int16, 0 for a
+ * non-finite volt or a drive not to be enabled; packed in place into each RPDO frame, then sent.
+ * ctx: (target, reset, last_cw, state, cw_table, ENABLED, frames, fds, CW_FAULT_RESET, CW_DISABLE_VOLTAGE) */
+static PyObject *write_rpdos(PyObject *self, PyObject *args) {
+    PyObject *ctx, *volts;
+    if (!PyArg_ParseTuple(args, "O!O", &PyTuple_Type, &ctx, &volts)) return NULL;
+    if (PyTuple_GET_SIZE(ctx) != 10) {
+        PyErr_SetString(PyExc_ValueError, "write: ctx has 10 items");
+        return NULL;
+    }
+    PyObject *target = PyTuple_GET_ITEM(ctx, 0), *reset = PyTuple_GET_ITEM(ctx, 1), *last = PyTuple_GET_ITEM(ctx, 2);
+    PyObject *state = PyTuple_GET_ITEM(ctx, 3), *table = PyTuple_GET_ITEM(ctx, 4), *enabled = PyTuple_GET_ITEM(ctx, 5);
+    PyObject *frames = PyTuple_GET_ITEM(ctx, 6), *fds = PyTuple_GET_ITEM(ctx, 7);
+    long cw_reset = PyLong_AsLong(PyTuple_GET_ITEM(ctx, 8)), cw_disable = PyLong_AsLong(PyTuple_GET_ITEM(ctx, 9));
+    Py_ssize_t n = PyTuple_GET_SIZE(frames);
+    if (n > 62 || PyTuple_GET_SIZE(fds) != n) {
+        PyErr_SetString(PyExc_ValueError, "write: frames and fds differ (or more than 62)");
+        return NULL;
+    }
+    long nan = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        PyObject *t = PyList_GET_ITEM(target, i);
+        long cw;
+        if (PyList_GET_ITEM(reset, i) == Py_True) {
+            long prev = PyLong_AsLong(PyList_GET_ITEM(last, i));
+            if (prev & cw_reset) {
+                cw = cw_disable; /* give the drive a rising edge next time */
+            } else {
+                cw = cw_reset;
+                Py_INCREF(Py_False);
+                PyList_SetItem(reset, i, Py_False);
+            }
+        } else {
+            Py_ssize_t ti = PyNumber_AsSsize_t(t, NULL), si = PyNumber_AsSsize_t(PyList_GET_ITEM(state, i), NULL);
+            if (PyErr_Occurred()) return NULL;
+            PyObject *row = PyTuple_GetItem(table, ti);
+            PyObject *c = row == NULL ? NULL : PyTuple_GetItem(row, si);
+            if (c == NULL) return NULL;
+            cw = PyLong_AsLong(c);
+        }
+        long mv = 0;
+        if (t == enabled) {
+            PyObject *vo = PySequence_GetItem(volts, i);
+            if (vo == NULL) return NULL;
+            double v = PyFloat_AsDouble(vo);
+            Py_DECREF(vo);
+            if (v == -1.0 && PyErr_Occurred()) return NULL;
+            if (!isfinite(v)) {
+                nan++; /* NaN or +-inf from upstream: never on the wire */
+            } else {
+                double r = nearbyint(v * 1000.0); /* round half to even, as round() */
+                mv = r > 32767.0 ? 32767 : r < -32768.0 ? -32768 : (long)r;
+            }
+        }
+        PyObject *f = PyTuple_GET_ITEM(frames, i);
+        if (!PyByteArray_Check(f) || PyByteArray_GET_SIZE(f) < FRAME_SIZE) {
+            PyErr_SetString(PyExc_TypeError, "write: frames are 16-byte bytearrays");
+            return NULL;
+        }
+        unsigned char *p = (unsigned char *)PyByteArray_AS_STRING(f);
+        uint16_t cw16 = (uint16_t)cw;
+        int16_t mv16 = (int16_t)mv;
+        memcpy(p + 8, &cw16, 2); /* "<Hh" on a little-endian host */
+        memcpy(p + 10, &mv16, 2);
+        if (list_set(last, i, PyLong_FromLong(cw)) < 0) return NULL;
+    }
+    unsigned long long failed = 0;
+    for (Py_ssize_t i = 0; i < n; i++) {
+        int fd = (int)PyLong_AsLong(PyTuple_GET_ITEM(fds, i));
+        if (send(fd, PyByteArray_AS_STRING(PyTuple_GET_ITEM(frames, i)), FRAME_SIZE, MSG_DONTWAIT) != FRAME_SIZE)
+            failed |= 1ULL << i;
+    }
+    return Py_BuildValue("(Kl)", failed, nan);
+}
+
 static PyMethodDef methods[] = {
+    {"write", write_rpdos, METH_VARARGS, "write(ctx, volts) -> (bitmask of the sends that failed, non-finite count)"},
     {"send_each", send_each, METH_VARARGS, "send_each(fds, frames) -> bitmask of the sends that failed"},
     {"read", read_frames, METH_VARARGS, "read(ctx, late, pending) -> (pending, last_tpdo_ns or -1)"},
     {NULL, NULL, 0, NULL},

@@ -346,7 +346,10 @@ class LegDrives:
                 return None, ()
             fds.append(owner.fileno())
             guards.append((ep, send))
-        self._c_rpdo = (tuple(fds[self._bus_of[i]] for i in range(self.n)), tuple(self._rpdo_frames))
+        # write's state, these very lists (_reset_cycle_state and start() replace them: this is rebuilt after)
+        self._c_write = (self._target, self._reset_pending, self._last_cw, self.fb.state, _CW, _ENABLED,
+                         tuple(self._rpdo_frames), tuple(fds[self._bus_of[i]] for i in range(self.n)),
+                         CW_FAULT_RESET, CW_DISABLE_VOLTAGE)
         self._c_sync = tuple(self._sync_frame for _ in fds)
         return tuple(fds), tuple(guards)
 
@@ -406,6 +409,7 @@ class LegDrives:
         self._reset_cycle_state()
         self._target = [Target.ENABLED if enable else Target.DISABLED] * self.n
         self._last_cw = [_CW[Target.ENABLED][State402.OPERATION_ENABLED] if enable else CW_DISABLE_VOLTAGE] * self.n
+        self._c_ctx = self._compiled_ctx()  # the compiled path writes these new lists
         self.started = True
 
     def _where(self, leg: int) -> str:
@@ -617,7 +621,18 @@ class LegDrives:
         states = self.fb.state
         target, reset, last = self._target, self._reset_pending, self._last_cw
         frames, bus_of, eps, tx_fault = self._rpdo_frames, self._bus_of, self.endpoints, self._tx_fault
-        compiled = self._c_ctx is not None and self._c_sends() is not None
+        if self._c_ctx is not None and self._c_sends() is not None:
+            failed, nan = _compiled.write(self._c_write, volts)  # type: ignore[union-attr]
+            self._nan += nan
+            if failed or True in tx_fault:
+                for i in range(self.n):
+                    b = bus_of[i]
+                    if failed >> i & 1:
+                        self._tx_failed(b)
+                    elif tx_fault[b]:
+                        tx_fault[b] = False
+            self._wrote = True
+            return
         for i in range(self.n):
             t = target[i]
             if reset[i]:
@@ -642,8 +657,6 @@ class LegDrives:
             frame = frames[i]
             _pack_rpdo(frame, 8, cw, mv)  # in place, behind the frame's head
             last[i] = cw
-            if compiled:
-                continue  # all six sent below in one call, their outcomes taken in the same order
             b = bus_of[i]
             try:  # _send inlined, as in send_sync
                 eps[b].send(frame)
@@ -652,15 +665,6 @@ class LegDrives:
             else:
                 if tx_fault[b]:
                     tx_fault[b] = False
-        if compiled:
-            failed = _compiled.send_each(*self._c_rpdo)  # type: ignore[union-attr]
-            if failed or True in tx_fault:
-                for i in range(self.n):
-                    b = bus_of[i]
-                    if failed >> i & 1:
-                        self._tx_failed(b)
-                    elif tx_fault[b]:
-                        tx_fault[b] = False
         self._wrote = True
 
     def quick_stop(self, legs: Sequence[int] | None = None) -> None:
