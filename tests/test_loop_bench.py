@@ -31,6 +31,11 @@ def test_loop_bench_reports_the_cycle_and_the_host_reference() -> None:
     if os.geteuid() == 0:
         assert "SCHED_FIFO priority" in f["cycle_realtime_settings"], f["cycle_realtime_settings"]
     assert os.sched_getscheduler(0) == os.SCHED_OTHER  # and given back afterwards
+    from drivers.canopen402 import driver
+
+    # the cyclic CAN path the figures are of: compiled when the extension is built and not turned off
+    pure = driver._compiled is None or os.environ.get("RTCONTROL_CAN_PURE_PYTHON") == "1"
+    assert f["cycle_can_path"] == ("python" if pure else "compiled")
 
 
 def test_io_floor_run_makes_the_law_free_and_still_cycles_the_io(monkeypatch) -> None:  # noqa: ANN001

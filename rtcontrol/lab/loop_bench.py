@@ -67,6 +67,7 @@ def running_loop(cycles: int, config_dir: Path, applied: list[str] | None = None
             report = host.apply()
             if applied is not None:
                 applied[:] = report.applied or ["none (not permitted: " + "; ".join(report.warnings) + ")"]
+                applied.append("compiled" if getattr(loop.dev.drives.inner, "_c_ctx", None) is not None else "python")
             # as run_wallclock does against the real clock: the e-stop board's writes on their thread
             estop = loop.dev.estop
             off_cycle = getattr(estop, "writes_off_cycle", None)
@@ -102,7 +103,9 @@ def bench(cycles: int = 6000, config_dir: Path = CONFIG_DIR) -> dict[str, float]
     out: dict[str, float | str] = dict(_whole_cycle(cycles, config_dir, applied))
     out.update(_per_part(cycles, config_dir))
     out.update(_io_floor(cycles, config_dir))
-    out["cycle_realtime_settings"] = ", ".join(applied)
+    # which cyclic CAN path the driver ran: compiled (drivers/canopen402/_cyclic.c) or pure Python
+    out["cycle_can_path"] = applied[-1] if applied and applied[-1] in ("compiled", "python") else "unknown"
+    out["cycle_realtime_settings"] = ", ".join(a for a in applied if a not in ("compiled", "python"))
     return out  # type: ignore[return-value]
 
 
