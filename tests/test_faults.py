@@ -136,6 +136,8 @@ def test_delayed_tpdos_arrive_late_and_lost_ones_fault_the_leg() -> None:
             rig.step()
         events = rig.drives.drain_events()
         assert [(e.leg, e.kind) for e in events] == [(4, FaultKind.TPDO_MISSING)]
+        # the event carries the limit it is about, so the fault reads "3 vs limit 3", not "vs limit 0"
+        assert (events[0].code, events[0].limit) == (3, rig.drives.cfg.tpdo_missing_limit) == (3, 3)
     finally:
         rig.close()
 

@@ -143,6 +143,7 @@ class DriveEvent:
     leg: int  # 0..5, or -1 for a bus-wide event
     kind: DriveEventKind
     code: int = 0  # EMCY code, statusword, NMT state or bus index, by kind
+    limit: int = 0  # the configured limit the event is about (TPDO_MISSING: tpdo_missing_limit), else 0
 
 
 @dataclass(frozen=True, slots=True)
@@ -602,7 +603,7 @@ class LegDrives:
                 self._missing[i] += 1
                 consec[i] += 1
                 if consec[i] == limit:
-                    self.events.append(DriveEvent(cycle, i, DriveEventKind.TPDO_MISSING, consec[i]))
+                    self.events.append(DriveEvent(cycle, i, DriveEventKind.TPDO_MISSING, consec[i], limit))
             if hb[i] and not lost[i] and now - hb[i] > hb_timeout:
                 lost[i] = True
                 self.events.append(DriveEvent(cycle, i, DriveEventKind.HEARTBEAT_LOST))

@@ -69,6 +69,8 @@ class DriveEvent(Protocol):
     def kind(self) -> Hashable: ...  # the driver's own kind: Devices.drive_faults maps it
     @property
     def code(self) -> int: ...
+    @property
+    def limit(self) -> int: ...  # the configured limit it is about (missed TPDOs in a row), 0 if none
 
 
 class LegDrivesPort(Protocol):

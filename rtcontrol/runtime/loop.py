@@ -308,7 +308,7 @@ class ControlLoop:
         if self._software_estop:
             sup.trip(FaultKind.ESTOP_SOFTWARE, k, 1.0, 0.0)
         for ev in drives.drain_events():  # rare: a dict lookup per event
-            sup.trip(self._drive_faults.get(ev.kind, FaultKind.DRIVE_FAULT), k, float(ev.code), 0.0, ev.leg)
+            sup.trip(self._drive_faults.get(ev.kind, FaultKind.DRIVE_FAULT), k, float(ev.code), float(ev.limit), ev.leg)
         energised = sup.state in _ENERGISED
         if energised:
             if ft.fault == FT_STATUS:
