@@ -26,7 +26,8 @@ negative fz). Times are simulated plant time, so schedules are deterministic in 
 
 CAN loss/delay for one drive is a `DriveFrameGate` put in place of that emulated drive's bus
 object (EmulatedDrive.bus, which only its own cyclic/heartbeat/EMCY frames go through; SDO
-answers use the network and are never touched). Delays are quantised to the control period: a
+answers use the network and are never touched), and of its raw TPDO send on the frame path
+(EmulatedDrive.send_frame, DriveEmulator.use_frames). Delays are quantised to the control period: a
 held frame reaches the bus at the end of the last cycle before its due time (the injector hooks
 the simulator's after-RPDO step), so the controller drains it as late at the next SYNC, as it
 would a frame delayed on the wire past its collect deadline.
@@ -43,6 +44,7 @@ from typing import Any
 import can
 
 from drivers.canopen402 import codecs as cc
+from drivers.canopen402.rawframes import HEAD, to_message
 from hil_sim.contact import ContactObject, ContactSet
 from hil_sim.fault_schema import FRAME_CLASSES, KINDS, Fault, load_faults, parse_faults
 
@@ -73,6 +75,7 @@ class DriveFrameGate:
         self.held: list[tuple[float, can.Message]] = []
         self.dropped = 0
         self.delayed = 0
+        self.frame_out: Callable[[bytearray], None] | None = None  # the drive's raw send it stands in front of
 
     def add(self, cobs: frozenset[int], *, delay_s: float = 0.0, frames: int | None = None) -> None:
         self.rules.append(_Rule(cobs, delay_s, frames))
@@ -83,20 +86,32 @@ class DriveFrameGate:
 
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.release()
-        cid = msg.arbitration_id
+        if not self._taken(msg.arbitration_id, lambda: msg):
+            self.bus.send(msg, timeout)
+
+    def send_frame(self, frame: bytearray) -> None:
+        """The drive's raw TPDO send (the frame path), gated as `send` is; what passes goes to `frame_out`."""
+        self.release()
+        if not self._taken(HEAD.unpack_from(frame, 0)[0], lambda: to_message(frame)):
+            assert self.frame_out is not None
+            self.frame_out(frame)
+
+    def _taken(self, cid: int, message: Callable[[], can.Message]) -> bool:
+        """Whether a rule drops or holds this frame (held: a copy, released through `bus.send`)."""
         for rule in self.rules:
             if cid in rule.cobs and (rule.remaining is None or rule.remaining > 0):
                 if rule.remaining is not None:
                     rule.remaining -= 1
                 if rule.delay_s > 0:
+                    msg = message()
                     copy = can.Message(arbitration_id=cid, data=bytes(msg.data), is_extended_id=msg.is_extended_id)
                     self.held.append((self.clock_s() + rule.delay_s, copy))
                     self.delayed += 1
                 else:
                     self.dropped += 1
                 self.rules = [r for r in self.rules if r.remaining is None or r.remaining > 0]
-                return
-        self.bus.send(msg, timeout)
+                return True
+        return False
 
     def release(self, until_s: float | None = None) -> None:
         """Send the held frames due by `until_s` (default: now)."""
@@ -245,6 +260,9 @@ class FaultInjector:
             drive = self.sim.drives.by_leg[leg]
             gate = DriveFrameGate(drive.bus, self.sim.clock.seconds)
             drive.bus = gate
+            if drive.send_frame is not None:  # the frame path: its TPDOs do not go through drive.bus
+                gate.frame_out = drive.send_frame
+                drive.send_frame = gate.send_frame
             self.gates[leg] = gate
         return gate
 
@@ -281,7 +299,10 @@ class FaultInjector:
     def restore(self) -> None:
         """Take the gates out again (each drive gets its own bus back)."""
         for leg, gate in self.gates.items():
-            self.sim.drives.by_leg[leg].bus = gate.bus
+            drive = self.sim.drives.by_leg[leg]
+            drive.bus = gate.bus
+            if gate.frame_out is not None:
+                drive.send_frame = gate.frame_out
         if self.gates:
             del self.sim.after_write  # the instance's hook; the class method again
         self.gates.clear()

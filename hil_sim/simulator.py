@@ -8,11 +8,19 @@ wall-clock mode the same emulators run their own threads (`start_free_running`).
 
 The wire is real everywhere except CAN in one process, which uses an in-process python-can bus
 (`virtual`, or the leaner `inproc` when available); across processes it is SocketCAN.
+
+`raw_frames` (the embedded simulator in wall clock): the drives' cyclic frames on the raw path
+`hil-sim serve` uses (hil_sim.wire.FrameBus, DriveEmulator.use_frames: SYNC and RPDOs read as
+16-byte frames, TPDOs packed in place), the CAN log recorded as packed frames and written at its
+end (hil_sim.frame_log), so the step inline in the controller's cycle costs what the plant and the
+system calls cost. Lockstep keeps the python-can Message path it always had (its telemetry and
+can.log unchanged).
 """
 
 from __future__ import annotations
 
 import contextlib
+import copy
 import dataclasses
 import itertools
 import time
@@ -28,6 +36,7 @@ from drivers.canopen402.config import CanConfig
 from hil_sim.contact import parse_environment
 from hil_sim.drive_emulator import DriveEmulator
 from hil_sim.estop_emulator import EStopEmulator
+from hil_sim.frame_log import FrameRecorder, RecordingFrameBus
 from hil_sim.haptic_emulator import HapticEmulator
 from hil_sim.netft_emulator import NetFTEmulator
 from hil_sim.plant import StewartPlant, load_simulation
@@ -81,8 +90,12 @@ class Simulator:
         environment_file: str = "<experiment>",
         haptic: bool = False,
         wrap_bus: Callable[[Any, Any], Any] | None = None,
+        raw_frames: bool = False,
     ) -> None:
-        """`wrap_bus(bus, bus_config)`: what the drives talk through instead of each opened bus (hil_sim.wire)."""
+        """`wrap_bus(bus, bus_config)`: what the drives talk through instead of each opened bus (hil_sim.wire).
+
+        `raw_frames`: the cyclic frames raw (see the module doc); with no `wrap_bus`, each bus a RecordingFrameBus.
+        """
         platform, physics, sim_section = load_simulation(platform_yaml)
         self.platform = platform
         self.period_s = period_s
@@ -104,8 +117,13 @@ class Simulator:
         buses = None
         if wrap_bus is not None:
             buses = [wrap_bus(open_bus(b), b) for b in can_cfg.buses]
+        elif raw_frames:
+            buses = [RecordingFrameBus(open_bus(b), i) for i, b in enumerate(can_cfg.buses)]
         self.drives = DriveEmulator.from_config(can_cfg, self.plant, platform, period_s, clock=self.clock.seconds,
                                                 buses=buses)
+        if raw_frames:
+            self.drives.use_frames()
+            self.warm_up()
         ft_cfg = device_config.ft
         cpf = ft_cfg.counts_per_force or 1_000_000.0
         cpt = ft_cfg.counts_per_torque or 1_000_000.0
@@ -123,10 +141,17 @@ class Simulator:
         self.ft_sent = False  # whether the last after_sync() put an F/T record on the wire
         self._can_log: Any = None
         self._log_buses: list[Any] = []
+        self._recorder: FrameRecorder | None = None  # raw_frames: the CAN log's frames, written at its end
         self.steps = 0
         self.events: list[tuple[float, Callable[[], None], str]] = []
         self._boards_threaded = False
         self._prepared_wrench: list[float] | None = None  # serve_wall_clock: the next SYNC's sensor sample
+
+    def warm_up(self) -> None:
+        """Load the compiled plant (numba's cache) now, on a copy: in wall clock the first cycles must not wait
+        for it (~0.3-3 s measured, one long overrun at cycle 2 of every wall-clock drill)."""
+        if getattr(self.plant, "compiled", False):
+            copy.deepcopy(self.plant).advance(self.period_s)
 
     # --- the addresses the controller's drivers must use ---------------------------------------
     def device_config(self, base: Any) -> Any:
@@ -233,12 +258,16 @@ class Simulator:
 
         In-process, the drive emulator's own buses echo its frames back (receive_own_messages) and
         its tap logs everything it reads: the controller's sends then feed one receiver, not two.
-        Other interfaces get a listening bus per channel.
+        Other interfaces get a listening bus per channel. The raw frame path (RecordingFrameBus) records
+        packed frames in the step and writes them at stop_can_log (hil_sim.frame_log).
         """
-        self._log_t0 = self.clock.seconds()
         self._can_log = can.Logger(str(path))
         buses = self.drives.buses
-        if all(isinstance(b, InprocBus) for b in buses):
+        if buses and all(isinstance(b, RecordingFrameBus) for b in buses):
+            self._recorder = FrameRecorder(self.clock.seconds)
+            for b in buses:
+                b.recorder = self._recorder
+        elif all(isinstance(b, InprocBus) for b in buses):
             for b in buses:
                 b.receive_own_messages = True
             self.drives.tap = self._log_frame
@@ -261,6 +290,12 @@ class Simulator:
 
     def stop_can_log(self) -> None:
         if self._can_log is not None:
+            if self._recorder is not None:
+                self.drives.poll()  # what the controller sent since the last step
+                for b in self.drives.buses:
+                    b.recorder = None
+                self._recorder.write(self._can_log, [b.name for b in self.can_config.buses])
+                self._recorder = None
             if self.drives.tap is not None:
                 self.drives.poll()  # what the controller sent since the last step
                 self.drives.tap = None

@@ -54,8 +54,10 @@ class SimSession:
         self.clock = SteppedClock(start_ns=LOCKSTEP_START_NS) if lockstep else MonotonicClock()
         self.simulator: Simulator | None = None
         if remote_info is None:
+            # wall clock: the cyclic frames raw, as `hil-sim serve` has them (the step runs inside the cycle)
             self.simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=self.clock,
-                                       environment_file=s.experiment.file, haptic=s.experiment.source == "haptic")
+                                       environment_file=s.experiment.file, haptic=s.experiment.source == "haptic",
+                                       raw_frames=not lockstep)
         self.loop: ControlLoop | None = None
         self.opened: OpenDevices | None = None
         try:

@@ -1,23 +1,29 @@
 """What the wire and the plant show during a drill, watched from outside the controller.
 
 An independent listener on every CAN channel times the first cycle whose six RPDOs all carry the
-quick-stop controlword and the controller's heartbeats; a hook on the plant's amplifier input times
-the instant the last amplifier turns off (relay and drive state machine alike); the legs' speeds say
-when the platform has stopped.
+quick-stop controlword and the controller's heartbeats (reading raw 16-byte frames where the bus has
+the frame path, inproc: its reads run inside the drill's cycle at 1 kHz, ~15 frames a cycle); a hook
+on the plant's amplifier input times the instant the last amplifier turns off (relay and drive state
+machine alike); the legs' speeds say when the platform has stopped.
 """
 
 from __future__ import annotations
 
 import math
+import socket
+import struct
 import time
 
 from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
+from drivers.canopen402.rawframes import CAN_EFF_FLAG, CAN_ERR_FLAG, CAN_RTR_FLAG, FRAME, raw_endpoint
 from drivers.canopen402.statemachine import CW_QUICK_STOP
 from rtcontrol.runs.session import SimSession
 from rtcontrol.runs.sim.faults import Fault, Fired
 
 STILL_M_PER_S = 1e-3  # "platform speed < 1 mm/s": every leg slower than this
+_STAMP = struct.Struct("=d")  # inproc's datagram: the frame, then the sender's time.time() (drivers.canbus_inproc)
+_FLAGS = CAN_EFF_FLAG | CAN_RTR_FLAG | CAN_ERR_FLAG
 
 
 class Observer:
@@ -30,6 +36,8 @@ class Observer:
         self.lockstep = lockstep
         cfg = self.sim.can_config
         self.buses: list = []  # listen(): opened once the session is armed
+        self._raw: list[socket.socket] = []  # their frame path's sockets (inproc); the others are read as Messages
+        self._rxbuf = bytearray(FRAME.size + _STAMP.size)
         self.rpdo_cobs = {cc.COB_RPDO1 + d.node_id for d in cfg.drives}
         self.ctrl_hb_cob = cc.COB_HEARTBEAT + cfg.controller_node_id
         self._offset_ns = time.time_ns() - time.monotonic_ns()  # frame stamps are time.time() at send
@@ -57,6 +65,10 @@ class Observer:
         as Messages in the first drill cycle took ~50 ms at 1 kHz (a REALTIME_STALL at cycle ~211)."""
         if not self.buses:
             self.buses = [open_bus(b) for b in self.sim.can_config.buses]
+            for bus in self.buses:
+                rx = raw_endpoint(bus).rx if callable(getattr(bus, "raw_endpoint", None)) else None
+                if isinstance(rx, socket.socket):
+                    self._raw.append(rx)
 
     def _set_enabled(self, leg: int, enabled: bool) -> None:
         self._real_set_enabled(leg, enabled)
@@ -82,19 +94,45 @@ class Observer:
     def tick(self) -> None:
         """After each cycle: read the wire, check the speeds."""
         now = self.sim.clock.ns()
-        for bus in self.buses:
-            while (msg := bus.recv(0.0)) is not None:
-                cid = msg.arbitration_id
-                stamp = now if self.lockstep else int(msg.timestamp * 1e9) - self._offset_ns
-                if cid in self.rpdo_cobs:
-                    self._cw[cid] = msg.data[0] | msg.data[1] << 8
-                    if (self.input is not None and self.qs_ns is None and len(self._cw) == len(self.rpdo_cobs)
-                            and all(cw == CW_QUICK_STOP for cw in self._cw.values())):
-                        self.qs_ns = max(stamp, self.input.clock_ns)
-                        self.qs_cycle = self.loop.cycle
-                elif cid == self.ctrl_hb_cob:
-                    self.last_ctrl_hb_ns = stamp
+        if self._raw:
+            self._read_raw(now)
+        else:
+            for bus in self.buses:
+                while (msg := bus.recv(0.0)) is not None:
+                    if not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
+                        self._frame(msg.arbitration_id, msg.data, msg.timestamp, now)
         self.check_speed(now, self.qs_ns is not None)
+
+    def _read_raw(self, now: int) -> None:
+        buf, unpack, stamp_of = self._rxbuf, FRAME.unpack_from, _STAMP.unpack_from
+        for rx in self._raw:
+            while True:
+                try:
+                    n = rx.recv_into(buf)
+                except BlockingIOError:
+                    break
+                if n < FRAME.size:
+                    continue
+                cid, dlc, data = unpack(buf, 0)
+                if cid & _FLAGS:
+                    continue
+                # one receiver only gets the bare frame (inproc's fast send): stamped as read
+                ts = stamp_of(buf, FRAME.size)[0] if n >= FRAME.size + _STAMP.size else time.time()
+                self._frame(cid, data[: min(dlc, 8)], ts, now)
+
+    def _frame(self, cid: int, data: bytes | bytearray, timestamp: float, now: int) -> None:
+        """One standard data frame seen on the wire (`timestamp`: its send, time.time()'s clock)."""
+        stamp = now if self.lockstep else int(timestamp * 1e9) - self._offset_ns
+        if cid in self.rpdo_cobs:
+            if len(data) < 2:
+                return
+            self._cw[cid] = data[0] | data[1] << 8
+            if (self.input is not None and self.qs_ns is None and len(self._cw) == len(self.rpdo_cobs)
+                    and all(cw == CW_QUICK_STOP for cw in self._cw.values())):
+                self.qs_ns = max(stamp, self.input.clock_ns)
+                self.qs_cycle = self.loop.cycle
+        elif cid == self.ctrl_hb_cob:
+            self.last_ctrl_hb_ns = stamp
 
     def check_speed(self, now: int, stopping: bool) -> None:
         """Stopped = every leg has been below 1 mm/s at least once since the stop began (the last
