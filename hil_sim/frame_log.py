@@ -17,10 +17,12 @@ from collections.abc import Callable, Iterator, Sequence
 
 import can
 
+from drivers.canbus_inproc import InprocRawEndpoint
 from drivers.canopen402.rawframes import FRAME_SIZE, pack_message, to_message
 from hil_sim.wire import FrameBus
 
 RECORD = struct.Struct(f"=dBB{FRAME_SIZE}s")  # the simulator's clock (s), bus index, 1 = from the controller, frame
+_HEAD = struct.Struct("=dBB")  # RECORD without its frame (add appends the frame's bytes after it)
 _SEND_ERRORS = (OSError, can.CanError)  # as hil_sim.wire: a real drive drops a frame it cannot queue
 
 
@@ -30,10 +32,13 @@ class FrameRecorder:
     def __init__(self, clock: Callable[[], float]) -> None:
         self.clock = clock
         self.data = bytearray()
-        self._pack = RECORD.pack
+        self._pack = _HEAD.pack
 
     def add(self, bus: int, received: bool, frame: bytes | bytearray) -> None:
-        self.data += self._pack(self.clock(), bus, received, bytes(frame))
+        """Append one frame (exactly FRAME_SIZE bytes: the frame path's buffers)."""
+        data = self.data
+        data += self._pack(self.clock(), bus, received)
+        data += frame
 
     def __len__(self) -> int:
         return len(self.data) // RECORD.size
@@ -62,6 +67,25 @@ class RecordingFrameBus(FrameBus):
         super().__init__(bus)
         self.index = index
         self.recorder: FrameRecorder | None = None
+        # inproc's socket carries frames only (16 bytes and the sender's stamp, truncated away): one recv_into,
+        # without the ancillary buffer FrameBus asks for the kernel's send stamp (which only the wire model uses)
+        ep = self.endpoint
+        self._rx_into = ep.rx.recv_into if isinstance(ep, InprocRawEndpoint) else None
+
+    def recv_frame(self) -> bool:
+        rx_into = self._rx_into
+        if rx_into is None:
+            return super().recv_frame()
+        buf = self.frame
+        try:
+            rx_into(buf, FRAME_SIZE)
+        except BlockingIOError:
+            return False
+        self.stamp = None
+        rec = self.recorder
+        if rec is not None:
+            rec.add(self.index, True, buf)
+        return True
 
     def _received(self, buf: bytearray, stamp: float | None) -> None:
         rec = self.recorder
