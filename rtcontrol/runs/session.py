@@ -39,8 +39,13 @@ class SimSession:
     """
 
     def __init__(self, s: Setup, folder: Path | None = None, *, lockstep: bool = True,
-                 telemetry: bool = True, progress=None, remote_info: dict | None = None) -> None:  # noqa: ANN001
-        """`remote_info`: addresses of a simulator in another process (`hil-sim serve --info`); else embedded."""
+                 telemetry: bool = True, progress=None, remote_info: dict | None = None,  # noqa: ANN001
+                 raw_frames: bool | None = None) -> None:
+        """`remote_info`: addresses of a simulator in another process (`hil-sim serve --info`); else embedded.
+
+        `raw_frames`: the embedded simulator's cyclic frames on the raw path (hil_sim.simulator); default in
+        wall clock only (lockstep keeps the Message path; a test runs lockstep on both to compare them).
+        """
         self.setup = s
         dt = s.law.dt
         self.ring: TelemetryRing | None = None
@@ -57,7 +62,7 @@ class SimSession:
             # wall clock: the cyclic frames raw, as `hil-sim serve` has them (the step runs inside the cycle)
             self.simulator = Simulator(s.platform_file, s.devices, s.experiment.environment, dt, clock=self.clock,
                                        environment_file=s.experiment.file, haptic=s.experiment.source == "haptic",
-                                       raw_frames=not lockstep)
+                                       raw_frames=not lockstep if raw_frames is None else raw_frames)
         self.loop: ControlLoop | None = None
         self.opened: OpenDevices | None = None
         try:
