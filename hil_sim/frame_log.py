@@ -67,6 +67,9 @@ class RecordingFrameBus(FrameBus):
         super().__init__(bus)
         self.index = index
         self.recorder: FrameRecorder | None = None
+        # sees every frame read from the controller, as the drives read it (a drill's observer: the drives' side
+        # of the wire, with no listener of its own on the channel to feed)
+        self.watch: Callable[[int, bytearray], None] | None = None
         # inproc's socket carries frames only (16 bytes and the sender's stamp, truncated away): one recv_into,
         # without the ancillary buffer FrameBus asks for the kernel's send stamp (which only the wire model uses)
         ep = self.endpoint
@@ -82,15 +85,16 @@ class RecordingFrameBus(FrameBus):
         except BlockingIOError:
             return False
         self.stamp = None
-        rec = self.recorder
-        if rec is not None:
-            rec.add(self.index, True, buf)
+        self._received(buf, None)
         return True
 
     def _received(self, buf: bytearray, stamp: float | None) -> None:
         rec = self.recorder
         if rec is not None:
             rec.add(self.index, True, buf)
+        watch = self.watch
+        if watch is not None:
+            watch(self.index, buf)
 
     def send_frame(self, frame: bytearray) -> None:
         try:

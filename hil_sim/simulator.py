@@ -274,6 +274,16 @@ class Simulator:
         else:
             self._log_buses = [open_bus(b) for b in self.can_config.buses]
 
+    def watch_frames(self, watch: Callable[[int, bytearray], None] | None) -> bool:
+        """On the raw frame path: `watch(bus index, frame)` sees every frame from the controller as the drives
+        read it (None: no more). False (nothing set) on the Message path."""
+        buses = self.drives.buses
+        if not buses or not all(isinstance(b, RecordingFrameBus) for b in buses):
+            return False
+        for b in buses:
+            b.watch = watch
+        return True
+
     def _log_frame(self, b: int, msg: Any) -> None:  # noqa: ANN401 - can.Message
         # the frame is this receiver's own copy (inproc): stamp it with simulated time, as the drain does
         msg.timestamp = self.clock.seconds()

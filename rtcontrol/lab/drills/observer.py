@@ -1,10 +1,15 @@
 """What the wire and the plant show during a drill, watched from outside the controller.
 
 An independent listener on every CAN channel times the first cycle whose six RPDOs all carry the
-quick-stop controlword and the controller's heartbeats (reading raw 16-byte frames where the bus has
-the frame path, inproc: its reads run inside the drill's cycle at 1 kHz, ~15 frames a cycle); a hook
-on the plant's amplifier input times the instant the last amplifier turns off (relay and drive state
-machine alike); the legs' speeds say when the platform has stopped.
+quick-stop controlword and the controller's heartbeats; a hook on the plant's amplifier input times
+the instant the last amplifier turns off (relay and drive state machine alike); the legs' speeds say
+when the platform has stopped.
+
+The listener: in wall clock, where the embedded simulator's buses are on the raw frame path
+(hil_sim.frame_log.RecordingFrameBus), it is the drives' side of the wire, each controller frame seen
+as a drive reads it (stamped then, on the simulator's clock: right after the controller's write, as the
+simulator steps inline); a bus of its own on each channel would cost the 1 kHz cycle ~15 frame reads
+and every sender a copy per frame. In lockstep (the Message path) it is a bus of its own per channel.
 """
 
 from __future__ import annotations
@@ -37,6 +42,7 @@ class Observer:
         cfg = self.sim.can_config
         self.buses: list = []  # listen(): opened once the session is armed
         self._raw: list[socket.socket] = []  # their frame path's sockets (inproc); the others are read as Messages
+        self._watched = False  # or the simulator's own buses (the raw frame path), watched as the drives read
         self._rxbuf = bytearray(FRAME.size + _STAMP.size)
         self.rpdo_cobs = {cc.COB_RPDO1 + d.node_id for d in cfg.drives}
         self.ctrl_hb_cob = cc.COB_HEARTBEAT + cfg.controller_node_id
@@ -63,12 +69,22 @@ class Observer:
         """Open the listener on every channel. After the session's start-up, not before: what the start-up
         put on the wire (SDO, ~hundreds of cycles of arming) is not the drill's, and reading that backlog
         as Messages in the first drill cycle took ~50 ms at 1 kHz (a REALTIME_STALL at cycle ~211)."""
-        if not self.buses:
-            self.buses = [open_bus(b) for b in self.sim.can_config.buses]
-            for bus in self.buses:
-                rx = raw_endpoint(bus).rx if callable(getattr(bus, "raw_endpoint", None)) else None
-                if isinstance(rx, socket.socket):
-                    self._raw.append(rx)
+        if self.buses or self._watched:
+            return
+        if self.sim.watch_frames(self._watch):
+            self._watched = True
+            return
+        self.buses = [open_bus(b) for b in self.sim.can_config.buses]
+        for bus in self.buses:
+            rx = raw_endpoint(bus).rx if callable(getattr(bus, "raw_endpoint", None)) else None
+            if isinstance(rx, socket.socket):
+                self._raw.append(rx)
+
+    def _watch(self, bus: int, buf: bytearray) -> None:
+        """A controller frame as a drive reads it (RecordingFrameBus.watch)."""
+        cid, dlc, data = FRAME.unpack_from(buf, 0)
+        if cid in self.rpdo_cobs or cid == self.ctrl_hb_cob:  # flagged ids never equal these
+            self._frame(cid, data[: min(dlc, 8)], self.sim.clock.ns())
 
     def _set_enabled(self, leg: int, enabled: bool) -> None:
         self._real_set_enabled(leg, enabled)
@@ -100,7 +116,7 @@ class Observer:
             for bus in self.buses:
                 while (msg := bus.recv(0.0)) is not None:
                     if not (msg.is_extended_id or msg.is_remote_frame or msg.is_error_frame):
-                        self._frame(msg.arbitration_id, msg.data, msg.timestamp, now)
+                        self._frame(msg.arbitration_id, msg.data, self._stamp(msg.timestamp, now))
         self.check_speed(now, self.qs_ns is not None)
 
     def _read_raw(self, now: int) -> None:
@@ -118,11 +134,14 @@ class Observer:
                     continue
                 # one receiver only gets the bare frame (inproc's fast send): stamped as read
                 ts = stamp_of(buf, FRAME.size)[0] if n >= FRAME.size + _STAMP.size else time.time()
-                self._frame(cid, data[: min(dlc, 8)], ts, now)
+                self._frame(cid, data[: min(dlc, 8)], self._stamp(ts, now))
 
-    def _frame(self, cid: int, data: bytes | bytearray, timestamp: float, now: int) -> None:
-        """One standard data frame seen on the wire (`timestamp`: its send, time.time()'s clock)."""
-        stamp = now if self.lockstep else int(timestamp * 1e9) - self._offset_ns
+    def _stamp(self, timestamp: float, now: int) -> int:
+        """A frame's send (`timestamp`, time.time()'s clock) on the simulator's clock (lockstep: this cycle's)."""
+        return now if self.lockstep else int(timestamp * 1e9) - self._offset_ns
+
+    def _frame(self, cid: int, data: bytes | bytearray, stamp: int) -> None:
+        """One standard data frame seen on the wire at `stamp` (the simulator's clock, ns)."""
         if cid in self.rpdo_cobs:
             if len(data) < 2:
                 return
@@ -154,6 +173,9 @@ class Observer:
 
     def close(self) -> None:
         self.sim.plant.set_amplifier_enabled = self._real_set_enabled
+        if self._watched:
+            self.sim.watch_frames(None)
+            self._watched = False
         for bus in self.buses:
             bus.shutdown()
 

@@ -1,6 +1,6 @@
 """What the embedded simulator's step costs inside the controller's cycle (`loop.foreign_us`), and the cycle's own.
 
-    python -m rtcontrol.runs.sim.step_bench [--cycles N] [--lockstep] [--json]
+    python -m rtcontrol.lab.drills.step_bench [--cycles N] [--lockstep] [--json]
 
 A session against the embedded simulator, armed, Fig 9 started (approach, contact, force control), then
 N cycles back to back (`loop.step()`, no sleeping between them: the cost, not the schedule). Wall clock
