@@ -121,6 +121,7 @@ class Simulator:
             buses = [RecordingFrameBus(open_bus(b), i) for i, b in enumerate(can_cfg.buses)]
         self.drives = DriveEmulator.from_config(can_cfg, self.plant, platform, period_s, clock=self.clock.seconds,
                                                 buses=buses)
+        self.raw_frames = raw_frames
         if raw_frames:
             self.drives.use_frames()
             self.warm_up()
@@ -246,9 +247,15 @@ class Simulator:
         self.steps += 1
 
     def after_write(self) -> None:
-        """The controller's RPDOs are on the bus: the drives latch them for the next SYNC."""
+        """The controller's RPDOs are on the bus: the drives latch them for the next SYNC.
+
+        On the raw frame path (wall clock) the e-stop board steps once a cycle, in after_sync: a CONTROL frame
+        the controller wrote this cycle is read there, and answered before the controller's next poll, as
+        when read here (its pty read costs the cycle ~10 us; lockstep keeps both steps, deterministic as before).
+        """
         self.drives.poll()
-        self.estop.step(self.clock.ns())
+        if not self.raw_frames:
+            self.estop.step(self.clock.ns())
         if self._log_buses:
             self._drain_can_log()
 

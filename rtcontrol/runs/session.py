@@ -40,11 +40,12 @@ class SimSession:
 
     def __init__(self, s: Setup, folder: Path | None = None, *, lockstep: bool = True,
                  telemetry: bool = True, progress=None, remote_info: dict | None = None,  # noqa: ANN001
-                 raw_frames: bool | None = None) -> None:
+                 raw_frames: bool | None = None, can_log: bool = True) -> None:
         """`remote_info`: addresses of a simulator in another process (`hil-sim serve --info`); else embedded.
 
         `raw_frames`: the embedded simulator's cyclic frames on the raw path (hil_sim.simulator); default in
         wall clock only (lockstep keeps the Message path; a test runs lockstep on both to compare them).
+        `can_log`: the embedded simulator records `folder`/can.log (off: a folder nobody keeps).
         """
         self.setup = s
         dt = s.law.dt
@@ -72,7 +73,7 @@ class SimSession:
                 self.devices = s.devices.with_addresses(remote_info)  # type: ignore[arg-type]
             if folder is not None:
                 write_resolved_config(folder, s, self.devices)
-                if self.simulator is not None:
+                if self.simulator is not None and can_log:
                     self.simulator.start_can_log(folder / "can.log")
             self.opened = opened = open_devices(
                 s.platform, self.devices, self.clock.ns, period_s=dt, haptic=s.experiment.source == "haptic",

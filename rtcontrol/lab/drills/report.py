@@ -121,6 +121,10 @@ def format_table(report: DrillReport) -> str:
                 f"{_f(r.get('input_to_qs_ms')):>7} {_f(r.get('qs_cycle_offset')):>4} {_f(r.get('qs_to_off_ms')):>8} "
                 f"{_f(r.get('input_to_off_ms')):>8} {_f(r.get('input_to_still_ms')):>9} "
                 f"{'ok' if r.get('reset') == 'ok' else 'FAIL':<5} {r['telemetry']}")
+        busy = r.get("cycle_busy_us")
+        if busy:  # wall clock: deadline -> the cycle's work done (controller, embedded simulator, observer)
+            lines.append(f"    cycle busy p50 {busy['p50']:g} / p99 {busy['p99']:g} / max {busy['max']:g} us "
+                         f"of {busy['period']:g}")
         if "qs_to_off_verdict" in r:  # wall clock: over the ms bound by the host's lateness, not the software's
             lines.append(f"    QS->off: {r['qs_to_off_verdict']}")
         for problem in r["failures"]:

@@ -45,18 +45,24 @@ class DrillRunner:
         self.setup_failed = False  # the fault was never injected: arming or the phase failed
         self.z_end = math.nan
         self._real_ft: Any = None  # the loop's F/T device while the NaN drill stands in for it
+        # wall clock: each cycle's busy time, from its deadline (its start) to the end of the drill's own check
+        # (wake-up, the controller, the embedded simulator's step, the observer): what the period leaves over
+        self.busy_ns: list[int] = []
 
     def cycles(self, seconds: float) -> int:
         return max(1, int(round(seconds / self.dt)))
 
     def run(self, seconds: float, until: Callable[[], bool] | None = None) -> int:
         obs = self.obs
+        loop = self.loop
+        busy, now = self.busy_ns, self.s.clock.ns
 
         def check() -> bool:
             obs.tick()
+            if not self.lockstep:
+                busy.append(now() - loop.deadline_ns)
             return until is not None and until()
 
-        loop = self.loop
         runner = loop.run_lockstep if self.lockstep else loop.run_wallclock
         return runner(self.cycles(seconds), until=check)
 
@@ -155,6 +161,15 @@ class DrillRunner:
         self.row.update(row)
         if problems:
             self.failures.append("reset: " + "; ".join(problems))
+
+    def busy_figures(self) -> dict[str, float] | None:
+        """Wall clock: p50 / p99 / max of the cycles' busy time (us; see busy_ns) and the period, or None."""
+        if not self.busy_ns:
+            return None
+        v = sorted(self.busy_ns)
+        p99 = v[min(len(v) - 1, int(0.99 * len(v)))]
+        return {"p50": round(v[len(v) // 2] / 1000, 1), "p99": round(p99 / 1000, 1), "max": round(v[-1] / 1000, 1),
+                "period": round(self.period_ns / 1000, 1)}
 
     # --- verdict ---------------------------------------------------------------------------------
     def _off_in_cycles(self, row: dict[str, Any], b: Bounds) -> bool:

@@ -33,20 +33,21 @@ WALLCLOCK_RATE_HZ = 1000.0
 
 def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True,
               realtime: bool = False, process_rate_hz: float = PROCESS_RATE_HZ,
-              can_interface: str = "auto") -> dict[str, Any]:
+              can_interface: str = "auto", can_log: bool = True) -> dict[str, Any]:
     """One drill in a fresh session; returns its report row (passed, failures, measurements).
 
     `realtime`: controller.yaml's timing applied for the drill (after the session forked its
     telemetry drainer, which must not inherit SCHED_FIFO or the pinned CPU), released after.
     The two-process SIGKILL drill runs in wall clock whatever `lockstep` says, at `process_rate_hz`,
     over `can_interface` (auto: vcan if present, else udp_multicast), from the setup's config folder.
+    `can_log`: the in-process drills record can.log in `folder` (run_drills: only when the folders are kept).
     """
     if drill.special == "sigkill_process":
         return run_process_drill(drill, Path(setup.devices_file).parent, folder, rate_hz=process_rate_hz,
                                  interface=can_interface, realtime=realtime)
     (folder / "config").mkdir(parents=True, exist_ok=True)
     t0 = time.monotonic()
-    session = SimSession(setup, folder, lockstep=lockstep)
+    session = SimSession(setup, folder, lockstep=lockstep, can_log=can_log)
     runner = None
     try:
         runner = DrillRunner(drill, session, lockstep)
@@ -61,6 +62,9 @@ def run_drill(drill: Drill, setup: Setup, folder: Path, *, lockstep: bool = True
                 host.release()
             runner.obs.close()
         runner.measure()
+        busy = runner.busy_figures()
+        if busy is not None:  # wall clock: what each cycle left of the period (the drill's margin)
+            runner.row["cycle_busy_us"] = busy
     finally:
         session.close()
     loop = session.loop
@@ -123,7 +127,10 @@ def run_drills(
             if n not in names:
                 raise ValueError(f"no drill named {n!r} (drills: {', '.join(names)})")
         report = DrillReport("lockstep" if lockstep else "wallclock", 1.0 / probe.law.dt)
-        process = {"process_rate_hz": process_rate_hz, "can_interface": can_interface, "config_dir": config_dir}
+        process = {"process_rate_hz": process_rate_hz, "can_interface": can_interface, "config_dir": config_dir,
+                   # a temporary folder is removed at the end: in wall clock no can.log to record in it (its
+                   # record costs the 1 kHz cycle ~16 appends); lockstep records it as it always did
+                   "can_log": out is not None or lockstep}
         _run_all(report, drills, only, cfg, base, lockstep, progress, realtime and not lockstep, process)
         return report
     finally:
@@ -145,7 +152,7 @@ def _run_all(report: DrillReport, drills: tuple[Drill, ...], only: list[str] | N
         setup = Setup.load(c / "experiments" / d.experiment, c)
         folder = base / f"{d.name}-{'wallclock' if two else report.mode}"
         kw = {"lockstep": lockstep, "realtime": realtime, "process_rate_hz": process["process_rate_hz"],
-              "can_interface": process["can_interface"]}
+              "can_interface": process["can_interface"], "can_log": process["can_log"]}
         row = run_drill(d, setup, folder, **kw)
         if row["setup_failed"] and (two or not lockstep):
             # the host stalled before the fault was injected (e.g. > drive_consumer_timeout without a
