@@ -41,6 +41,11 @@ from drivers.canopen402.statemachine import (
     next_state,
 )
 
+# The states the cyclic path compares against, as module constants: an enum member's attribute read costs
+# ~150 ns on Python 3.11 (a global ~15), and the embedded simulator's step makes dozens of them per cycle.
+_OPERATION_ENABLED = State402.OPERATION_ENABLED
+_QUICK_STOP_ACTIVE = State402.QUICK_STOP_ACTIVE
+_FAULT = State402.FAULT
 EMCY_PARAMETER = 0x6320  # CiA 402 "parameter error": PDO configuration the drive cannot run
 QUICK_STOP_STANDSTILL_M_PER_S = 1e-3  # below this a quick stop counts as complete
 # Without a SYNC-timed TPDO carrying the statusword (event-driven or SDO-only masters), the least time
@@ -389,7 +394,7 @@ class EmulatedDrive:
     def apply_controlword(self, cw: int) -> None:
         rising_reset = cw & 0x80 and not self.controlword & 0x80
         self.controlword = cw
-        if self.state == State402.FAULT:
+        if self.state == _FAULT:
             if rising_reset and self._cause_cleared():
                 self.state = State402.SWITCH_ON_DISABLED
                 self._injected = None
@@ -399,9 +404,9 @@ class EmulatedDrive:
             return  # fault reset outside Fault: no transition
         old = self.state
         new = next_state(old, cw, powered=self.powered)
-        if old == State402.QUICK_STOP_ACTIVE and new == State402.OPERATION_ENABLED and self._qs_option < 5:
+        if old == _QUICK_STOP_ACTIVE and new == _OPERATION_ENABLED and self._qs_option < 5:
             new = old  # transition 16 exists for option codes 5-8 only (CiA 402)
-        if new == State402.QUICK_STOP_ACTIVE and old != new:
+        if new == _QUICK_STOP_ACTIVE and old != new:
             self._qs_since = self.clock()
             self._qs_reported = False
         self.state = new
@@ -418,9 +423,9 @@ class EmulatedDrive:
 
     def fault(self, code: int) -> None:
         """Enter Fault (amplifier off) and send EMCY, once per distinct code."""
-        if self.state == State402.FAULT and self.error_code == code:
+        if self.state == _FAULT and self.error_code == code:
             return
-        self.state = State402.FAULT
+        self.state = _FAULT
         self._raise_error(code)
 
     def inject_fault(self, code: int) -> None:
@@ -429,21 +434,21 @@ class EmulatedDrive:
 
     def set_power(self, on: bool) -> None:
         self.powered = on
-        if not on and self.state in (State402.SWITCHED_ON, State402.OPERATION_ENABLED, State402.QUICK_STOP_ACTIVE):
+        if not on and self.state in (State402.SWITCHED_ON, _OPERATION_ENABLED, _QUICK_STOP_ACTIVE):
             self.fault(cc.EMCY_UNDERVOLTAGE)
 
     @property
     def amplifier_enabled(self) -> bool:
         if not self.powered:
             return False
-        if self.state == State402.QUICK_STOP_ACTIVE:
+        if self.state == _QUICK_STOP_ACTIVE:
             return self._qs_option != 0  # 0: disable drive function, the motor coasts
-        return self.state == State402.OPERATION_ENABLED
+        return self.state == _OPERATION_ENABLED
 
     @property
     def voltage(self) -> float:
         """Armature voltage the amplifier applies (quick stop: 0 V, i.e. dynamic braking)."""
-        if self.state == State402.OPERATION_ENABLED and self.mode == cc.MODE_VOLTAGE and self.powered:
+        if self.state == _OPERATION_ENABLED and self.mode == cc.MODE_VOLTAGE and self.powered:
             return self.command_mV / 1000.0
         return 0.0
 
@@ -487,7 +492,7 @@ class EmulatedDrive:
     def _send_tpdo(self, data: bytes | bytearray) -> None:
         self._send(self._tpdo_cob, bytes(data))
         self.counters.tpdos_sent += 1
-        if self.state == State402.QUICK_STOP_ACTIVE and (0x6041, 0) in self._tpdo_map:
+        if self.state == _QUICK_STOP_ACTIVE and (0x6041, 0) in self._tpdo_map:
             self._qs_reported = True
 
     def sample(self, length: float, velocity: float, metres_per_count: float, length_min: float) -> None:
@@ -516,7 +521,7 @@ class EmulatedDrive:
                                            self._velocity_raw())
                         self._send_msg(self._tpdo_msg)
                     self.counters.tpdos_sent += 1
-                    if self.state == State402.QUICK_STOP_ACTIVE:
+                    if self.state == _QUICK_STOP_ACTIVE:
                         self._qs_reported = True
             else:
                 data = self._pack_mapped()
@@ -538,7 +543,7 @@ class EmulatedDrive:
         if (
             self._sw_sync
             and self._qs_reported
-            and self.state == State402.QUICK_STOP_ACTIVE
+            and self.state == _QUICK_STOP_ACTIVE
             and abs(velocity) < QUICK_STOP_STANDSTILL_M_PER_S
         ):
             self._quick_stop_done()
@@ -563,7 +568,7 @@ class EmulatedDrive:
             self.fault(cc.EMCY_HEARTBEAT)
         if (
             not self._sw_sync
-            and self.state == State402.QUICK_STOP_ACTIVE
+            and self.state == _QUICK_STOP_ACTIVE
             and self._speed < QUICK_STOP_STANDSTILL_M_PER_S
             and now - self._qs_since >= QUICK_STOP_MIN_DWELL_S
         ):
@@ -591,7 +596,7 @@ class EmulatedDrive:
             due = min(due, self._last_ctrl_hb + self._watch_timeout)
         if self._tpdo_event and self.nmt_state == cc.NMT_STATE_OPERATIONAL:
             due = min(due, self._tpdo_next_timer)
-        if not self._sw_sync and self.state == State402.QUICK_STOP_ACTIVE:
+        if not self._sw_sync and self.state == _QUICK_STOP_ACTIVE:
             due = min(due, self._qs_since + QUICK_STOP_MIN_DWELL_S)
         return due
 
@@ -869,10 +874,13 @@ class DriveEmulator:
 
     def _apply_outputs(self) -> None:
         volts = [0.0] * self._n_legs
+        plant = self.plant
+        set_enabled = plant.set_amplifier_enabled  # looked up per call: a drill's observer wraps it
         for d in self.drives:
-            volts[d.leg] = d.voltage
-            self.plant.set_amplifier_enabled(d.leg, d.amplifier_enabled)
-        self.plant.set_voltages(volts)
+            leg = d.leg
+            volts[leg] = d.voltage
+            set_enabled(leg, d.amplifier_enabled)
+        plant.set_voltages(volts)
 
     # --- free-running ---------------------------------------------------------------------------
     def start_thread(self, idle_s: float = 0.0002) -> None:
