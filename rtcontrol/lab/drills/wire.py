@@ -9,6 +9,7 @@ simulator process ran).
 from __future__ import annotations
 
 import contextlib
+import os
 import select
 import socket
 import threading
@@ -22,6 +23,10 @@ from drivers.canopen402 import codecs as cc
 from drivers.canopen402.bus import open_bus
 from drivers.canopen402.config import CanConfig
 from drivers.canopen402.statemachine import State402, decode_state
+
+# The listener thread's SCHED_FIFO priority: above the daemon's (configs.DAEMON_FIFO_PRIORITY, 10), below the
+# simulator process's (configs.SIM_FIFO_PRIORITY, 20). It sleeps in select() between frames.
+LISTENER_FIFO_PRIORITY = 15
 
 
 @dataclass
@@ -47,6 +52,7 @@ class WireListener:
         self._thread.start()
 
     def _run(self) -> None:
+        _listener_priority()
         fds = {bus.fileno(): i for i, bus in enumerate(self.buses)}
         try:
             while not self._stop.is_set():
@@ -107,6 +113,18 @@ class WireListener:
         for bus in self.buses:
             with contextlib.suppress(Exception):
                 bus.shutdown()
+
+
+def _listener_priority() -> None:
+    """This thread at SCHED_FIFO LISTENER_FIFO_PRIORITY where permitted (best effort).
+
+    A localcan socket queues net.unix.max_dgram_qlen frames (10 by default): a listener that a loaded
+    host keeps off the CPU for a few ms at 1 kHz loses frames, and a run of lost heartbeats reads as the
+    simulator process stalling ("ran N ms behind the wire"). Measured at load 5-6 on the shared 2-core
+    host: 2 runs of 3 failed so, with the drives' and the controller's heartbeat gaps both 50-195 ms.
+    """
+    with contextlib.suppress(OSError, AttributeError):  # not permitted, or not Linux: as before
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(LISTENER_FIFO_PRIORITY))
 
 
 def _enlarge_receive_buffer(bus: Any) -> None:  # noqa: ANN401 - a python-can bus
