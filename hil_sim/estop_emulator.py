@@ -76,6 +76,8 @@ class EStopEmulator:
         self._corrupt: list[int | None] = []  # forged flags for the next corrupted frames
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
+        self._reported_flags: int | None = None  # the flags of the last STATUS written
+        self._news_unsettled = False  # a STATUS with new flags written since settle_news()
 
     # -- outputs other emulators read -------------------------------------------------------
     @property
@@ -235,6 +237,20 @@ class EStopEmulator:
             frame = self._encoder.encode(self._flags(), 0, self.ack_seq, uptime_ms)
         self.port.write(frame)
         self.frames_sent += 1
+        if self._flags() != self._reported_flags:
+            self._reported_flags = self._flags()
+            self._news_unsettled = True
+
+    def settle_news(self) -> None:
+        """Settle the pty (PtyPort.settle) only if a STATUS with new flags went out since the last call.
+
+        Wall clock: a press, a release or a reset must reach the controller in the cycle it happened (the
+        drills' same-cycle detection); a heartbeat repeating the flags need not, and waiting for the tty's
+        worker costs milliseconds now and then on this VM (measured max 36 ms inside one cycle).
+        """
+        if self._news_unsettled:
+            self._news_unsettled = False
+            self.port.settle()
 
     def _receive(self, now_ns: int) -> None:
         data = self.port.read()

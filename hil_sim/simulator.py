@@ -232,8 +232,14 @@ class Simulator:
             self.haptic.step(now)
 
     def _settle_boards(self) -> None:
-        """The boards' frames of this step readable when the controller reads (PtyPort.settle)."""
-        self.estop.port.settle()
+        """The boards' frames of this step readable when the controller reads (PtyPort.settle).
+
+        On the raw frame path (wall clock) the e-stop board's only when its flags changed (settle_news).
+        """
+        if self.raw_frames:
+            self.estop.settle_news()
+        else:
+            self.estop.port.settle()
         if self.haptic_active:
             self.haptic.port.settle()
 
