@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 from pathlib import Path
+from collections.abc import Callable
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
@@ -43,8 +44,12 @@ _COLUMNS = ("t_s", "force_N", "force_ref_N", "ref_x", "ref_y", "ref_z", "ref_rol
             "cmd_z", "meas_x", "meas_y", "meas_z", "meas_roll", "meas_pitch", "meas_yaw")
 
 
-def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths) -> dict[str, Any]:
+def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths, *,
+             on_cycle: Callable[[SimSession], None] | None = None) -> dict[str, Any]:
     """Run one scenario in lockstep: the leg RMS error and the run summary's force metrics.
+
+    `on_cycle(session)`, if given, is called after each scored RUNNING cycle (diagnostics that read the
+    embedded simulator beside the loop, e.g. scripts/force_truth.py; it must not change either).
 
     With `scenario.approach_s` > 0 the platform first moves to home at the controller's own rate
     limits and comes to rest (a disabled platform sags under its weight before it is armed), and
@@ -92,6 +97,8 @@ def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths) -> di
                        law.command_pose[2], m[0], m[1], m[2], m[3], m[4], m[5])
                 for k, v in zip(_COLUMNS, row, strict=True):
                     cols[k].append(v)
+                if on_cycle is not None:
+                    on_cycle(session)
         final = sup.state
         fault = sup.active.describe() if final in (State.FAULT, State.ESTOP) and sup.active is not None else None
     finally:
