@@ -9,7 +9,10 @@ cycle through simulate's `on_cycle` hook (the controller is not told it), and re
 * settling on force_N (the shipped metric) and settling on the true force (the same metric, same code);
 * sigma of (force_N - true force) over the steady-state window: the measurement's part;
 * sigma of the true force over that window: the control's part (the law moving the platform on noise);
-* the largest |true force - f_r| after the settling bound, against the band +-max(2 % f_r, 0.1 N).
+* the largest |true force - f_r| after the settling bound, against the band +-max(2 % f_r, 0.1 N);
+* settle_ideal_s: the shipped metric on f_r + (force_N - true force), i.e. what it would say of a law that
+  held the true force exactly at its reference while the sensor's error stayed what it was: the ceiling
+  of any controller under the shipped metric.
 
     .venv/bin/python scripts/force_truth.py --csv SWEEP/robust.csv [--failing] [--traces DIR]
     .venv/bin/python scripts/force_truth.py --cell 1500 2 8 -3 mass_scale=1.3,motor_constant_scale=0.7,...
@@ -112,6 +115,8 @@ def analyse(run: dict[str, Any]) -> dict[str, Any]:
     t0 = t[contact[0]]
     out["settle_meas_s"] = _settling(t, f, ref, th)
     out["settle_true_s"] = _settling(t, true, ref, th)
+    ideal = np.where(f > th, ref + (f - true), f)  # before contact as measured: the same contact instant
+    out["settle_ideal_s"] = _settling(t, ideal, ref, th)
     tail = t >= t[-1] - STEADY_S
     out["sigma_meas_minus_true_N"] = float(np.std(f[tail] - true[tail]))
     out["sigma_true_N"] = float(np.std(true[tail]))
@@ -145,8 +150,9 @@ def main() -> int:
     with ProcessPoolExecutor(max_workers=max(1, args.workers)) as ex:
         runs = list(ex.map(run_cell, todo, *zip(*[(args.experiment, controller, args.config)] * len(todo),
                                                  strict=True)))
-    cols = ("label", "f_r", "band_N", "settling_bound_s", "settle_meas_s", "settle_true_s", "sigma_meas_minus_true_N",
-            "sigma_true_N", "sigma_meas_N", "mean_true_err_N", "max_meas_dev_late_N", "max_true_dev_late_N", "reasons")
+    cols = ("label", "f_r", "band_N", "settling_bound_s", "settle_meas_s", "settle_true_s", "settle_ideal_s",
+            "sigma_meas_minus_true_N", "sigma_true_N", "sigma_meas_N", "mean_true_err_N", "max_meas_dev_late_N",
+            "max_true_dev_late_N", "reasons")
     w = csv.writer(sys.stdout)
     w.writerow(cols)
     for run in runs:

@@ -19,6 +19,16 @@ RUNNING cycle, the run folder's one time base, docs/run-folder.md):
   +-max(2 % of the reference, 0.1 N) of the reference for the rest of the force window; null if
   it never settles.
 * force.steady_state_error_N — mean of |force - reference| over the last 0.5 s of the force window.
+* force.settling_time_averaged_s — an option beside the shipped settling time, never in its place, and
+  only where a caller asks for it (`summarize(..., settling_average_s=...)`: the envelope sweeps; the run
+  summary does not): the same band and the same rule, judged on the trailing mean of the force error over
+  `settling_average_s` (SETTLING_AVERAGE_S = 5 ms, 5 samples at 1 kHz). Why: with the F/T noise tripled the
+  100 Hz-filtered force has sigma ~0.028 N of sensor noise alone, so the 0.1 N band floor is a 3.5-sigma
+  excursion that a 0.5-0.8 s window meets by chance while the true contact force stays within +-0.04 N
+  (docs/control-law.md, "The settling gap"). The 5 ms mean cuts that noise to 0.84x (a 4.3-sigma floor,
+  ~16x fewer samples beyond it) and keeps any real motion the plate can make: a 25 Hz ringing (the leg
+  mode) at 97.5 % of its amplitude, 35 Hz at 95 %, 50 Hz at 90 % (`mean_gain`). It lags by at most 4 ms,
+  so a real late excursion beyond the band by more than those few per cent still ends the settling there.
 * force.regulated — whether the force was regulated: a non-zero force reference somewhere in the contact
   window. A run without one (free space, teleoperation: force_N 0) touches an object under position
   control; overshoot, settling and steady-state error against a 0 N reference would only restate the
@@ -60,20 +70,58 @@ def _none_if_nan(x: float) -> float | None:
     return None if x is None or not math.isfinite(x) else x
 
 
-def _force_response(t: np.ndarray, err: np.ndarray, ref: np.ndarray, window_s: float) -> dict:
-    """Overshoot, settling time and steady-state error over a contact window (t, force - reference, ref)."""
-    out: dict = {"overshoot_N": round(max(0.0, float(np.max(err))), 6), "settling_time_s": None}
-    outside = np.nonzero(np.abs(err) > np.maximum(0.02 * np.abs(ref), 0.1))[0]
+SETTLING_AVERAGE_S = 0.005  # the averaged settling option's window (settling_time_averaged_s): 5 periods at 1 kHz
+
+
+def settling_band(ref: np.ndarray) -> np.ndarray:
+    """Half-width of the settling band around the force reference (N): +-max(2 % of it, 0.1 N)."""
+    return np.maximum(0.02 * np.abs(ref), 0.1)
+
+
+def trailing_mean(x: np.ndarray, n: int) -> np.ndarray:
+    """Mean of each sample and the n - 1 before it (fewer at the start: what there is); n <= 1: x itself."""
+    if n <= 1 or x.size == 0:
+        return x
+    c = np.cumsum(np.concatenate(([0.0], x)))
+    k = np.arange(1, x.size + 1)
+    lo = np.maximum(k - n, 0)
+    return (c[k] - c[lo]) / (k - lo)
+
+
+def mean_gain(frequency_hz: float, n: int, dt: float) -> float:
+    """Amplitude a sinusoid keeps through an n-sample mean at period dt (1 at DC): what the option can hide."""
+    x = math.pi * frequency_hz * dt
+    return 1.0 if n <= 1 or x == 0 else abs(math.sin(n * x) / (n * math.sin(x)))
+
+
+def settling_time(t: np.ndarray, err: np.ndarray, ref: np.ndarray, average_samples: int = 1) -> float | None:
+    """Time from t[0] until err stays inside the settling band to the end (None: it ends outside); with
+    average_samples > 1 judged on err's trailing mean over that many samples (the averaged option)."""
+    e = trailing_mean(err, average_samples)
+    outside = np.nonzero(np.abs(e) > settling_band(ref))[0]
     if outside.size == 0:
-        out["settling_time_s"] = 0.0
-    elif outside[-1] < err.size - 1:
-        out["settling_time_s"] = round(float(t[outside[-1] + 1] - t[0]), 6)
+        return 0.0
+    if outside[-1] < e.size - 1:
+        return round(float(t[outside[-1] + 1] - t[0]), 6)
+    return None
+
+
+def _force_response(t: np.ndarray, err: np.ndarray, ref: np.ndarray, window_s: float,
+                    average_samples: int | None = None) -> dict:
+    """Overshoot, settling time and steady-state error over a contact window (t, force - reference, ref);
+    with average_samples, also the averaged settling option (settling_time_averaged_s)."""
+    out: dict = {"overshoot_N": round(max(0.0, float(np.max(err))), 6), "settling_time_s": settling_time(t, err, ref)}
+    if average_samples is not None:
+        out["settling_time_averaged_s"] = settling_time(t, err, ref, average_samples)
     tail = t >= t[-1] - window_s
     out["steady_state_error_N"] = round(float(np.mean(np.abs(err[tail]))), 6)
     return out
 
 
-def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: float = 0.5) -> dict:
+def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: float = 0.5, *,
+              settling_average_s: float | None = None) -> dict:
+    """The summary's metrics (module docstring). `settling_average_s`: also the averaged settling option,
+    force.settling_time_averaged_s with its window force.settling_average_s (absent unless asked for)."""
     t = cols["t_s"]
     force = cols["force_N"]
     ref = cols["force_ref_N"]
@@ -101,10 +149,15 @@ def summarize(cols: dict[str, np.ndarray], contact_threshold: float, window_s: f
                 end = last
             else:
                 err = force[first:end + 1] - ref[first:end + 1]
-                inside = np.nonzero(np.abs(err) <= np.maximum(0.02 * np.abs(ref[first:end + 1]), 0.1))[0]
+                inside = np.nonzero(np.abs(err) <= settling_band(ref[first:end + 1]))[0]
                 end = first + int(inside[-1]) if inside.size else end
             f = slice(first, end + 1)
-            force_m.update(_force_response(t[f], force[f] - ref[f], ref[f], window_s))
+            n_avg = None
+            if settling_average_s is not None:
+                dt = float(np.median(np.diff(t))) if t.size > 1 else 1e-3
+                n_avg = max(1, int(round(settling_average_s / dt)))
+                force_m["settling_average_s"] = settling_average_s
+            force_m.update(_force_response(t[f], force[f] - ref[f], ref[f], window_s, n_avg))
             force_m["window_end_s"] = round(float(t[end]), 6)
         else:  # position control in contact: no force response to measure
             force_m["mean_N"] = round(float(np.mean(force[w])), 6)

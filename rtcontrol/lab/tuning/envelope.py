@@ -62,9 +62,17 @@ def bounds(force_N: float, stiffness_N_per_m: float) -> CellBounds:
     )
 
 
-def judge(result: Mapping[str, Any], force_N: float, stiffness_N_per_m: float) -> list[str]:
+SETTLING_KEYS = {"shipped": "settling_time_s", "averaged": "settling_time_averaged_s"}
+
+
+def judge(result: Mapping[str, Any], force_N: float, stiffness_N_per_m: float, *,
+          settling: str = "shipped") -> list[str]:
     """The reasons a run is outside its cell's bounds; [] = inside. `result` is simulate()'s (final_state,
     completed, fault at its top level) or a run folder's summary.json (them under `safety`).
+
+    `settling="averaged"` judges the settling bound on the averaged option (rtcontrol.runs.metrics
+    settling_time_averaged_s: the same band on the force error's 5 ms trailing mean) instead of the
+    shipped settling time; every other bound is the same. The option is reported beside, never instead.
 
     A fault, an e-stop or a run that did not reach its end fails the cell whatever the metrics; no
     contact and never settling fail it too.
@@ -81,7 +89,7 @@ def judge(result: Mapping[str, Any], force_N: float, stiffness_N_per_m: float) -
         reasons.append("no contact")
         return reasons
     f = result.get("force") or {}
-    os_, st, sse = f.get("overshoot_N"), f.get("settling_time_s"), f.get("steady_state_error_N")
+    os_, st, sse = f.get("overshoot_N"), f.get(SETTLING_KEYS[settling]), f.get("steady_state_error_N")
     if os_ is None or not os_ <= b.overshoot_N:
         reasons.append(f"overshoot {_num(os_)} N > {b.overshoot_N:.3g}")
     if st is None:

@@ -28,6 +28,7 @@ from rtcontrol.lab.tuning.controller import load_controller
 from rtcontrol.lab.tuning.envelope import Cell
 from rtcontrol.lab.tuning.executors import Executor
 from rtcontrol.lab.tuning.sweep import run_scenarios, write_rows
+from rtcontrol.runs.metrics import SETTLING_AVERAGE_S
 
 
 @dataclass(frozen=True)
@@ -102,11 +103,16 @@ class EnvelopeResult:
     def failing(self) -> list[dict[str, Any]]:
         return [r for r in self.rows if not r["pass"]]
 
+    @property
+    def passed_averaged(self) -> int:
+        """Cells inside their bounds with settling judged on the averaged option (metrics.SETTLING_AVERAGE_S)."""
+        return sum(1 for r in self.rows if r.get("pass_averaged"))
+
 
 COLUMNS = ("stiffness_N_per_m", "force_N", "surface_mm", "ref_above_mm", "compression_mm", "plant", "duration_s",
            "overshoot_N", "overshoot_bound_N", "settling_time_s", "settling_bound_s", "steady_state_error_N",
            "steady_state_bound_N", "max_force_N", "contact_time_s", "final_state", "fault", "worst_ratio", "pass",
-           "reasons")
+           "reasons", "settling_time_averaged_s", "pass_averaged")  # the last two: the averaged settling option
 
 
 def worst_ratio(result: dict[str, Any], b: envelope.CellBounds) -> float:
@@ -141,6 +147,9 @@ def row(result: dict[str, Any], c: Cell, duration: float) -> dict[str, Any]:
         "max_force_N": f.get("max_N"), "contact_time_s": (result.get("contact") or {}).get("time_s"),
         "final_state": result.get("final_state"), "fault": result.get("fault"),
         "worst_ratio": round(worst_ratio(result, b), 4), "pass": not reasons, "reasons": "; ".join(reasons),
+        # the averaged settling option (rtcontrol.runs.metrics), beside the shipped judgement, never in its place
+        "settling_time_averaged_s": f.get("settling_time_averaged_s"),
+        "pass_averaged": not envelope.judge(result, c.force_N, c.stiffness_N_per_m, settling="averaged"),
     }
 
 
@@ -254,6 +263,10 @@ def report(result: EnvelopeResult, name: str) -> list[str]:
         plant = f" [{r['plant']}]" if r["plant"] else ""
         lines.append(f"  K {r['stiffness_N_per_m']:g} N/m, F {r['force_N']:g} N, surface {r['surface_mm']:g} mm, "
                      f"ref {r['ref_above_mm']:+g} mm{plant}: {r['reasons']}")
+    if any(r.get("settling_time_averaged_s") is not None for r in result.rows):
+        n = len(result.rows)
+        lines.append(f"  option (not shipped), settling judged on the force's {1000 * SETTLING_AVERAGE_S:g} ms mean: "
+                     f"{result.passed_averaged}/{n} cells pass ({100 * result.passed_averaged / n:.1f} %)")
     return lines
 
 

@@ -107,7 +107,10 @@ def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths, *,
     arrays["wakeup_latency_us"] = np.full(ran, math.nan)
     arrays["compute_us"] = np.zeros(ran)
     arrays["missed_total"] = np.zeros(ran)
-    out: dict[str, Any] = metrics.summarize(arrays, s.law.force_law.contact_threshold) if ran else {}
+    # the averaged settling option beside the shipped metric (metrics.SETTLING_AVERAGE_S; the envelope
+    # sweeps report both, judge on the shipped one unless asked)
+    out: dict[str, Any] = metrics.summarize(arrays, s.law.force_law.contact_threshold,
+                                            settling_average_s=metrics.SETTLING_AVERAGE_S) if ran else {}
     out.pop("timing", None)
     out["leg_rms_um"] = math.sqrt(sq / n_legs) * 1e6 if n_legs else math.nan
     out["fraction_run"] = min(1.0, ran / cycles) if cycles else 0.0
