@@ -48,6 +48,7 @@ from rtcontrol.control.impedance import ImpedanceFilter
 from rtcontrol.control.scheduled_force_law import ScheduledForceLaw
 from rtcontrol.control.search_move import SearchMove
 from rtcontrol.control.servo import LegServo
+from rtcontrol.control.settled_gain import SettledGain
 from rtcontrol.control.stiffness_estimate import StiffnessEstimate
 from rtcontrol.core.config import Section, load_yaml
 from rtcontrol.model.platform import ForwardTracker, Platform
@@ -415,7 +416,7 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
     sc = fl.section("scheduled")
     sc.reject_unknown({"bandwidth_per_s", "withdraw_speed_mm_per_s", "lead_ms", "lead_stiffness_N_per_m",
                        "lead_deadband_N_per_s",
-                       "stiffness_estimate", "approach", "search"})
+                       "stiffness_estimate", "approach", "search", "settled"})
     ap = sc.section("approach")
     ap.reject_unknown({"design_stiffness_N_per_m", "reaction_ms", "contact_reaction_ms", "overshoot_floor_N",
                        "overshoot_fraction", "min_speed_mm_per_s"})
@@ -430,14 +431,22 @@ def _scheduled_from_section(fl: Section, law: ForceLaw, max_speed: float,
         ap.number("contact_reaction_ms", gt=0, le=1000) / 1000.0 if "contact_reaction_ms" in ap else None)
     lo, hi = z_bounds
     span = hi - lo if math.isfinite(hi - lo) else law.integral_limit
+    bandwidth = sc.number("bandwidth_per_s", gt=0, le=1000)
+    settled = None
+    if "settled" in sc:  # absent: the full bandwidth throughout
+        st = sc.section("settled")
+        st.reject_unknown({"bandwidth_per_s", "band_floor_N", "band_fraction", "dwell_ms", "exit_factor"})
+        settled = SettledGain(st.number("bandwidth_per_s", gt=0, le=bandwidth) / bandwidth,
+                              st.number("band_floor_N", gt=0, le=10), st.number("band_fraction", ge=0, lt=1),
+                              st.number("dwell_ms", ge=0, le=10_000) / 1000.0, st.number("exit_factor", ge=1, le=100))
     scheduled = ScheduledForceLaw(
-        sc.number("bandwidth_per_s", gt=0, le=1000),
+        bandwidth,
         StiffnessEstimate.from_section(sc.section("stiffness_estimate")),
         law.contact_threshold, span, law.release_speed if math.isfinite(law.release_speed) else 0.04,
         sc.number("withdraw_speed_mm_per_s", gt=0, le=1000) / 1000.0,
         lead=sc.number("lead_ms", 0.0, ge=0, le=100) / 1000.0,
         lead_stiffness=sc.number("lead_stiffness_N_per_m", 1.0, gt=0),
-        lead_deadband=sc.number("lead_deadband_N_per_s", 0.0, ge=0, le=10000))
+        lead_deadband=sc.number("lead_deadband_N_per_s", 0.0, ge=0, le=10000), settled=settled)
     return scheduled, approach
 
 

@@ -35,6 +35,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 
+from rtcontrol.control.settled_gain import SettledGain
 from rtcontrol.control.stiffness_estimate import StiffnessEstimate
 
 SpeedBound = Callable[[float, float, float | None], float]  # (f_r N, force N, K_e_hat N/m or None) -> m/s
@@ -45,12 +46,13 @@ class ScheduledForceLaw:
 
     def __init__(self, bandwidth: float, estimate: StiffnessEstimate, contact_threshold: float,
                  offset_limit: float, release_speed: float, withdraw_speed: float, lead: float = 0.0,
-                 lead_stiffness: float = 1.0, lead_deadband: float = 0.0) -> None:
+                 lead_stiffness: float = 1.0, lead_deadband: float = 0.0, settled: SettledGain | None = None) -> None:
         if bandwidth <= 0 or contact_threshold < 0 or offset_limit <= 0 or release_speed <= 0 or withdraw_speed <= 0:
             raise ValueError("bandwidth, offset_limit, release_speed, withdraw_speed > 0; contact_threshold >= 0")
         if lead < 0 or lead_stiffness <= 0 or lead_deadband < 0:
             raise ValueError("lead >= 0, lead_stiffness > 0, lead_deadband >= 0")
         self.lead_deadband = lead_deadband
+        self.settled = settled  # None: the full bandwidth throughout (settled_gain.py)
         self.lead_stiffness = lead_stiffness
         self.bandwidth = bandwidth
         self.lead = lead
@@ -68,6 +70,8 @@ class ScheduledForceLaw:
         self.in_contact = False
         self.clamped = False
         self.estimate.reset()
+        if self.settled is not None:
+            self.settled.reset()
 
     def step(self, x_ref: float, force_reference: float, force: float, force_rate: float, z_measured: float,
              dt: float, speed: SpeedBound, *, x_start: float = math.nan, hold: bool = False) -> float:
@@ -82,6 +86,8 @@ class ScheduledForceLaw:
                 if math.isfinite(x_start):  # continue from the command, not from a reference far ahead of it
                     self.offset = max(-self.offset_limit, min(self.offset_limit, x_start - x_ref))
             k_hat = self.estimate.update(z_measured, force)
+            if hold and self.settled is not None:
+                self.settled.reset()
             if not hold:
                 # the plate's overtravel after its command stops matters on a stiff object (its force
                 # rises K_e x overtravel), hardly on a soft one: the lead grows with the estimate up to
@@ -92,7 +98,10 @@ class ScheduledForceLaw:
                 # the lead's proportional gain around the leg resonance is off (robustness, docs)
                 db = self.lead_deadband
                 r = force_rate - db if force_rate > db else (force_rate + db if force_rate < -db else 0.0)
-                rate = self.bandwidth * (force_reference - force - lead * r) / k_hat
+                bw = self.bandwidth
+                if self.settled is not None:  # held at its reference: slower, so the noise moves it less
+                    bw *= self.settled.update(force_reference, force, dt)
+                rate = bw * (force_reference - force - lead * r) / k_hat
                 # until the estimate has data the braking bound assumes the stiffest object (speed's None)
                 v_max = speed(force_reference, force, k_hat if self.estimate.updates >= 2 else None)
                 if rate > v_max:
@@ -107,6 +116,8 @@ class ScheduledForceLaw:
             if self.in_contact:
                 self.in_contact = False
                 self.estimate.reset()
+                if self.settled is not None:
+                    self.settled.reset()
             self.clamped = False
             step = self.release_speed * dt
             o = self.offset
