@@ -50,6 +50,16 @@ force_law:
       overshoot_floor_N: 0.5     # the envelope's overshoot bound max(0.5 N, 10 % f_r)
       overshoot_fraction: 0.1
       min_speed_mm_per_s: 1.0    # capped above by approach_speed_mm_per_s
+    settled:                     # once the force error has held +-max(band_fraction f_r, band_floor_N) for dwell_ms
+                                 # the loop integrates at this lower bandwidth, so the F/T noise moves the platform
+                                 # less (3x noise: true force ripple 0.009 -> 0.004 N); beyond exit_factor x the band,
+                                 # a new reference or contact lost: bandwidth_per_s again (docs/control-law.md,
+                                 # "The settling gap"; absent: the full bandwidth throughout)
+      bandwidth_per_s: 10.0
+      band_floor_N: 0.1          # the settling band of the envelope's bound (rtcontrol/runs/metrics.py)
+      band_fraction: 0.02
+      dwell_ms: 50.0
+      exit_factor: 2.0           # 0.2 N: ~7 sigma of the 3x sensor noise after the 100 Hz filter
     search:                      # a force asked and none felt: keep advancing (+z) at the approach speed past the
                                  # reference, until contact (docs/control-law.md, "The search move"; absent: no search)
       margin_mm: 0.5             # stop this far inside the workspace's z edge and the legs' soft stroke
