@@ -10,9 +10,9 @@ cycle through simulate's `on_cycle` hook (the controller is not told it), and re
 * sigma of (force_N - true force) over the steady-state window: the measurement's part;
 * sigma of the true force over that window: the control's part (the law moving the platform on noise);
 * the largest |true force - f_r| after the settling bound, against the band +-max(2 % f_r, 0.1 N);
-* settle_ideal_s: the shipped metric on f_r + (force_N - true force), i.e. what it would say of a law that
-  held the true force exactly at its reference while the sensor's error stayed what it was: the ceiling
-  of any controller under the shipped metric.
+* settle_ideal_s: the shipped metric on f_r + (force_N - true force) minus that error's mean over the
+  window, i.e. what it would say of a law that held the measured mean at its reference with no ripple of
+  the true force at all, the sensor's error as it was: the ceiling of any controller under that metric.
 
     .venv/bin/python scripts/force_truth.py --csv SWEEP/robust.csv [--failing] [--traces DIR]
     .venv/bin/python scripts/force_truth.py --cell 1500 2 8 -3 mass_scale=1.3,motor_constant_scale=0.7,...
@@ -115,7 +115,10 @@ def analyse(run: dict[str, Any]) -> dict[str, Any]:
     t0 = t[contact[0]]
     out["settle_meas_s"] = _settling(t, f, ref, th)
     out["settle_true_s"] = _settling(t, true, ref, th)
-    ideal = np.where(f > th, ref + (f - true), f)  # before contact as measured: the same contact instant
+    # the sensor's zero-mean error only: its mean over the window (the F/T's software bias, estimated at start
+    # from noisy samples) is an offset the law regulates out of force_N whatever the true force does
+    off = float(np.mean((f - true)[t >= t[-1] - STEADY_S]))
+    ideal = np.where(f > th, ref + (f - true) - off, f)  # before contact as measured: the same contact instant
     out["settle_ideal_s"] = _settling(t, ideal, ref, th)
     tail = t >= t[-1] - STEADY_S
     out["sigma_meas_minus_true_N"] = float(np.std(f[tail] - true[tail]))
