@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -43,8 +44,12 @@ _COLUMNS = ("t_s", "force_N", "force_ref_N", "ref_x", "ref_y", "ref_z", "ref_rol
             "cmd_z", "meas_x", "meas_y", "meas_z", "meas_roll", "meas_pitch", "meas_yaw")
 
 
-def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths) -> dict[str, Any]:
+def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths, *,
+             on_cycle: Callable[[SimSession], None] | None = None) -> dict[str, Any]:
     """Run one scenario in lockstep: the leg RMS error and the run summary's force metrics.
+
+    `on_cycle(session)`, if given, is called after each scored RUNNING cycle (diagnostics that read the
+    embedded simulator beside the loop, e.g. scripts/force_truth.py; it must not change either).
 
     With `scenario.approach_s` > 0 the platform first moves to home at the controller's own rate
     limits and comes to rest (a disabled platform sags under its weight before it is armed), and
@@ -92,6 +97,8 @@ def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths) -> di
                        law.command_pose[2], m[0], m[1], m[2], m[3], m[4], m[5])
                 for k, v in zip(_COLUMNS, row, strict=True):
                     cols[k].append(v)
+                if on_cycle is not None:
+                    on_cycle(session)
         final = sup.state
         fault = sup.active.describe() if final in (State.FAULT, State.ESTOP) and sup.active is not None else None
     finally:
@@ -100,7 +107,10 @@ def simulate(scenario: Scenario, controller: dict[str, Any], paths: Paths) -> di
     arrays["wakeup_latency_us"] = np.full(ran, math.nan)
     arrays["compute_us"] = np.zeros(ran)
     arrays["missed_total"] = np.zeros(ran)
-    out: dict[str, Any] = metrics.summarize(arrays, s.law.force_law.contact_threshold) if ran else {}
+    # the averaged settling option beside the shipped metric (metrics.SETTLING_AVERAGE_S; the envelope
+    # sweeps report both, judge on the shipped one unless asked)
+    out: dict[str, Any] = metrics.summarize(arrays, s.law.force_law.contact_threshold,
+                                            settling_average_s=metrics.SETTLING_AVERAGE_S) if ran else {}
     out.pop("timing", None)
     out["leg_rms_um"] = math.sqrt(sq / n_legs) * 1e6 if n_legs else math.nan
     out["fraction_run"] = min(1.0, ran / cycles) if cycles else 0.0
