@@ -45,6 +45,14 @@ def test_the_coarse_grid_spans_the_envelope() -> None:
     assert min(c.ref_above_mm for c in CELLS) < 0 < max(c.ref_above_mm for c in CELLS)
 
 
+def test_a_reference_below_home_gets_the_way_out_and_back_in_its_run() -> None:
+    speed = 5.0  # mm/s
+    at_home = envelope.Cell(500.0, 0.5, 2.0, -2.0)  # reference z 0: the approach is the surface's 2 mm
+    below = envelope.Cell(500.0, 0.5, 2.0, -3.0)  # reference z -1 mm: 1 mm away from the surface and back
+    assert envelope.duration_s(below, speed) - envelope.duration_s(at_home, speed) == pytest.approx(
+        2 * 1.0 / speed, abs=0.05)  # rounded up to 50 ms
+
+
 @pytest.fixture(scope="module")
 def results() -> dict[str, dict[str, Any]]:
     cfg = tuning.TuningConfig.from_yaml(CONFIG / "tuning.yaml")

@@ -109,17 +109,23 @@ def test_trailing_mean_and_mean_gain():
     assert metrics.mean_gain(200.0, 5, DT) == pytest.approx(0.0, abs=1e-12)  # one full period in the window
 
 
-def test_the_envelope_judges_and_tables_both_settling_criteria():
+def test_the_envelope_judges_the_averaged_settling_and_tables_the_per_sample_one():
     res = {"force": {"overshoot_N": 0.1, "settling_time_s": 0.6, "settling_time_averaged_s": 0.05,
                      "steady_state_error_N": 0.01, "max_N": 1.0},
            "contact": {"time_s": 0.1}, "completed": True, "final_state": "STOPPING", "fault": None}
-    assert envelope.judge(res, 1.0, 5000.0) == ["settling 0.6 s > 0.304"]
-    assert envelope.judge(res, 1.0, 5000.0, settling="averaged") == []
+    assert envelope.judge(res, 1.0, 5000.0) == []  # the envelope's rule: the 5 ms mean settled at 0.05 s
+    assert envelope.judge(res, 1.0, 5000.0, settling="per_sample") == ["settling 0.6 s > 0.304"]
+    # a run folder's summary.json has no averaged figure: judged per sample, the stricter rule
+    plain = {**res, "force": {k: v for k, v in res["force"].items() if k != "settling_time_averaged_s"}}
+    assert envelope.judge(plain, 1.0, 5000.0) == ["settling 0.6 s > 0.304"]
     c = envelope.Cell(5000.0, 1.0, 2.0, 1.0)
     row = envelope_sweep.row(res, c, 1.0)
-    assert row["pass"] is False and row["pass_averaged"] is True and row["settling_time_averaged_s"] == 0.05
+    assert row["pass"] is True and row["pass_per_sample"] is False and row["settling_time_averaged_s"] == 0.05
     result = envelope_sweep.EnvelopeResult(envelope_sweep.Grid((5000.0,), (1.0,)), [c], [row], 1.0)
-    assert result.passed == 0 and result.passed_averaged == 1
+    assert result.passed == 1 and result.passed_per_sample == 0
     lines = envelope_sweep.report(result, "x")
-    assert lines[0].startswith("envelope x: 0/1 cells pass")
-    assert lines[-1].startswith("  option (not shipped), settling judged on the force's 5 ms mean: 1/1 cells pass")
+    assert lines[0].startswith("envelope x: 1/1 cells pass")
+    assert lines[-1].startswith("  (settling judged on the force error's 5 ms mean; on every sample instead: 0/1 cells")
+    late = {**res, "force": {**res["force"], "settling_time_averaged_s": None}}  # never settled on the mean
+    assert envelope.judge(late, 1.0, 5000.0) == ["never settles"]
+    assert envelope_sweep._code(envelope_sweep.row(late, c, 1.0)) == "U"

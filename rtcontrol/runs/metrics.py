@@ -19,9 +19,10 @@ RUNNING cycle, the run folder's one time base, docs/run-folder.md):
   +-max(2 % of the reference, 0.1 N) of the reference for the rest of the force window; null if
   it never settles.
 * force.steady_state_error_N — mean of |force - reference| over the last 0.5 s of the force window.
-* force.settling_time_averaged_s — an option beside the shipped settling time, never in its place, and
-  only where a caller asks for it (`summarize(..., settling_average_s=...)`: the envelope sweeps; the run
-  summary does not): the same band and the same rule, judged on the trailing mean of the force error over
+* force.settling_time_averaged_s — the settling time the force envelope is judged on
+  (rtcontrol.lab.tuning.envelope SETTLING_RULE), beside settling_time_s, only where a caller asks for it
+  (`summarize(..., settling_average_s=...)`: the envelope sweeps; a run's summary.json keeps the per-sample
+  settling_time_s only, the stricter rule): the same band and the same rule, judged on the trailing mean of the force error over
   `settling_average_s` (SETTLING_AVERAGE_S = 5 ms, 5 samples at 1 kHz). Why: with the F/T noise tripled the
   100 Hz-filtered force has sigma ~0.028 N of sensor noise alone, so the 0.1 N band floor is a 3.5-sigma
   excursion that a 0.5-0.8 s window meets by chance while the true contact force stays within +-0.04 N

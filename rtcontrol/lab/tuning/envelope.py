@@ -62,17 +62,24 @@ def bounds(force_N: float, stiffness_N_per_m: float) -> CellBounds:
     )
 
 
-SETTLING_KEYS = {"shipped": "settling_time_s", "averaged": "settling_time_averaged_s"}
+# The settling rule the envelope is judged on (docs/control-law.md, "The settling gap"): "averaged", the
+# settling band on the force error's 5 ms trailing mean (rtcontrol.runs.metrics settling_time_averaged_s);
+# "per_sample", the same band on every 1 ms sample (settling_time_s, the run summary's). With the F/T noise
+# tripled the per-sample rule judges the sensor: the plant's true contact force settles in every cell of the
+# robust fine grid, and on some noise seeds the measurement alone leaves the band in more than 5 % of cells
+# whatever the controller does. The 5 ms mean keeps a 25 Hz leg-mode ringing at 97.5 % of its amplitude.
+SETTLING_KEYS = {"averaged": "settling_time_averaged_s", "per_sample": "settling_time_s"}
+SETTLING_RULE = "averaged"
 
 
 def judge(result: Mapping[str, Any], force_N: float, stiffness_N_per_m: float, *,
-          settling: str = "shipped") -> list[str]:
+          settling: str = SETTLING_RULE) -> list[str]:
     """The reasons a run is outside its cell's bounds; [] = inside. `result` is simulate()'s (final_state,
     completed, fault at its top level) or a run folder's summary.json (them under `safety`).
 
-    `settling="averaged"` judges the settling bound on the averaged option (rtcontrol.runs.metrics
-    settling_time_averaged_s: the same band on the force error's 5 ms trailing mean) instead of the
-    shipped settling time; every other bound is the same. The option is reported beside, never instead.
+    `settling` is the rule the settling bound is judged on (SETTLING_KEYS): "averaged" (the envelope's)
+    or "per_sample"; a result without the averaged figure (a run folder's summary.json) is judged per
+    sample, the stricter rule. Every other bound is the same under both.
 
     A fault, an e-stop or a run that did not reach its end fails the cell whatever the metrics; no
     contact and never settling fail it too.
@@ -89,7 +96,10 @@ def judge(result: Mapping[str, Any], force_N: float, stiffness_N_per_m: float, *
         reasons.append("no contact")
         return reasons
     f = result.get("force") or {}
-    os_, st, sse = f.get("overshoot_N"), f.get(SETTLING_KEYS[settling]), f.get("steady_state_error_N")
+    key = SETTLING_KEYS[settling]
+    if key not in f:
+        key = SETTLING_KEYS["per_sample"]
+    os_, st, sse = f.get("overshoot_N"), f.get(key), f.get("steady_state_error_N")
     if os_ is None or not os_ <= b.overshoot_N:
         reasons.append(f"overshoot {_num(os_)} N > {b.overshoot_N:.3g}")
     if st is None:
@@ -130,7 +140,10 @@ class Cell:
 def duration_s(c: Cell, approach_speed_mm_per_s: float) -> float:
     """A run just long enough to judge the cell: the approach to the surface, the settling bound, the
     steady-state window and a margin (a shorter run could not show that the force stays settled)."""
-    approach = max(0.0, c.surface_mm) / approach_speed_mm_per_s
+    # a reference pose below home (ref_z < 0) takes the platform away from the surface before the search
+    # move brings it back: at most |ref_z| out and |ref_z| back on top of the surface's height
+    below_home = max(0.0, -(c.surface_mm + c.ref_above_mm))
+    approach = (max(0.0, c.surface_mm) + 2.0 * below_home) / approach_speed_mm_per_s
     settle = bounds(c.force_N, c.stiffness_N_per_m).settling_time_s
     return round(math.ceil((approach + settle + STEADY_WINDOW_S + DURATION_MARGIN_S) * 20.0) / 20.0, 3)
 

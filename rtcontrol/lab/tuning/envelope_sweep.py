@@ -104,23 +104,26 @@ class EnvelopeResult:
         return [r for r in self.rows if not r["pass"]]
 
     @property
-    def passed_averaged(self) -> int:
-        """Cells inside their bounds with settling judged on the averaged option (metrics.SETTLING_AVERAGE_S)."""
-        return sum(1 for r in self.rows if r.get("pass_averaged"))
+    def passed_per_sample(self) -> int:
+        """Cells inside their bounds with settling judged on every sample (the run summary's settling_time_s)."""
+        return sum(1 for r in self.rows if r.get("pass_per_sample"))
 
 
 COLUMNS = ("stiffness_N_per_m", "force_N", "surface_mm", "ref_above_mm", "compression_mm", "plant", "duration_s",
            "overshoot_N", "overshoot_bound_N", "settling_time_s", "settling_bound_s", "steady_state_error_N",
            "steady_state_bound_N", "max_force_N", "contact_time_s", "final_state", "fault", "worst_ratio", "pass",
-           "reasons", "settling_time_averaged_s", "pass_averaged")  # the last two: the averaged settling option
+           "reasons", "settling_time_averaged_s", "pass_per_sample")  # pass: settling on the 5 ms mean (envelope.py)
 
 
 def worst_ratio(result: dict[str, Any], b: envelope.CellBounds) -> float:
     """The largest metric / bound of a run over the metrics it has (<= 1 inside those bounds; NaN with none:
     no contact). A run that never settles has no settling time: the judge fails it, the ratio shows the rest."""
     f = result.get("force") or {}
+    settling = envelope.SETTLING_KEYS[envelope.SETTLING_RULE]
+    if settling not in f:
+        settling = envelope.SETTLING_KEYS["per_sample"]
     ratios = [float(f[key]) / bound for key, bound in
-              (("overshoot_N", b.overshoot_N), ("settling_time_s", b.settling_time_s),
+              (("overshoot_N", b.overshoot_N), (settling, b.settling_time_s),
                ("steady_state_error_N", b.steady_state_error_N)) if f.get(key) is not None]
     return max(ratios) if ratios else math.nan
 
@@ -129,8 +132,8 @@ def _code(r: dict[str, Any]) -> str:
     """What the heat map writes under a failing cell's ratio: F a fault, U never settled, N no contact."""
     if r["contact_time_s"] is None:
         return "N"
-    return ("F" if r["fault"] or r["final_state"] in ("FAULT", "ESTOP") else "") + ("U" if r["settling_time_s"] is None
-                                                                                  else "")
+    return (("F" if r["fault"] or r["final_state"] in ("FAULT", "ESTOP") else "")
+            + ("U" if "never settles" in r["reasons"] else ""))  # the judge's verdict, on its settling rule
 
 
 def row(result: dict[str, Any], c: Cell, duration: float) -> dict[str, Any]:
@@ -147,9 +150,9 @@ def row(result: dict[str, Any], c: Cell, duration: float) -> dict[str, Any]:
         "max_force_N": f.get("max_N"), "contact_time_s": (result.get("contact") or {}).get("time_s"),
         "final_state": result.get("final_state"), "fault": result.get("fault"),
         "worst_ratio": round(worst_ratio(result, b), 4), "pass": not reasons, "reasons": "; ".join(reasons),
-        # the averaged settling option (rtcontrol.runs.metrics), beside the shipped judgement, never in its place
+        # settling_time_s is the per-sample figure; the envelope judges the averaged one (envelope.SETTLING_RULE)
         "settling_time_averaged_s": f.get("settling_time_averaged_s"),
-        "pass_averaged": not envelope.judge(result, c.force_N, c.stiffness_N_per_m, settling="averaged"),
+        "pass_per_sample": not envelope.judge(result, c.force_N, c.stiffness_N_per_m, settling="per_sample"),
     }
 
 
@@ -265,8 +268,9 @@ def report(result: EnvelopeResult, name: str) -> list[str]:
                      f"ref {r['ref_above_mm']:+g} mm{plant}: {r['reasons']}")
     if any(r.get("settling_time_averaged_s") is not None for r in result.rows):
         n = len(result.rows)
-        lines.append(f"  option (not shipped), settling judged on the force's {1000 * SETTLING_AVERAGE_S:g} ms mean: "
-                     f"{result.passed_averaged}/{n} cells pass ({100 * result.passed_averaged / n:.1f} %)")
+        k = result.passed_per_sample
+        lines.append(f"  (settling judged on the force error's {1000 * SETTLING_AVERAGE_S:g} ms mean; on every sample "
+                     f"instead: {k}/{n} cells pass ({100 * k / n:.1f} %))")
     return lines
 
 
