@@ -140,6 +140,11 @@ def make_configs(base: Path, dst: Path, rate_hz: float, interface: str, realtime
     return cfg
 
 
-def experiment_copy(src: Path, dst: Path, duration_s: float) -> Path:
-    """`dst`: the experiment file `src` with its duration replaced (a move still running at the kill)."""
-    return overlay.overlay_file(src, dst, {"duration_s": duration_s})
+def experiment_copy(src: Path, dst: Path, duration_s: float, slower: float = 1.0) -> Path:
+    """`dst`: the experiment file `src` with its duration replaced and its waypoints' times stretched
+    `slower` times (a move still running, and not ending its ramp, whenever the kill comes)."""
+    data = overlay.apply(overlay.load(src), {"duration_s": duration_s}, where=str(src))
+    for w in (data.get("reference") or {}).get("waypoints") or []:
+        if isinstance(w, dict) and isinstance(w.get("t_s"), int | float):
+            w["t_s"] = float(w["t_s"]) * slower
+    return overlay.dump(data, dst)

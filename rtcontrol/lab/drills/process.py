@@ -61,7 +61,12 @@ from rtcontrol.service import client
 # loopback delivers (stamps) a frame late (measured 2.8 ms after os.kill returned); a live controller
 # would go on sending every cycle for the whole listening window.
 STAMP_SLACK_MS = 10.0
-KILL_AT_RUN_S = 0.3  # kill this long into the move (the first waypoint ramps over 1 s: every leg moving)
+KILL_AT_RUN_S = 0.3  # kill this long into the move (its first waypoint ramps over MOVE_SLOWER s: every leg moving)
+# The drill's move is the free-space one 3x slower (legs at ~2 mm/s until 3 s into it). The kill comes
+# when the runner's status polls see KILL_AT_RUN_S: once, on an idle host, that was 0.84 s into the move
+# (the listener's start-up between two polls), the end of the 1 s ramp, with the legs nearly still
+# (0.02 mm/s: the drill's "not moving").
+MOVE_SLOWER = 3.0
 LISTEN_BEFORE_S = 0.25  # the listener opens this long before the kill
 LISTEN_AFTER_S = 0.6  # and records this long after it (at least; until every drive reacted + margin)
 WINDOW_NS = 2_000_000_000  # the frames analysed: from this long before the kill
@@ -109,7 +114,7 @@ def run_process_drill(drill: Drill, config_dir: Path, folder: Path, *, rate_hz: 
                channels=[f"{b.channel}" + (f":{b.options['port']}" if "port" in b.options else "")
                          for b in can_cfg.buses])
     exp = folder / "free-space-sigkill.yaml"  # the move must still be running at the kill
-    experiment_copy(cfg / "experiments" / FREE_MOVE, exp, 60.0)
+    experiment_copy(cfg / "experiments" / FREE_MOVE, exp, 60.0, slower=MOVE_SLOWER)
     info_file = folder / "sim.json"
     for stale in (info_file, folder / "hold-ready.json", folder / "control.sock"):  # a reused folder
         stale.unlink(missing_ok=True)
