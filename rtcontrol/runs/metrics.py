@@ -22,14 +22,14 @@ RUNNING cycle, the run folder's one time base, docs/run-folder.md):
 * force.settling_time_averaged_s — the settling time the force envelope is judged on
   (rtcontrol.lab.tuning.envelope SETTLING_RULE), beside settling_time_s, only where a caller asks for it
   (`summarize(..., settling_average_s=...)`: the envelope sweeps; a run's summary.json keeps the per-sample
-  settling_time_s only, the stricter rule): the same band and the same rule, judged on the trailing mean of the force error over
-  `settling_average_s` (SETTLING_AVERAGE_S = 5 ms, 5 samples at 1 kHz). Why: with the F/T noise tripled the
-  100 Hz-filtered force has sigma ~0.028 N of sensor noise alone, so the 0.1 N band floor is a 3.5-sigma
-  excursion that a 0.5-0.8 s window meets by chance while the true contact force stays within +-0.04 N
-  (docs/control-law.md, "The settling gap"). The 5 ms mean cuts that noise to 0.84x (a 4.3-sigma floor,
-  ~16x fewer samples beyond it) and keeps any real motion the plate can make: a 25 Hz ringing (the leg
-  mode) at 97.5 % of its amplitude, 35 Hz at 95 %, 50 Hz at 90 % (`mean_gain`). It lags by at most 4 ms,
-  so a real late excursion beyond the band by more than those few per cent still ends the settling there.
+  settling_time_s only, the stricter rule): the same band and the same rule, judged on the trailing mean of
+  the force error over `settling_average_s` (SETTLING_AVERAGE_S = 5 ms, 5 samples at 1 kHz). Why: with the F/T
+  noise tripled the 100 Hz-filtered force has sigma ~0.028 N of sensor noise alone, so the 0.1 N band floor is
+  a 3.5-sigma excursion that a 0.5-0.8 s window meets by chance while the true contact force stays within
+  +-0.04 N (docs/control-law.md, "The settling gap"). The 5 ms mean cuts that noise to 0.84x (a 4.3-sigma
+  floor, ~16x fewer samples beyond it) and keeps any real motion the plate can make: a 25 Hz ringing (the leg
+  mode) at 97.5 % of its amplitude, 35 Hz at 95 %, 50 Hz at 90 % (`mean_gain`). It lags by at most 4 ms, so a
+  real late excursion beyond the band by more than those few per cent still ends the settling there.
 * force.regulated — whether the force was regulated: a non-zero force reference somewhere in the contact
   window. A run without one (free space, teleoperation: force_N 0) touches an object under position
   control; overshoot, settling and steady-state error against a 0 N reference would only restate the
